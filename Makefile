@@ -1,0 +1,36 @@
+# Two commands do all the set-up on a fresh machine:
+#   make repro   create .venv, then run the whole pipeline on the default profile (dvc repro)
+#   make test    create .venv, then run the test suite
+# torch==2.13.0 is installed first: a bare `torch` requirement in an empty venv would pull a
+# multi-GB CUDA build; with 2.13.0 present, the project's range is already satisfied.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+export DVC_NO_ANALYTICS := 1
+export MLFLOW_ENABLE_TELEMETRY := false
+export DO_NOT_TRACK := 1
+
+.PHONY: venv repro test lint clean-data
+
+venv: $(VENV)/.installed
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $@
+
+repro: venv
+	@git rev-parse --git-dir >/dev/null 2>&1 || { echo "make repro needs a git checkout (dvc)"; exit 2; }
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/dvc repro
+	$(BIN)/l2g-exp data stats
+
+test: venv
+	PATH="$(CURDIR)/$(BIN):$$PATH" $(BIN)/python -m pytest -q
+
+lint: venv
+	$(BIN)/ruff check l2g stages tests
+	$(BIN)/ruff format --check l2g stages tests
+
+clean-data:
+	rm -rf data reports/data

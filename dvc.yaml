@@ -1,0 +1,65 @@
+# The pipeline. Each stage is a thin entry point in stages/ calling l2g.pipeline; the same
+# functions back `l2g-exp data ...`. Per-object outputs persist between runs and carry the
+# hash of what made them, so an interrupted stage resumes and finished objects are kept.
+stages:
+  objects:
+    foreach: [synthetic, external]
+    do:
+      cmd: python stages/objects.py ${item}
+      deps:
+        - stages/objects.py
+        - l2g/objects
+        - l2g/pipeline.py
+      params:
+        - objects.${item}
+      outs:
+        - data/${item}/manifest.json
+        - data/${item}/meta:
+            persist: true
+        - data/${item}/meshes:
+            persist: true
+        - data/${item}/collision:
+            persist: true
+        - data/${item}/urdf:
+            persist: true
+      metrics:
+        - reports/data/objects-${item}.json:
+            cache: false
+  render:
+    foreach: [synthetic, external]
+    do:
+      cmd: python stages/render.py ${item}
+      deps:
+        - stages/render.py
+        - l2g/render.py
+        - data/${item}/manifest.json
+        - data/${item}/meshes
+      params:
+        - render
+      outs:
+        - data/${item}/views:
+            persist: true
+      metrics:
+        - reports/data/render-${item}.json:
+            cache: false
+  annotate:
+    foreach: [synthetic, external]
+    do:
+      cmd: python stages/annotate.py ${item}
+      deps:
+        - stages/annotate.py
+        - l2g/annotate.py
+        - l2g/sim
+        - data/${item}/manifest.json
+        - data/${item}/meshes
+        - data/${item}/urdf
+        - data/${item}/collision
+        - data/${item}/views
+      params:
+        - annotate
+      outs:
+        - data/${item}/grasps:
+            persist: true
+      metrics:
+        - reports/data/annotate-${item}.json:
+            cache: false

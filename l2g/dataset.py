@@ -1,0 +1,115 @@
+"""The on-disk dataset format (DESIGN.md, "On-disk dataset").
+
+    data/<set>/manifest.json      objects: id, category, split, source, scale, resting pose,
+                                  and what was skipped with the reason
+    data/<set>/meshes/<id>.obj    visual / ray-cast mesh, metres, resting on z = 0
+    data/<set>/collision/<id>.obj convex parts, one `o` block each
+    data/<set>/urdf/<id>.urdf     simulator model
+    data/<set>/views/<id>.npz     points (sum P_v, 3) float32, offsets (V+1,), camera_poses
+                                  (V, 4, 4) camera-to-world (OpenGL camera: looks along -Z),
+                                  K (3, 3), image_size (2,) as (width, height)
+    data/<set>/grasps/<id>.npz    contacts (G, 2, 3), cos (G,), centres (G, 3),
+                                  quats_wxyz (G, 4), widths (G,), success (G,) bool,
+                                  outcome (G,) int8 (codes of l2g.sim)
+
+Every per-object file carries `stage_hash`, the hash of the config and inputs that made
+it, so an interrupted stage resumes by skipping the files that are already up to date.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from l2g.io import write_json
+
+MANIFEST_VERSION = 1
+
+
+class DatasetError(ValueError):
+    """A data set on disk is missing a file or has one that cannot be read."""
+
+
+@dataclass(frozen=True)
+class DataSet:
+    """Paths of one data set, e.g. data/synthetic."""
+
+    root: Path
+
+    @property
+    def name(self) -> str:
+        return self.root.name
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.root / "manifest.json"
+
+    def mesh(self, obj_id: str) -> Path:
+        return self.root / "meshes" / f"{obj_id}.obj"
+
+    def collision(self, obj_id: str) -> Path:
+        return self.root / "collision" / f"{obj_id}.obj"
+
+    def urdf(self, obj_id: str) -> Path:
+        return self.root / "urdf" / f"{obj_id}.urdf"
+
+    def views(self, obj_id: str) -> Path:
+        return self.root / "views" / f"{obj_id}.npz"
+
+    def grasps(self, obj_id: str) -> Path:
+        return self.root / "grasps" / f"{obj_id}.npz"
+
+    def read_manifest(self) -> dict[str, Any]:
+        path = self.manifest_path
+        if not path.exists():
+            raise DatasetError(f"{path}: no manifest; run `l2g-exp data objects` first")
+        try:
+            manifest = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise DatasetError(f"{path}: not valid JSON ({err})") from None
+        if manifest.get("version") != MANIFEST_VERSION or "objects" not in manifest:
+            raise DatasetError(f"{path}: not a version-{MANIFEST_VERSION} manifest")
+        return manifest
+
+    def write_manifest(self, manifest: dict[str, Any]) -> None:
+        write_json(self.manifest_path, {"version": MANIFEST_VERSION, **manifest})
+
+    def objects(self, split: str | None = None) -> list[dict[str, Any]]:
+        objs = self.read_manifest()["objects"]
+        return [o for o in objs if split is None or o["split"] == split]
+
+
+def read_npz(path: Path, keys: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Load an .npz fully into memory; a missing file or key is a DatasetError."""
+    if not path.exists():
+        raise DatasetError(f"{path}: file not found")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except Exception as err:  # numpy raises several types for a corrupt archive
+        raise DatasetError(f"{path}: cannot be read ({err})") from None
+    missing = [k for k in keys if k not in arrays]
+    if missing:
+        raise DatasetError(f"{path}: missing arrays {missing}")
+    return arrays
+
+
+def is_up_to_date(path: Path, stage_hash: str) -> bool:
+    """True when `path` exists, is readable and was made with `stage_hash`."""
+    if not path.exists():
+        return False
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return "stage_hash" in data.files and str(data["stage_hash"]) == stage_hash
+    except Exception:
+        return False
+
+
+def view_points(views: dict[str, np.ndarray], v: int) -> np.ndarray:
+    """The points of view v of a views file: (P_v, 3) float32."""
+    offsets = views["offsets"]
+    return views["points"][offsets[v] : offsets[v + 1]]

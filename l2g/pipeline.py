@@ -1,0 +1,450 @@
+"""One function per data stage: (config, paths) -> outputs written.
+
+The DVC stages (stages/*.py) and the CLI (`l2g-exp data ...`) call these same functions.
+Each stage works object by object in worker processes, writes every file atomically and
+tags it with the hash of what made it, so an interrupted stage resumes where it stopped
+and a rerun with unchanged inputs redoes nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections import Counter, defaultdict
+from dataclasses import asdict
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from l2g.config import (
+    AnnotateConfig,
+    Config,
+    ExternalObjectsConfig,
+    RenderConfig,
+    SyntheticObjectsConfig,
+    stage_hash,
+)
+from l2g.dataset import DataSet, is_up_to_date, read_npz, view_points
+from l2g.io import write_json, write_npz
+from l2g.workers import object_rng, run_all
+
+# ---------------------------------------------------------------- objects
+
+
+def _meta_path(ds: DataSet, obj_id: str) -> Path:
+    return ds.root / "meta" / f"{obj_id}.json"
+
+
+def _cached_meta(ds: DataSet, obj_id: str, key: str) -> dict | None:
+    path = _meta_path(ds, obj_id)
+    if not path.exists():
+        return None
+    try:
+        meta = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    files_ok = all(p.exists() for p in (ds.mesh(obj_id), ds.collision(obj_id), ds.urdf(obj_id)))
+    return meta if meta.get("stage_hash") == key and files_ok else None
+
+
+def _files_sha(ds: DataSet, obj_id: str) -> str:
+    """Hash of an object's mesh and collision model: later stages redo an object when it changes."""
+    digest = hashlib.sha256()
+    for path in (ds.mesh(obj_id), ds.collision(obj_id)):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _write_meta(ds: DataSet, meta: dict) -> None:
+    write_json(_meta_path(ds, meta["id"]), meta)
+
+
+def _synthetic_object(task: tuple[str, dict, SyntheticObjectsConfig, str]) -> dict:
+    from l2g.objects.build import write_object
+    from l2g.objects.checks import MeshError, graspable_width
+    from l2g.objects.procedural import generate
+
+    root, spec, cfg, key = task
+    ds = DataSet(Path(root))
+    cached = _cached_meta(ds, spec["id"], key)
+    if cached is not None:
+        return cached
+    start = time.perf_counter()
+    rng = np.random.default_rng(spec["seed"])
+    meta = {"id": spec["id"], "category": spec["category"], "split": spec["split"],
+            "source": "procedural", "stage_hash": key}
+    try:
+        obj = generate(spec["category"], rng, spec["split"])
+        fields = write_object(ds.root, spec["id"], obj.mesh, obj.parts, density=cfg.density)
+        meta.update(fields, mesh_sha=_files_sha(ds, spec["id"]), params=obj.params, graspable=bool(graspable_width(obj.mesh)))
+    except MeshError as err:
+        meta["skipped"] = str(err)
+    meta["seconds"] = round(time.perf_counter() - start, 3)
+    _write_meta(ds, meta)
+    return meta
+
+
+def build_synthetic(cfg: SyntheticObjectsConfig, root: Path, workers: int, progress: bool = True) -> dict:
+    """The procedural set: meshes, collision parts, URDFs and the manifest under `root`."""
+    from l2g.objects.build import nearest_training_distance
+    from l2g.objects.procedural import make_procedural_specs
+
+    ds = DataSet(Path(root))
+    counts = {"train": cfg.train, "val": cfg.val, "test": cfg.test}
+    specs = [s for s in make_procedural_specs(counts, cfg.seed) if s["category"] in cfg.categories]
+    key = stage_hash(cfg)
+    tasks = [(str(ds.root), spec, cfg, key) for spec in specs]
+    metas = run_all(_synthetic_object, tasks, workers, desc=f"objects {ds.name}", progress=progress)
+    _prune(ds, {m["id"] for m in metas})
+    objects = [m for m in metas if "skipped" not in m]
+    distances = _test_to_train_distances(ds, objects, nearest_training_distance)
+    for obj in objects:
+        if obj["id"] in distances:
+            obj["nearest_train_chamfer_mm"] = distances[obj["id"]]
+    return _finish_objects(ds, "procedural", metas, objects, asdict(cfg))
+
+
+def _test_to_train_distances(ds: DataSet, objects: list[dict], fn) -> dict[str, float]:
+    import trimesh
+
+    train = [o for o in objects if o["split"] == "train"]
+    test = [o for o in objects if o["split"] == "test"]
+    if not train or not test:
+        return {}
+    load = lambda o: trimesh.load(ds.mesh(o["id"]), force="mesh", process=False)  # noqa: E731
+    dists = fn([load(o) for o in test], [load(o) for o in train])
+    return {o["id"]: round(1000.0 * float(d), 3) for o, d in zip(test, dists)}
+
+
+def _external_source(task: tuple[str, dict, ExternalObjectsConfig, str]) -> list[dict]:
+    from l2g.objects.build import write_object
+    from l2g.objects.checks import MeshError, graspable_width
+    from l2g.objects.external import load_external
+    from l2g.objects.resting import place_resting, resting_poses
+
+    root, source, cfg, key = task
+    ds = DataSet(Path(root))
+    base = source["id"]
+    cached = [_cached_meta(ds, f"{base}-p{k}", key) for k in range(cfg.max_poses)]
+    if cached[0] is not None:
+        return [m for m in cached if m is not None]
+    start = time.perf_counter()
+    rng = object_rng(cfg.seed, base)
+    metas = []
+    try:
+        mesh, parts = load_external(source, rng)
+        poses = resting_poses(mesh, parts, n_drops=cfg.drops, rng=rng, density=cfg.drop_density,
+                              max_poses=cfg.max_poses)
+        for k, (rotation, frequency) in enumerate(poses):
+            obj_id = f"{base}-p{k}"
+            placed_mesh, placed_parts = place_resting(mesh, parts, rotation)
+            fields = write_object(ds.root, obj_id, placed_mesh, placed_parts, density=cfg.density)
+            metas.append({"id": obj_id, "category": source["category"], "split": "test",
+                          "source": source["source"], "stage_hash": key, **fields,
+                          "mesh_sha": _files_sha(ds, obj_id),
+                          "resting_pose": np.asarray(rotation).round(6).tolist(),
+                          "pose_frequency": float(frequency), "scale": source.get("scale"),
+                          "graspable": bool(graspable_width(placed_mesh))})
+    except MeshError as err:
+        metas = [{"id": f"{base}-p0", "category": source["category"], "split": "test",
+                  "source": source["source"], "stage_hash": key, "skipped": str(err)}]
+    seconds = round(time.perf_counter() - start, 3)
+    for meta in metas:
+        meta["seconds"] = seconds
+        _write_meta(ds, meta)
+    return metas
+
+
+def build_external(cfg: ExternalObjectsConfig, root: Path, workers: int, progress: bool = True) -> dict:
+    """The external unseen set: pybullet_data meshes in their stable resting poses."""
+    from l2g.objects.external import list_external_sources
+
+    ds = DataSet(Path(root))
+    key = stage_hash(cfg)
+    sources = list_external_sources(cfg.count, cfg.seed)
+    tasks = [(str(ds.root), src, cfg, key) for src in sources]
+    results = run_all(_external_source, tasks, workers, desc=f"objects {ds.name}", progress=progress)
+    metas = [m for group in results for m in group]
+    _prune(ds, {m["id"] for m in metas})
+    objects = [m for m in metas if "skipped" not in m]
+    return _finish_objects(ds, "external", metas, objects, asdict(cfg))
+
+
+def _prune(ds: DataSet, keep: set[str]) -> None:
+    """Remove per-object files of objects no longer in the set (e.g. fewer per category)."""
+    for sub, suffix in (("meta", ".json"), ("meshes", ".obj"), ("collision", ".obj"), ("urdf", ".urdf")):
+        folder = ds.root / sub
+        if folder.exists():
+            for path in folder.glob(f"*{suffix}"):
+                if path.name[: -len(suffix)] not in keep:
+                    path.unlink()
+
+
+def _finish_objects(ds: DataSet, kind: str, metas: list[dict], objects: list[dict], cfg: dict) -> dict:
+    skipped = [{"id": m["id"], "source": m.get("source"), "reason": m["skipped"]}
+               for m in metas if "skipped" in m]
+    ds.write_manifest({"set": ds.name, "kind": kind, "config": cfg,
+                       "objects": objects, "skipped": skipped})
+    return objects_report(ds)
+
+
+def objects_report(ds: DataSet) -> dict:
+    """Per category: objects per split, worst Hausdorff, share without a graspable width,
+    test-to-train Chamfer distances; plus what was skipped and why."""
+    manifest = ds.read_manifest()
+    by_cat: dict[str, list[dict]] = defaultdict(list)
+    for obj in manifest["objects"]:
+        by_cat[obj["category"]].append(obj)
+    cats = {}
+    for cat, objs in sorted(by_cat.items()):
+        haus = [o["hausdorff_mm"] for o in objs if o.get("hausdorff_mm") is not None]
+        chamfer = [o["nearest_train_chamfer_mm"] for o in objs if "nearest_train_chamfer_mm" in o]
+        cats[cat] = {
+            "splits": dict(Counter(o["split"] for o in objs)),
+            "hausdorff_mm_max": max(haus) if haus else None,
+            "hausdorff_mm_mean": round(float(np.mean(haus)), 3) if haus else None,
+            "no_graspable_width": sum(not o["graspable"] for o in objs),
+            "test_nearest_train_chamfer_mm": chamfer,
+            "parts_mean": round(float(np.mean([o["n_parts"] for o in objs])), 2),
+        }
+    objs = manifest["objects"]
+    return {
+        "set": ds.name,
+        "objects": len(objs),
+        "skipped": manifest["skipped"],
+        "no_graspable_width_share": round(sum(not o["graspable"] for o in objs) / max(1, len(objs)), 4),
+        "hausdorff_mm_max": max((o.get("hausdorff_mm") or 0.0 for o in objs), default=None),
+        "seconds_per_object": round(float(np.mean([o["seconds"] for o in objs])), 3) if objs else None,
+        "categories": cats,
+    }
+
+
+# ---------------------------------------------------------------- render
+
+
+def _render_object(task: tuple[str, dict, RenderConfig, str]) -> dict:
+    import trimesh
+
+    from l2g.render import Intrinsics, Renderer, sample_camera_poses
+
+    root, obj, cfg, key = task
+    ds = DataSet(Path(root))
+    path = ds.views(obj["id"])
+    if is_up_to_date(path, key):
+        return {"id": obj["id"], "cached": True}
+    mesh = trimesh.load(ds.mesh(obj["id"]), force="mesh", process=False)
+    rng = object_rng(cfg.seed, obj["id"])
+    intrinsics = Intrinsics.from_fov(cfg.width, cfg.height, cfg.fov_y_deg)
+    target = (0.0, 0.0, float(mesh.bounds[1, 2]) / 2.0)
+    poses = sample_camera_poses(cfg.views, rng, elevation_deg=cfg.elevation_deg,
+                                distance=cfg.distance, target=target)
+    renderer = Renderer(mesh)
+    start = time.perf_counter()
+    clouds = [renderer.points(pose, intrinsics, rng=rng, noise_std=cfg.noise_std) for pose in poses]
+    ms_per_view = 1000.0 * (time.perf_counter() - start) / len(poses)
+    offsets = np.concatenate([[0], np.cumsum([len(c) for c in clouds])]).astype(np.int64)
+    write_npz(path, points=np.concatenate(clouds).astype(np.float32), offsets=offsets,
+              camera_poses=np.asarray(poses), K=intrinsics.matrix,
+              image_size=np.array([cfg.width, cfg.height]), stage_hash=np.array(key))
+    return {"id": obj["id"], "cached": False, "ms_per_view": ms_per_view,
+            "points": [len(c) for c in clouds]}
+
+
+def render_set(cfg: RenderConfig, root: Path, workers: int, progress: bool = True) -> dict:
+    """V partial views per object by ray casting; data/<set>/views/<id>.npz."""
+    ds = DataSet(Path(root))
+    manifest = ds.read_manifest()
+    tasks = [(str(ds.root), o, cfg, stage_hash(cfg) + o["mesh_sha"]) for o in manifest["objects"]]
+    results = run_all(_render_object, tasks, workers, desc=f"render {ds.name}", progress=progress)
+    _prune_folder(ds.root / "views", {o["id"] for o in manifest["objects"]}, ".npz")
+    fresh = [r for r in results if not r["cached"]]
+    points = [p for r in fresh for p in r["points"]]
+    return {
+        "set": ds.name, "objects": len(results), "views": len(results) * cfg.views,
+        "rendered_now": len(fresh),
+        "ms_per_view": round(float(np.mean([r["ms_per_view"] for r in fresh])), 2) if fresh else None,
+        "points_per_view": {"min": int(min(points)), "median": float(np.median(points)),
+                            "max": int(max(points))} if points else None,
+    }
+
+
+def _prune_folder(folder: Path, keep: set[str], suffix: str) -> None:
+    if folder.exists():
+        for path in folder.glob(f"*{suffix}"):
+            if path.name[: -len(suffix)] not in keep:
+                path.unlink()
+
+
+# ---------------------------------------------------------------- annotate
+
+
+def _annotate_object(task: tuple[str, dict, AnnotateConfig, str]) -> dict:
+    import trimesh
+
+    from l2g.annotate import annotate_candidates
+    from l2g.sim.trial import GraspSimulator
+
+    root, obj, cfg, key = task
+    ds = DataSet(Path(root))
+    path = ds.grasps(obj["id"])
+    if not is_up_to_date(path, key):
+        mesh = trimesh.load(ds.mesh(obj["id"]), force="mesh", process=False)
+        rng = object_rng(cfg.seed, obj["id"])
+        cand = annotate_candidates(mesh, n_candidates=cfg.candidates, n_angles=cfg.angles, rng=rng,
+                                   mu=cfg.mu, max_width=cfg.max_width)
+        start = time.perf_counter()
+        sim = GraspSimulator(ds.urdf(obj["id"]), mode=cfg.sim_mode)
+        outcome = sim.run(cand["centres"], cand["quats_wxyz"]).astype(np.int8)
+        sim.close()
+        seconds = time.perf_counter() - start
+        write_npz(path, contacts=cand["contacts"], cos=cand["cos"], centres=cand["centres"],
+                  quats_wxyz=cand["quats_wxyz"], widths=cand["widths"], success=outcome == 0,
+                  outcome=outcome, sim_seconds=np.array(seconds), stage_hash=np.array(key))
+    return _annotation_summary(ds, obj)
+
+
+def _annotation_summary(ds: DataSet, obj: dict) -> dict:
+    """Outcome histogram, and the positive contacts visible in each view (within 3.5 mm)."""
+    from l2g.render import visible_contacts
+
+    grasps = read_npz(ds.grasps(obj["id"]), ("outcome", "contacts", "success"))
+    summary = {"id": obj["id"], "category": obj["category"],
+               "outcomes": np.bincount(grasps["outcome"], minlength=7).tolist(),
+               "sim_seconds": float(grasps["sim_seconds"])}
+    views_path = ds.views(obj["id"])
+    if views_path.exists():
+        views = read_npz(views_path, ("points", "offsets"))
+        positives = grasps["contacts"][grasps["success"]]
+        summary["visible_positive_contacts"] = [
+            int(visible_contacts(view_points(views, v), positives).all(axis=1).sum())
+            for v in range(len(views["offsets"]) - 1)
+        ]
+    return summary
+
+
+def annotate_set(cfg: AnnotateConfig, root: Path, workers: int, progress: bool = True) -> dict:
+    """Antipodal candidates per object, each labelled by the simulator;
+    data/<set>/grasps/<id>.npz and a report of outcomes per category."""
+    ds = DataSet(Path(root))
+    manifest = ds.read_manifest()
+    tasks = [(str(ds.root), o, cfg, stage_hash(cfg) + o["mesh_sha"]) for o in manifest["objects"]]
+    results = run_all(_annotate_object, tasks, workers, desc=f"annotate {ds.name}", progress=progress)
+    _prune_folder(ds.root / "grasps", {o["id"] for o in manifest["objects"]}, ".npz")
+    return annotation_report(ds.name, results)
+
+
+OUTCOME_KEYS = ("success", "collision_ground", "collision_object", "untouched",
+                "incorrect_contact", "fallen", "timeout")
+
+
+def annotation_report(name: str, results: list[dict]) -> dict:
+    def block(rows: list[dict]) -> dict:
+        hist = np.sum([r["outcomes"] for r in rows], axis=0)
+        total = int(hist.sum())
+        visible = [v for r in rows for v in r.get("visible_positive_contacts", [])]
+        return {
+            "objects": len(rows), "grasps": total,
+            "positive_rate": round(float(hist[0]) / max(1, total), 4),
+            "outcomes": {k: int(n) for k, n in zip(OUTCOME_KEYS, hist)},
+            "objects_without_positive": sum(r["outcomes"][0] == 0 for r in rows),
+            "visible_positive_grasps_per_view": {
+                "min": int(min(visible)), "median": float(np.median(visible)), "max": int(max(visible)),
+                "views_with_none": sum(v == 0 for v in visible)} if visible else None,
+        }
+
+    by_cat: dict[str, list[dict]] = defaultdict(list)
+    for r in results:
+        by_cat[r["category"]].append(r)
+    sim_seconds = sum(r["sim_seconds"] for r in results)
+    total = block(results) if results else {}
+    return {"set": name, **total,
+            "trials_per_s": round(total.get("grasps", 0) / sim_seconds, 1) if sim_seconds else None,
+            "categories": {c: block(rows) for c, rows in sorted(by_cat.items())}}
+
+
+# ---------------------------------------------------------------- stats
+
+
+def data_stats(data_root: Path) -> dict:
+    """Objects, views, candidates, outcome histogram and positive rate per set and category,
+    read from the files of every set under `data_root`."""
+    sets = {}
+    for manifest_path in sorted(Path(data_root).glob("*/manifest.json")):
+        ds = DataSet(manifest_path.parent)
+        objects = ds.objects()
+        rows, views = [], 0
+        for obj in objects:
+            if ds.views(obj["id"]).exists():
+                views += len(read_npz(ds.views(obj["id"]), ("offsets",))["offsets"]) - 1
+            if ds.grasps(obj["id"]).exists():
+                rows.append(_annotation_summary(ds, obj))
+        report = annotation_report(ds.name, rows) if rows else {"categories": {}}
+        sets[ds.name] = {
+            "objects": len(objects), "views": views, "grasps": report.get("grasps", 0),
+            "positive_rate": report.get("positive_rate"), "outcomes": report.get("outcomes"),
+            "splits": dict(Counter(o["split"] for o in objects)),
+            "skipped": len(ds.read_manifest()["skipped"]),
+            "categories": {
+                cat: {"objects": sum(o["category"] == cat for o in objects),
+                      "grasps": block["grasps"], "positive_rate": block["positive_rate"],
+                      "outcomes": block["outcomes"]}
+                for cat, block in report["categories"].items()
+            },
+        }
+    return {"sets": sets}
+
+
+# ---------------------------------------------------------------- stage driver
+
+DATA_SETS = ("synthetic", "external")
+DATA_STAGES = ("objects", "render", "annotate")
+
+
+def run_data_stage(
+    stage: str,
+    set_name: str,
+    config: Config,
+    data_root: Path = Path("data"),
+    reports_root: Path = Path("reports"),
+    workers: int = 1,
+    progress: bool = True,
+) -> dict:
+    """Run one data stage on one set and write its report to reports/data/<stage>-<set>.json.
+
+    `objects` knows the two built-in sets (synthetic, external); `render` and `annotate`
+    run on any set with a manifest, user-imported ones included.
+    """
+    if stage not in DATA_STAGES:
+        raise ValueError(f"unknown data stage {stage!r}; expected one of {DATA_STAGES}")
+    root = Path(data_root) / set_name
+    start = time.perf_counter()
+    if stage == "objects":
+        if set_name == "synthetic":
+            report = build_synthetic(config.objects.synthetic, root, workers, progress)
+        elif set_name == "external":
+            report = build_external(config.objects.external, root, workers, progress)
+        else:
+            raise ValueError(f"`objects` builds the sets {DATA_SETS}; import others with "
+                             "`l2g-exp data import`")
+    elif stage == "render":
+        report = render_set(config.render, root, workers, progress)
+    else:
+        report = annotate_set(config.annotate, root, workers, progress)
+    report["stage_seconds"] = round(time.perf_counter() - start, 2)
+    report["workers"] = workers
+    write_json(Path(reports_root) / "data" / f"{stage}-{set_name}.json", report)
+    return report
+
+
+def stage_main(stage: str, argv: list[str]) -> None:
+    """Entry point of the DVC data stages: `python stages/<stage>.py SET` in the repo root,
+    reading ./params.yaml (DVC tracks the keys each stage lists)."""
+    from l2g.config import load_config
+    from l2g.workers import default_workers
+
+    if len(argv) != 1:
+        raise SystemExit(f"usage: python stages/{stage}.py SET")
+    run_data_stage(stage, argv[0], load_config("params.yaml"), workers=default_workers())

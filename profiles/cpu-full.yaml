@@ -1,0 +1,12 @@
+# A larger CPU run over several sittings (resumable stage by stage). Overrides params.yaml.
+objects:
+  synthetic:
+    train: 20
+    val: 4
+    test: 6
+  external:
+    count: 80
+    max_poses: 3
+    drops: 24
+annotate:
+  candidates: 3000

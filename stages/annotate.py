@@ -1,0 +1,8 @@
+"""DVC stage `annotate`: python stages/annotate.py SET (see dvc.yaml and l2g.pipeline)."""
+
+import sys
+
+from l2g.pipeline import stage_main
+
+if __name__ == "__main__":
+    stage_main("annotate", sys.argv[1:])
