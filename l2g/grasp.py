@@ -119,6 +119,10 @@ def approach_cos(contacts: np.ndarray, approach_z: np.ndarray) -> np.ndarray:
     back Z whenever Z is orthogonal to that X and Z_z >= 0. A Z not exactly orthogonal to X
     is first projected onto the plane orthogonal to X and normalised; a Z along X has no
     pitch and gets cos = 0. Returns (G,) in [-1, 1].
+
+    The released `_cos.npy` files came from GPNet's `getCosAngle`, whose guard adds 0.001 to
+    X_x only (and tests < 1e-6); it agrees with this one except on guarded, axis-aligned X,
+    where the two differ at the 1e-3 level.
     """
     contacts = canonical_contacts(contacts)
     z = np.asarray(approach_z, dtype=np.float64)
