@@ -30,5 +30,8 @@ annotate:
   angles: 9           # pitch angles per pair over [0, 180] degrees
   mu: 0.5             # friction cone of the antipodal test
   max_width: 0.085
+  enclosing_share: 0.5  # pairs whose second contact is where the normal line leaves the
+                        # object for good (across a mug or bowl), the rest on the first
+                        # opposite wall (rim pinches); identical on convex objects
   sim_mode: fast      # fast | faithful (the GPNet simulator's 1 mm closing steps)
   seed: 0

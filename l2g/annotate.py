@@ -206,27 +206,41 @@ def annotate_candidates(
     min_width: float = 0.002,
     jitter: bool = False,
     max_tries: int = 10,
-    second_contact: str = "first",
+    enclosing_share: float = 0.0,
 ) -> dict[str, np.ndarray]:
     """About `n_candidates` grasp candidates: ceil(n_candidates / n_angles) antipodal pairs
     times `n_angles` pitches (all P*A kept, so a few more than asked; fewer, with a warning,
     when the object has fewer pairs).
 
+    enclosing_share: the fraction of pairs whose second contact is where the normal line
+    leaves the object for good ("enclosing": grasps across a whole mug or bowl) rather than
+    the first opposite surface ("first": wall pinches on a hollow object). On a convex
+    object both rules give the same pairs.
+
     Returns contacts (G, 2, 3) canonical, cos (G,), centres (G, 3), quats_wxyz (G, 4),
     widths (G,), and pair_index (G,) int64 (the pair each candidate came from).
     """
+    if not 0.0 <= enclosing_share <= 1.0:
+        raise ValueError(f"enclosing_share must be in [0, 1], got {enclosing_share}")
     n_pairs = math.ceil(n_candidates / n_angles)
-    pairs = sample_antipodal_pairs(
-        mesh,
-        n_pairs,
-        rng,
-        mu=mu,
-        max_width=max_width,
-        min_width=min_width,
-        max_tries=max_tries,
-        second_contact=second_contact,
-    )
-    contacts, cos = pitch_candidates(pairs["contacts"], n_angles, rng, jitter=jitter)
+    n_enclosing = round(n_pairs * enclosing_share)
+    groups = []
+    for rule, n in (("first", n_pairs - n_enclosing), ("enclosing", n_enclosing)):
+        if n > 0:
+            groups.append(
+                sample_antipodal_pairs(
+                    mesh,
+                    n,
+                    rng,
+                    mu=mu,
+                    max_width=max_width,
+                    min_width=min_width,
+                    max_tries=max_tries,
+                    second_contact=rule,
+                )["contacts"]
+            )
+    pairs = np.concatenate(groups) if groups else np.zeros((0, 2, 3))
+    contacts, cos = pitch_candidates(pairs, n_angles, rng, jitter=jitter)
     centres, quats_wxyz, widths = contacts_to_pose(contacts, cos)
     return {
         "contacts": contacts,
@@ -234,5 +248,5 @@ def annotate_candidates(
         "centres": centres,
         "quats_wxyz": quats_wxyz,
         "widths": widths,
-        "pair_index": np.repeat(np.arange(len(pairs["contacts"]), dtype=np.int64), n_angles),
+        "pair_index": np.repeat(np.arange(len(pairs), dtype=np.int64), n_angles),
     }

@@ -74,6 +74,35 @@ def data_annotate(set_name: str = typer.Argument(..., metavar="SET"), params: Pa
     _data_stage("annotate", set_name, params, profile, data_root, reports_root, workers)
 
 
+@data_app.command("import")
+def data_import(mesh_dir: Path = typer.Argument(..., help="A directory of .obj/.stl/.ply meshes."),
+                name: str = typer.Option(..., "--name", help="The set's name: data/NAME/."),
+                scale: Optional[float] = typer.Option(
+                    None, "--scale", help="Multiply vertices by this (e.g. 0.001 for mm)."),
+                params: Path = ParamsOpt, profile: Optional[str] = ProfileOpt,
+                data_root: Path = DataRootOpt, reports_root: Path = ReportsOpt,
+                workers: Optional[int] = WorkersOpt) -> None:
+    """Import your meshes as a set (resting poses as for the external set); then run
+    `l2g-exp data render NAME` and `l2g-exp data annotate NAME`."""
+    from l2g.io import write_json
+    from l2g.pipeline import DATA_SETS, import_meshes
+
+    if name in DATA_SETS:
+        raise typer.BadParameter(f"--name {name} is a built-in set; choose another name")
+    cfg = _config(params, profile)
+    try:
+        report = import_meshes(mesh_dir, data_root / name, cfg.objects.external, scale,
+                               workers or default_workers())
+    except ValueError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    write_json(reports_root / "data" / f"objects-{name}.json", report)
+    typer.echo(f"{report['objects']} objects in {data_root / name}; "
+               f"{len(report['skipped'])} skipped")
+    for skip in report["skipped"]:
+        typer.echo(f"  skipped {skip['source']}: {skip['reason']}")
+
+
 @data_app.command("stats")
 def data_stats(data_root: Path = DataRootOpt, as_json: bool = JsonOpt) -> None:
     """Objects, views, candidates, outcome histogram and positive rate per category."""
@@ -94,5 +123,45 @@ def data_stats(data_root: Path = DataRootOpt, as_json: bool = JsonOpt) -> None:
                        f"positive {100 * c['positive_rate']:5.1f}%  {c['outcomes']}")
 
 
-def main() -> None:
-    app()
+@bench_app.command("sim")
+def bench_sim(workers: Optional[int] = WorkersOpt,
+              candidates: int = typer.Option(400, help="Candidates per bench object (8 objects)."),
+              sample: int = typer.Option(3000, help="Stratified sample for the agreement."),
+              no_agreement: bool = typer.Option(False, "--no-agreement",
+                                                help="Skip the (slow) faithful-mode labels."),
+              as_json: bool = JsonOpt) -> None:
+    """Simulator speed (fast mode) and its agreement with the faithful GPNet protocol."""
+    from l2g.bench import bench_sim as run
+
+    r = run(workers or default_workers(), candidates, sample, not no_agreement)
+    if as_json:
+        typer.echo(json.dumps(r))
+        return
+    typer.echo(f"fast mode, {r['trials']} procedural candidates: "
+               f"{r['trials_per_s_per_core']:.0f} trials/s on one core, "
+               f"{r['trials_per_s_all_workers']:.0f} trials/s on {r['workers']} workers "
+               f"(x{r['speedup']:.2f})")
+    typer.echo(f"  {r['ms_per_full_trial']:.2f} ms per full close-and-lift trial, "
+               f"{r['ms_per_start_collision']:.3f} ms per start collision")
+    typer.echo(f"  outcomes {r['count_by_outcome']}")
+    if "agreement_fast_vs_faithful" in r:
+        typer.echo(f"  agreement with faithful on {r['agreement_sample']} stratified candidates: "
+                   f"{100 * r['agreement_fast_vs_faithful']:.1f}% "
+                   f"({100 * r['agreement_reaching_close']:.1f}% of those reaching the close; "
+                   f"success label {100 * r['agreement_success_label']:.1f}%)")
+        typer.echo(f"  per fast outcome class: {r['agreement_per_class']}")
+
+
+@bench_app.command("render")
+def bench_render(views: int = typer.Option(20, help="Views per bench object."),
+                 width: int = 640, height: int = 480, as_json: bool = JsonOpt) -> None:
+    """ms per view of the ray-casting renderer (target: <= 60 ms at 640 x 480)."""
+    from l2g.bench import bench_render as run
+
+    result = run(views=views, width=width, height=height)
+    if as_json:
+        typer.echo(json.dumps(result))
+        return
+    typer.echo(f"render {result['width']}x{result['height']}: {result['ms_per_view']:.1f} ms per "
+               f"view (median of {result['views']}, max {result['ms_per_view_max']:.1f} ms), "
+               f"{result['points_per_view_median']:.0f} points per view")

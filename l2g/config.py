@@ -95,12 +95,15 @@ class AnnotateConfig:
     angles: int = 9  # pitch angles per pair, evenly spaced over [0, pi]
     mu: float = 0.5  # friction coefficient of the antipodal test
     max_width: float = 0.085  # m
+    enclosing_share: float = 0.5  # pairs across the whole object (vs first opposite wall)
     sim_mode: Literal["fast", "faithful"] = "fast"
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.candidates < self.angles or self.angles < 1:
             raise ConfigError("annotate.candidates must be >= annotate.angles >= 1")
+        if not 0.0 <= self.enclosing_share <= 1.0:
+            raise ConfigError("annotate.enclosing_share must be in [0, 1]")
 
 
 @dataclass(frozen=True)

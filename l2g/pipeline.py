@@ -119,43 +119,65 @@ def _test_to_train_distances(ds: DataSet, objects: list[dict], fn) -> dict[str, 
     return {o["id"]: round(1000.0 * float(d), 3) for o, d in zip(test, dists)}
 
 
-def _external_source(task: tuple[str, dict, ExternalObjectsConfig, str]) -> list[dict]:
+def _rest_and_write(ds: DataSet, base: str, category: str, source: str, mesh, parts,
+                    rng: np.random.Generator, drops: int, max_poses: int, drop_density: float,
+                    density: float, key: str, extra: dict) -> list[dict]:
+    """Drop a mesh into its stable resting poses and write each pose as one object
+    `<base>-p<k>` (split "test"); a MeshError becomes one skipped entry with the reason."""
     from l2g.objects.build import write_object
     from l2g.objects.checks import MeshError, graspable_width
-    from l2g.objects.external import load_external
     from l2g.objects.resting import place_resting, resting_poses
 
-    root, source, cfg, key = task
-    ds = DataSet(Path(root))
-    base = source["id"]
-    cached = [_cached_meta(ds, f"{base}-p{k}", key) for k in range(cfg.max_poses)]
-    if cached[0] is not None:
-        return [m for m in cached if m is not None]
     start = time.perf_counter()
-    rng = object_rng(cfg.seed, base)
+    head = {"category": category, "split": "test", "source": source, "stage_hash": key, **extra}
     metas = []
     try:
-        mesh, parts = load_external(source, rng)
-        poses = resting_poses(mesh, parts, n_drops=cfg.drops, rng=rng, density=cfg.drop_density,
-                              max_poses=cfg.max_poses)
+        poses = resting_poses(mesh, parts, n_drops=drops, rng=rng, density=drop_density,
+                              max_poses=max_poses)
         for k, (rotation, frequency) in enumerate(poses):
             obj_id = f"{base}-p{k}"
             placed_mesh, placed_parts = place_resting(mesh, parts, rotation)
-            fields = write_object(ds.root, obj_id, placed_mesh, placed_parts, density=cfg.density)
-            metas.append({"id": obj_id, "category": source["category"], "split": "test",
-                          "source": source["source"], "stage_hash": key, **fields,
-                          "mesh_sha": _files_sha(ds, obj_id),
+            fields = write_object(ds.root, obj_id, placed_mesh, placed_parts, density=density)
+            metas.append({"id": obj_id, **head, **fields, "mesh_sha": _files_sha(ds, obj_id),
                           "resting_pose": np.asarray(rotation).round(6).tolist(),
-                          "pose_frequency": float(frequency), "scale": source.get("scale"),
+                          "pose_frequency": float(frequency),
                           "graspable": bool(graspable_width(placed_mesh))})
     except MeshError as err:
-        metas = [{"id": f"{base}-p0", "category": source["category"], "split": "test",
-                  "source": source["source"], "stage_hash": key, "skipped": str(err)}]
+        metas = [{"id": f"{base}-p0", **head, "skipped": str(err)}]
     seconds = round(time.perf_counter() - start, 3)
     for meta in metas:
         meta["seconds"] = seconds
         _write_meta(ds, meta)
     return metas
+
+
+def _cached_group(ds: DataSet, base: str, max_poses: int, key: str) -> list[dict] | None:
+    cached = [_cached_meta(ds, f"{base}-p{k}", key) for k in range(max_poses)]
+    return [m for m in cached if m is not None] if cached[0] is not None else None
+
+
+def _external_source(task: tuple[str, dict, ExternalObjectsConfig, str]) -> list[dict]:
+    from l2g.objects.checks import MeshError
+    from l2g.objects.external import load_external
+
+    root, source, cfg, key = task
+    ds = DataSet(Path(root))
+    cached = _cached_group(ds, source["id"], cfg.max_poses, key)
+    if cached is not None:
+        return cached
+    rng = np.random.default_rng(source["seed"])
+    category = source["name"] if source["kind"] == "household" else "blob"
+    origin = f"pybullet_data/{source['visual'] or source['pieces']}"
+    try:
+        mesh, parts = load_external(source, rng)
+    except MeshError as err:
+        meta = {"id": f"{source['id']}-p0", "category": category, "split": "test",
+                "source": origin, "stage_hash": key, "skipped": str(err), "seconds": 0.0}
+        _write_meta(ds, meta)
+        return [meta]
+    return _rest_and_write(ds, source["id"], category, origin, mesh, parts, rng, cfg.drops,
+                           cfg.max_poses, cfg.drop_density, cfg.density, key,
+                           {"largest_side_mm": round(1000 * float(mesh.extents.max()), 2)})
 
 
 def build_external(cfg: ExternalObjectsConfig, root: Path, workers: int, progress: bool = True) -> dict:
@@ -171,6 +193,57 @@ def build_external(cfg: ExternalObjectsConfig, root: Path, workers: int, progres
     _prune(ds, {m["id"] for m in metas})
     objects = [m for m in metas if "skipped" not in m]
     return _finish_objects(ds, "external", metas, objects, asdict(cfg))
+
+
+def _user_mesh(task: tuple[str, str, float | None, ExternalObjectsConfig, str]) -> list[dict]:
+    from l2g.objects.checks import MeshError
+    from l2g.objects.collision import convex_decomposition
+    from l2g.objects.importer import load_user_mesh
+
+    root, path, scale, cfg, key = task
+    ds = DataSet(Path(root))
+    base = Path(path).stem
+    cached = _cached_group(ds, base, cfg.max_poses, key)
+    if cached is not None:
+        return cached
+    rng = object_rng(cfg.seed, base)
+    try:
+        mesh = load_user_mesh(path, scale=scale, require_watertight=True)
+        parts = convex_decomposition(mesh, seed=cfg.seed)
+    except MeshError as err:
+        meta = {"id": f"{base}-p0", "category": "user", "split": "test", "source": str(path),
+                "stage_hash": key, "skipped": str(err), "seconds": 0.0}
+        _write_meta(ds, meta)
+        return [meta]
+    return _rest_and_write(ds, base, "user", str(path), mesh, parts, rng, cfg.drops,
+                           cfg.max_poses, cfg.drop_density, cfg.density, key, {"scale": scale})
+
+
+MESH_SUFFIXES = (".obj", ".stl", ".ply")
+
+
+def import_meshes(mesh_dir: Path, root: Path, cfg: ExternalObjectsConfig, scale: float | None,
+                  workers: int, progress: bool = True) -> dict:
+    """A directory of a user's meshes (.obj, .stl, .ply; metres unless `scale` is given)
+    as a data set, through the same path as the external set: validation, convex
+    decomposition, resting poses, URDFs. Render and annotate it like any other set."""
+    mesh_dir = Path(mesh_dir)
+    if not mesh_dir.is_dir():
+        raise ValueError(f"{mesh_dir}: not a directory")
+    paths = sorted(p for p in mesh_dir.iterdir() if p.suffix.lower() in MESH_SUFFIXES)
+    if not paths:
+        raise ValueError(f"{mesh_dir}: no .obj, .stl or .ply meshes")
+    stems = [p.stem for p in paths]
+    if len(set(stems)) != len(stems):
+        raise ValueError(f"{mesh_dir}: two meshes share a file name stem; ids must be unique")
+    ds = DataSet(Path(root))
+    key = stage_hash(cfg) + f"-scale{scale}"
+    tasks = [(str(ds.root), str(p), scale, cfg, key) for p in paths]
+    results = run_all(_user_mesh, tasks, workers, desc=f"import {ds.name}", progress=progress)
+    metas = [m for group in results for m in group]
+    _prune(ds, {m["id"] for m in metas})
+    objects = [m for m in metas if "skipped" not in m]
+    return _finish_objects(ds, "user", metas, objects, {**asdict(cfg), "scale": scale})
 
 
 def _prune(ds: DataSet, keep: set[str]) -> None:
@@ -228,7 +301,7 @@ def objects_report(ds: DataSet) -> dict:
 def _render_object(task: tuple[str, dict, RenderConfig, str]) -> dict:
     import trimesh
 
-    from l2g.render import Intrinsics, Renderer, sample_camera_poses
+    from l2g.render import Intrinsics, render_views
 
     root, obj, cfg, key = task
     ds = DataSet(Path(root))
@@ -236,21 +309,15 @@ def _render_object(task: tuple[str, dict, RenderConfig, str]) -> dict:
     if is_up_to_date(path, key):
         return {"id": obj["id"], "cached": True}
     mesh = trimesh.load(ds.mesh(obj["id"]), force="mesh", process=False)
-    rng = object_rng(cfg.seed, obj["id"])
-    intrinsics = Intrinsics.from_fov(cfg.width, cfg.height, cfg.fov_y_deg)
-    target = (0.0, 0.0, float(mesh.bounds[1, 2]) / 2.0)
-    poses = sample_camera_poses(cfg.views, rng, elevation_deg=cfg.elevation_deg,
-                                distance=cfg.distance, target=target)
-    renderer = Renderer(mesh)
     start = time.perf_counter()
-    clouds = [renderer.points(pose, intrinsics, rng=rng, noise_std=cfg.noise_std) for pose in poses]
-    ms_per_view = 1000.0 * (time.perf_counter() - start) / len(poses)
-    offsets = np.concatenate([[0], np.cumsum([len(c) for c in clouds])]).astype(np.int64)
-    write_npz(path, points=np.concatenate(clouds).astype(np.float32), offsets=offsets,
-              camera_poses=np.asarray(poses), K=intrinsics.matrix,
-              image_size=np.array([cfg.width, cfg.height]), stage_hash=np.array(key))
+    views = render_views(mesh, cfg.views, object_rng(cfg.seed, obj["id"]),
+                         Intrinsics.from_fov(cfg.width, cfg.height, cfg.fov_y_deg),
+                         elevation_deg=cfg.elevation_deg, distance=cfg.distance,
+                         noise_std=cfg.noise_std)
+    ms_per_view = 1000.0 * (time.perf_counter() - start) / cfg.views
+    write_npz(path, **views, stage_hash=np.array(key))
     return {"id": obj["id"], "cached": False, "ms_per_view": ms_per_view,
-            "points": [len(c) for c in clouds]}
+            "points": np.diff(views["offsets"]).tolist()}
 
 
 def render_set(cfg: RenderConfig, root: Path, workers: int, progress: bool = True) -> dict:
@@ -294,7 +361,8 @@ def _annotate_object(task: tuple[str, dict, AnnotateConfig, str]) -> dict:
         mesh = trimesh.load(ds.mesh(obj["id"]), force="mesh", process=False)
         rng = object_rng(cfg.seed, obj["id"])
         cand = annotate_candidates(mesh, n_candidates=cfg.candidates, n_angles=cfg.angles, rng=rng,
-                                   mu=cfg.mu, max_width=cfg.max_width)
+                                   mu=cfg.mu, max_width=cfg.max_width,
+                                   enclosing_share=cfg.enclosing_share)
         start = time.perf_counter()
         sim = GraspSimulator(ds.urdf(obj["id"]), mode=cfg.sim_mode)
         outcome = sim.run(cand["centres"], cand["quats_wxyz"]).astype(np.int8)

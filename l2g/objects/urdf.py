@@ -11,8 +11,8 @@ light objects; resting poses are found with a realistic density instead.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import trimesh
