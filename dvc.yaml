@@ -9,6 +9,7 @@ stages:
       deps:
         - stages/objects.py
         - l2g/objects
+        - l2g/io.py
         - l2g/pipeline.py
       params:
         - objects.${item}
@@ -49,6 +50,7 @@ stages:
       deps:
         - stages/annotate.py
         - l2g/annotate.py
+        - l2g/grasp.py
         - l2g/sim
         - data/${item}/manifest.json
         - data/${item}/meshes

@@ -19,6 +19,8 @@ from l2g.render import RayMeshIntersector, ray_intersector
 
 INSIDE_OFFSET = 1e-5  # m, rays start this far inside the surface, clear of the start face
 ANGLE_TOLERANCE = 1e-6  # rad, slack on the friction-cone test so mu = 0 admits exact pairs
+TABLE_CONTACT_Z = 0.002  # m: a contact this low is on the face resting on the table, where
+# no finger can reach (the same 2 mm that removes the table from the clouds)
 
 
 def sample_surface(
@@ -45,6 +47,7 @@ def _antipodal_batch(
     min_width: float,
     max_width: float,
     enclosing: bool,
+    min_contact_z: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One batch of n surface samples -> accepted (k, 2, 3) contacts and (k, 2, 3) normals."""
     c1, f1 = sample_surface(mesh, n, rng)
@@ -74,6 +77,7 @@ def _antipodal_batch(
     width = np.linalg.norm(line, axis=-1)
     u = line / np.maximum(width, 1e-12)[:, None]  # unit c1 -> c2
     ok &= (width > min_width) & (width <= max_width)
+    ok &= (c1[:, 2] > min_contact_z) & (c2[:, 2] > min_contact_z)
     ok &= np.einsum("ij,ij->i", u, -n1) >= cos_cone  # c1 -> c2 inside the cone about -n1
     ok &= np.einsum("ij,ij->i", -u, -n2) >= cos_cone  # c2 -> c1 inside the cone about -n2
     contacts = np.stack([c1[ok], c2[ok]], axis=1)
@@ -90,6 +94,7 @@ def sample_antipodal_pairs(
     min_width: float = 0.002,
     max_tries: int = 10,
     second_contact: str = "first",
+    min_contact_z: float = TABLE_CONTACT_Z,
 ) -> dict[str, np.ndarray]:
     """Up to `n_pairs` antipodal contact pairs on a watertight mesh (world frame, m).
 
@@ -103,7 +108,8 @@ def sample_antipodal_pairs(
         nothing beyond it along +n1; on convex objects both rules give the same pairs.
     A pair is kept when both contacts hold the line between them inside their friction
     cones (half angle atan(mu): the angle between c1 -> c2 and -n1, and between c2 -> c1
-    and -n2) and min_width < |c2 - c1| <= max_width. As the line runs along -n1, the cone
+    and -n2), min_width < |c2 - c1| <= max_width and both contacts lie above
+    min_contact_z (off the face that rests on the table). As the line runs along -n1, the cone
     at c1 always holds: the friction test bites at c2. Normals are outward face normals.
 
     Sampling runs in vectorised batches sized from the acceptance rate so far (at most
@@ -145,6 +151,7 @@ def sample_antipodal_pairs(
             min_width,
             max_width,
             enclosing=second_contact == "enclosing",
+            min_contact_z=min_contact_z,
         )
         contacts.append(c)
         normals.append(n)
@@ -214,8 +221,9 @@ def annotate_candidates(
 
     enclosing_share: the fraction of pairs whose second contact is where the normal line
     leaves the object for good ("enclosing": grasps across a whole mug or bowl) rather than
-    the first opposite surface ("first": wall pinches on a hollow object). On a convex
-    object both rules give the same pairs.
+    the first opposite surface ("first": wall pinches on a hollow object); where the object
+    has too few enclosing pairs, first-surface pairs make up the count. On a convex object
+    both rules give the same pairs.
 
     Returns contacts (G, 2, 3) canonical, cos (G,), centres (G, 3), quats_wxyz (G, 4),
     widths (G,), and pair_index (G,) int64 (the pair each candidate came from).
@@ -223,22 +231,28 @@ def annotate_candidates(
     if not 0.0 <= enclosing_share <= 1.0:
         raise ValueError(f"enclosing_share must be in [0, 1], got {enclosing_share}")
     n_pairs = math.ceil(n_candidates / n_angles)
-    n_enclosing = round(n_pairs * enclosing_share)
     groups = []
-    for rule, n in (("first", n_pairs - n_enclosing), ("enclosing", n_enclosing)):
-        if n > 0:
-            groups.append(
-                sample_antipodal_pairs(
-                    mesh,
-                    n,
-                    rng,
-                    mu=mu,
-                    max_width=max_width,
-                    min_width=min_width,
-                    max_tries=max_tries,
-                    second_contact=rule,
-                )["contacts"]
+    n_enclosing = round(n_pairs * enclosing_share)
+    # enclosing pairs first; where the object has fewer (a bowl wider than the gripper),
+    # first-surface pairs make up the count
+    for rule in ("enclosing", "first"):
+        n = n_enclosing if rule == "enclosing" else n_pairs - sum(len(g) for g in groups)
+        if n <= 0:
+            continue
+        with warnings.catch_warnings():
+            if rule == "enclosing":
+                warnings.simplefilter("ignore", RuntimeWarning)
+            pairs = sample_antipodal_pairs(
+                mesh,
+                n,
+                rng,
+                mu=mu,
+                max_width=max_width,
+                min_width=min_width,
+                max_tries=max_tries,
+                second_contact=rule,
             )
+        groups.append(pairs["contacts"])
     pairs = np.concatenate(groups) if groups else np.zeros((0, 2, 3))
     contacts, cos = pitch_candidates(pairs, n_angles, rng, jitter=jitter)
     centres, quats_wxyz, widths = contacts_to_pose(contacts, cos)

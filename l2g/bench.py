@@ -31,13 +31,19 @@ def bench_objects(folder: Path, categories: tuple[str, ...] = CATEGORIES) -> lis
         obj = generate(cat, object_rng(BENCH_SEED, cat), "train")
         obj_id = f"bench-{cat}"
         write_object(ds.root, obj_id, obj.mesh, obj.parts)
-        objects.append({"id": obj_id, "category": cat, "mesh": obj.mesh,
-                        "urdf": str(ds.urdf(obj_id))})
+        objects.append(
+            {"id": obj_id, "category": cat, "mesh": obj.mesh, "urdf": str(ds.urdf(obj_id))}
+        )
     return objects
 
 
-def bench_render(views: int = 20, width: int = 640, height: int = 480, fov_y_deg: float = 45.0,
-                 categories: tuple[str, ...] = CATEGORIES) -> dict:
+def bench_render(
+    views: int = 20,
+    width: int = 640,
+    height: int = 480,
+    fov_y_deg: float = 45.0,
+    categories: tuple[str, ...] = CATEGORIES,
+) -> dict:
     """ms per view (ray casting + back-projection + table removal), after a warm-up."""
     from l2g.render import Intrinsics, Renderer, depth_to_points, remove_table, sample_camera_poses
 
@@ -48,44 +54,60 @@ def bench_render(views: int = 20, width: int = 640, height: int = 480, fov_y_deg
             mesh = obj["mesh"]
             renderer = Renderer(mesh)
             rng = object_rng(BENCH_SEED, obj["id"])
-            poses = sample_camera_poses(views, rng, (20.0, 70.0), (0.45, 0.6),
-                                        (0.0, 0.0, float(mesh.bounds[1, 2]) / 2))
+            poses = sample_camera_poses(
+                views, rng, (20.0, 70.0), (0.45, 0.6), (0.0, 0.0, float(mesh.bounds[1, 2]) / 2)
+            )
             renderer.render(poses[0], intrinsics)  # warm-up: ray buffers, BVH caches
             for pose in poses:
                 start = time.perf_counter()
-                cloud = remove_table(depth_to_points(renderer.render(pose, intrinsics),
-                                                     intrinsics, pose))
+                cloud = remove_table(
+                    depth_to_points(renderer.render(pose, intrinsics), intrinsics, pose)
+                )
                 times.append(1000.0 * (time.perf_counter() - start))
                 points.append(len(cloud))
-    return {"ms_per_view": round(float(np.median(times)), 2),
-            "ms_per_view_max": round(float(np.max(times)), 2),
-            "views": len(times), "width": width, "height": height,
-            "points_per_view_median": float(np.median(points))}
+    return {
+        "ms_per_view": round(float(np.median(times)), 2),
+        "ms_per_view_max": round(float(np.max(times)), 2),
+        "views": len(times),
+        "width": width,
+        "height": height,
+        "points_per_view_median": float(np.median(points)),
+    }
 
 
-def bench_jobs(folder: Path, candidates: int, angles: int = 9,
-               categories: tuple[str, ...] = CATEGORIES) -> list[tuple]:
+def bench_jobs(
+    folder: Path, candidates: int, angles: int = 9, categories: tuple[str, ...] = CATEGORIES
+) -> list[tuple]:
     """Simulator jobs (urdf, centres, quats_wxyz) of the bench objects: `candidates`
     annotated antipodal candidates each, as the annotate stage samples them."""
     from l2g.annotate import annotate_candidates
 
     jobs = []
     for obj in bench_objects(folder, categories):
-        cand = annotate_candidates(obj["mesh"], n_candidates=candidates, n_angles=angles,
-                                   rng=object_rng(BENCH_SEED, obj["id"] + "/candidates"))
+        cand = annotate_candidates(
+            obj["mesh"],
+            n_candidates=candidates,
+            n_angles=angles,
+            rng=object_rng(BENCH_SEED, obj["id"] + "/candidates"),
+        )
         jobs.append((obj["urdf"], cand["centres"], cand["quats_wxyz"]))
     return jobs
 
 
-def bench_sim(workers: int, candidates: int = 400, sample_size: int = 3000,
-              agreement_check: bool = True) -> dict:
+def bench_sim(
+    workers: int,
+    candidates: int = 1000,
+    sample_size: int = 3000,
+    agreement_check: bool = True,
+    categories: tuple[str, ...] = CATEGORIES,
+) -> dict:
     """Fast-mode throughput on one core and on `workers` processes, ms per trial kind, and
     the fast mode's agreement with the faithful one on a fixed stratified sample."""
     from l2g.sim.bench import agreement
     from l2g.sim.bench import bench_sim as timings
 
     with tempfile.TemporaryDirectory() as tmp:
-        jobs = bench_jobs(Path(tmp), candidates)
+        jobs = bench_jobs(Path(tmp), candidates, categories=categories)
         result = timings(jobs, workers=workers, mode="fast")
         out = {
             "trials": result["trials"],
@@ -100,13 +122,19 @@ def bench_sim(workers: int, candidates: int = 400, sample_size: int = 3000,
         }
         if agreement_check:
             agree = agreement(jobs, sample_size=sample_size, seed=BENCH_SEED, workers=workers)
-            out.update({
-                "agreement_fast_vs_faithful": round(agree["agreement"], 4),
-                "agreement_fast_vs_faithful_population": round(agree["agreement_population"], 4),
-                "agreement_reaching_close": round(agree["closing_stage"]["agreement"], 4),
-                "agreement_success_label": round(agree["success_label"], 4),
-                "agreement_per_class": {k: v["agreement"] for k, v in agree["per_class"].items()},
-                "agreement_sample": agree["sample"],
-                "confusion_fast_rows_faithful_cols": agree["confusion"],
-            })
+            out.update(
+                {
+                    "agreement_fast_vs_faithful": round(agree["agreement"], 4),
+                    "agreement_fast_vs_faithful_population": round(
+                        agree["agreement_population"], 4
+                    ),
+                    "agreement_reaching_close": round(agree["closing_stage"]["agreement"], 4),
+                    "agreement_success_label": round(agree["success_label"], 4),
+                    "agreement_per_class": {
+                        k: v["agreement"] for k, v in agree["per_class"].items()
+                    },
+                    "agreement_sample": agree["sample"],
+                    "confusion_fast_rows_faithful_cols": agree["confusion"],
+                }
+            )
     return out

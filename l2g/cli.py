@@ -6,16 +6,20 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Optional
 
 import typer
 
 from l2g.config import ConfigError, load_config
 from l2g.workers import default_workers
 
-app = typer.Typer(help="L2G reproducibility suite: data, training, evaluation, reports.",
-                  no_args_is_help=True, add_completion=False)
-data_app = typer.Typer(help="Create grasp data: objects -> render -> annotate.", no_args_is_help=True)
+app = typer.Typer(
+    help="L2G reproducibility suite: data, training, evaluation, reports.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+data_app = typer.Typer(
+    help="Create grasp data: objects -> render -> annotate.", no_args_is_help=True
+)
 bench_app = typer.Typer(help="Benchmarks that print measured figures.", no_args_is_help=True)
 app.add_typer(data_app, name="data")
 app.add_typer(bench_app, name="bench")
@@ -28,21 +32,34 @@ WorkersOpt = typer.Option(None, "--workers", help="Worker processes (default: on
 JsonOpt = typer.Option(False, "--json", help="Print one JSON object on stdout.")
 
 
-def _config(params: Path, profile: Optional[str]):
+def _config(params: Path, profile: str | None):
     try:
         return load_config(params, profile)
     except ConfigError as err:
         raise typer.BadParameter(str(err)) from None
 
 
-def _data_stage(stage: str, set_name: str, params: Path, profile: Optional[str],
-                data_root: Path, reports_root: Path, workers: Optional[int]) -> None:
+def _data_stage(
+    stage: str,
+    set_name: str,
+    params: Path,
+    profile: str | None,
+    data_root: Path,
+    reports_root: Path,
+    workers: int | None,
+) -> None:
     from l2g.dataset import DatasetError
     from l2g.pipeline import run_data_stage
 
     try:
-        report = run_data_stage(stage, set_name, _config(params, profile), data_root, reports_root,
-                                workers=workers or default_workers())
+        report = run_data_stage(
+            stage,
+            set_name,
+            _config(params, profile),
+            data_root,
+            reports_root,
+            workers=workers or default_workers(),
+        )
     except (DatasetError, ValueError) as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
@@ -50,38 +67,57 @@ def _data_stage(stage: str, set_name: str, params: Path, profile: Optional[str],
 
 
 @data_app.command("objects")
-def data_objects(set_name: str = typer.Argument(..., metavar="SET", help="synthetic | external"),
-                 params: Path = ParamsOpt, profile: Optional[str] = ProfileOpt,
-                 data_root: Path = DataRootOpt, reports_root: Path = ReportsOpt,
-                 workers: Optional[int] = WorkersOpt) -> None:
+def data_objects(
+    set_name: str = typer.Argument(..., metavar="SET", help="synthetic | external"),
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path = DataRootOpt,
+    reports_root: Path = ReportsOpt,
+    workers: int | None = WorkersOpt,
+) -> None:
     """Build a set's objects: meshes, collision parts, URDFs and the manifest."""
     _data_stage("objects", set_name, params, profile, data_root, reports_root, workers)
 
 
 @data_app.command("render")
-def data_render(set_name: str = typer.Argument(..., metavar="SET"), params: Path = ParamsOpt,
-                profile: Optional[str] = ProfileOpt, data_root: Path = DataRootOpt,
-                reports_root: Path = ReportsOpt, workers: Optional[int] = WorkersOpt) -> None:
+def data_render(
+    set_name: str = typer.Argument(..., metavar="SET"),
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path = DataRootOpt,
+    reports_root: Path = ReportsOpt,
+    workers: int | None = WorkersOpt,
+) -> None:
     """Render partial point clouds of every object of a set."""
     _data_stage("render", set_name, params, profile, data_root, reports_root, workers)
 
 
 @data_app.command("annotate")
-def data_annotate(set_name: str = typer.Argument(..., metavar="SET"), params: Path = ParamsOpt,
-                  profile: Optional[str] = ProfileOpt, data_root: Path = DataRootOpt,
-                  reports_root: Path = ReportsOpt, workers: Optional[int] = WorkersOpt) -> None:
+def data_annotate(
+    set_name: str = typer.Argument(..., metavar="SET"),
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path = DataRootOpt,
+    reports_root: Path = ReportsOpt,
+    workers: int | None = WorkersOpt,
+) -> None:
     """Sample antipodal candidates and label each in the simulator."""
     _data_stage("annotate", set_name, params, profile, data_root, reports_root, workers)
 
 
 @data_app.command("import")
-def data_import(mesh_dir: Path = typer.Argument(..., help="A directory of .obj/.stl/.ply meshes."),
-                name: str = typer.Option(..., "--name", help="The set's name: data/NAME/."),
-                scale: Optional[float] = typer.Option(
-                    None, "--scale", help="Multiply vertices by this (e.g. 0.001 for mm)."),
-                params: Path = ParamsOpt, profile: Optional[str] = ProfileOpt,
-                data_root: Path = DataRootOpt, reports_root: Path = ReportsOpt,
-                workers: Optional[int] = WorkersOpt) -> None:
+def data_import(
+    mesh_dir: Path = typer.Argument(..., help="A directory of .obj/.stl/.ply meshes."),
+    name: str = typer.Option(..., "--name", help="The set's name: data/NAME/."),
+    scale: float | None = typer.Option(
+        None, "--scale", help="Multiply vertices by this (e.g. 0.001 for mm)."
+    ),
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path = DataRootOpt,
+    reports_root: Path = ReportsOpt,
+    workers: int | None = WorkersOpt,
+) -> None:
     """Import your meshes as a set (resting poses as for the external set); then run
     `l2g-exp data render NAME` and `l2g-exp data annotate NAME`."""
     from l2g.io import write_json
@@ -91,14 +127,16 @@ def data_import(mesh_dir: Path = typer.Argument(..., help="A directory of .obj/.
         raise typer.BadParameter(f"--name {name} is a built-in set; choose another name")
     cfg = _config(params, profile)
     try:
-        report = import_meshes(mesh_dir, data_root / name, cfg.objects.external, scale,
-                               workers or default_workers())
+        report = import_meshes(
+            mesh_dir, data_root / name, cfg.objects.external, scale, workers or default_workers()
+        )
     except ValueError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
     write_json(reports_root / "data" / f"objects-{name}.json", report)
-    typer.echo(f"{report['objects']} objects in {data_root / name}; "
-               f"{len(report['skipped'])} skipped")
+    typer.echo(
+        f"{report['objects']} objects in {data_root / name}; {len(report['skipped'])} skipped"
+    )
     for skip in report["skipped"]:
         typer.echo(f"  skipped {skip['source']}: {skip['reason']}")
 
@@ -116,20 +154,27 @@ def data_stats(data_root: Path = DataRootOpt, as_json: bool = JsonOpt) -> None:
         typer.echo(f"no data sets under {data_root}/ (run `dvc repro` or `l2g-exp data objects`)")
     for name, s in stats["sets"].items():
         rate = "-" if s["positive_rate"] is None else f"{100 * s['positive_rate']:.1f}%"
-        typer.echo(f"{name}: {s['objects']} objects {s['splits']}, {s['views']} views, "
-                   f"{s['grasps']} grasps, positive {rate}, skipped {s['skipped']}")
+        typer.echo(
+            f"{name}: {s['objects']} objects {s['splits']}, {s['views']} views, "
+            f"{s['grasps']} grasps, positive {rate}, skipped {s['skipped']}"
+        )
         for cat, c in s["categories"].items():
-            typer.echo(f"  {cat:<14} {c['objects']:>4} objects {c['grasps']:>8} grasps "
-                       f"positive {100 * c['positive_rate']:5.1f}%  {c['outcomes']}")
+            typer.echo(
+                f"  {cat:<14} {c['objects']:>4} objects {c['grasps']:>8} grasps "
+                f"positive {100 * c['positive_rate']:5.1f}%  {c['outcomes']}"
+            )
 
 
 @bench_app.command("sim")
-def bench_sim(workers: Optional[int] = WorkersOpt,
-              candidates: int = typer.Option(400, help="Candidates per bench object (8 objects)."),
-              sample: int = typer.Option(3000, help="Stratified sample for the agreement."),
-              no_agreement: bool = typer.Option(False, "--no-agreement",
-                                                help="Skip the (slow) faithful-mode labels."),
-              as_json: bool = JsonOpt) -> None:
+def bench_sim(
+    workers: int | None = WorkersOpt,
+    candidates: int = typer.Option(1000, help="Candidates per bench object (8 objects)."),
+    sample: int = typer.Option(3000, help="Stratified sample for the agreement."),
+    no_agreement: bool = typer.Option(
+        False, "--no-agreement", help="Skip the (slow) faithful-mode labels."
+    ),
+    as_json: bool = JsonOpt,
+) -> None:
     """Simulator speed (fast mode) and its agreement with the faithful GPNet protocol."""
     from l2g.bench import bench_sim as run
 
@@ -137,24 +182,34 @@ def bench_sim(workers: Optional[int] = WorkersOpt,
     if as_json:
         typer.echo(json.dumps(r))
         return
-    typer.echo(f"fast mode, {r['trials']} procedural candidates: "
-               f"{r['trials_per_s_per_core']:.0f} trials/s on one core, "
-               f"{r['trials_per_s_all_workers']:.0f} trials/s on {r['workers']} workers "
-               f"(x{r['speedup']:.2f})")
-    typer.echo(f"  {r['ms_per_full_trial']:.2f} ms per full close-and-lift trial, "
-               f"{r['ms_per_start_collision']:.3f} ms per start collision")
+    typer.echo(
+        f"fast mode, {r['trials']} procedural candidates: "
+        f"{r['trials_per_s_per_core']:.0f} trials/s on one core, "
+        f"{r['trials_per_s_all_workers']:.0f} trials/s on {r['workers']} workers "
+        f"(x{r['speedup']:.2f})"
+    )
+    typer.echo(
+        f"  {r['ms_per_full_trial']:.2f} ms per full close-and-lift trial, "
+        f"{r['ms_per_start_collision']:.3f} ms per start collision"
+    )
     typer.echo(f"  outcomes {r['count_by_outcome']}")
     if "agreement_fast_vs_faithful" in r:
-        typer.echo(f"  agreement with faithful on {r['agreement_sample']} stratified candidates: "
-                   f"{100 * r['agreement_fast_vs_faithful']:.1f}% "
-                   f"({100 * r['agreement_reaching_close']:.1f}% of those reaching the close; "
-                   f"success label {100 * r['agreement_success_label']:.1f}%)")
+        typer.echo(
+            f"  agreement with faithful on {r['agreement_sample']} stratified candidates: "
+            f"{100 * r['agreement_fast_vs_faithful']:.1f}% "
+            f"({100 * r['agreement_reaching_close']:.1f}% of those reaching the close; "
+            f"success label {100 * r['agreement_success_label']:.1f}%)"
+        )
         typer.echo(f"  per fast outcome class: {r['agreement_per_class']}")
 
 
 @bench_app.command("render")
-def bench_render(views: int = typer.Option(20, help="Views per bench object."),
-                 width: int = 640, height: int = 480, as_json: bool = JsonOpt) -> None:
+def bench_render(
+    views: int = typer.Option(20, help="Views per bench object."),
+    width: int = 640,
+    height: int = 480,
+    as_json: bool = JsonOpt,
+) -> None:
     """ms per view of the ray-casting renderer (target: <= 60 ms at 640 x 480)."""
     from l2g.bench import bench_render as run
 
@@ -162,6 +217,8 @@ def bench_render(views: int = typer.Option(20, help="Views per bench object."),
     if as_json:
         typer.echo(json.dumps(result))
         return
-    typer.echo(f"render {result['width']}x{result['height']}: {result['ms_per_view']:.1f} ms per "
-               f"view (median of {result['views']}, max {result['ms_per_view_max']:.1f} ms), "
-               f"{result['points_per_view_median']:.0f} points per view")
+    typer.echo(
+        f"render {result['width']}x{result['height']}: {result['ms_per_view']:.1f} ms per "
+        f"view (median of {result['views']}, max {result['ms_per_view_max']:.1f} ms), "
+        f"{result['points_per_view_median']:.0f} points per view"
+    )

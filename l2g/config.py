@@ -20,7 +20,14 @@ from typing import Any, Literal, get_args, get_origin
 import yaml
 
 CATEGORIES = (
-    "bowl", "bottle", "mug", "cylinder", "cuboid", "tissue_box", "soda_can", "toy_car"
+    "bowl",
+    "bottle",
+    "mug",
+    "cylinder",
+    "cuboid",
+    "tissue_box",
+    "soda_can",
+    "toy_car",
 )  # the ShapeNetSem-8 categories; l2g.objects.procedural generates each
 
 
@@ -42,7 +49,9 @@ class SyntheticObjectsConfig:
     def __post_init__(self) -> None:
         unknown = sorted(set(self.categories) - set(CATEGORIES))
         if unknown:
-            raise ConfigError(f"objects.synthetic.categories: unknown {unknown}; known {CATEGORIES}")
+            raise ConfigError(
+                f"objects.synthetic.categories: unknown {unknown}; known {CATEGORIES}"
+            )
         for split in ("train", "val", "test"):
             if getattr(self, split) < 0:
                 raise ConfigError(f"objects.synthetic.{split} must be >= 0")
@@ -150,14 +159,13 @@ def _coerce(value: Any, tp: Any, name: str, source: str) -> Any:
             raise ConfigError(f"{source}: '{name}' must be one of {get_args(tp)}, got {value!r}")
         return value
     if origin in (typing.Union, types.UnionType):
-        errors = []
         for arg in get_args(tp):
             if arg is type(None) and value is None:
                 return None
             try:
                 return _coerce(value, arg, name, source)
-            except ConfigError as err:
-                errors.append(str(err))
+            except ConfigError:
+                continue
         raise ConfigError(f"{source}: '{name}' has the wrong type: {value!r} ({tp})")
     if origin is tuple:
         args = get_args(tp)
@@ -167,12 +175,16 @@ def _coerce(value: Any, tp: Any, name: str, source: str) -> Any:
             return tuple(_coerce(v, args[0], f"{name}[{i}]", source) for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(f"{source}: '{name}' must have {len(args)} items, got {value!r}")
-        return tuple(_coerce(v, a, f"{name}[{i}]", source) for i, (v, a) in enumerate(zip(value, args)))
+        pairs = enumerate(zip(value, args, strict=True))
+        return tuple(_coerce(v, a, f"{name}[{i}]", source) for i, (v, a) in pairs)
     if origin is dict:
         kt, vt = get_args(tp)
         if not isinstance(value, dict):
             raise ConfigError(f"{source}: '{name}' must be a mapping, got {value!r}")
-        return {_coerce(k, kt, name, source): _coerce(v, vt, f"{name}.{k}", source) for k, v in value.items()}
+        return {
+            _coerce(k, kt, name, source): _coerce(v, vt, f"{name}.{k}", source)
+            for k, v in value.items()
+        }
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{source}: '{name}' must be a number, got {value!r}")
@@ -189,7 +201,9 @@ def _build(cls: type, data: dict, source: str, prefix: str = "") -> Any:
     names = {f.name for f in dataclasses.fields(cls)}
     for key in data:
         if key not in names:
-            raise ConfigError(f"{source}: unknown key '{prefix}{key}'; expected one of {sorted(names)}")
+            raise ConfigError(
+                f"{source}: unknown key '{prefix}{key}'; expected one of {sorted(names)}"
+            )
     missing = sorted(names - set(data))
     if missing:
         raise ConfigError(f"{source}: missing key(s) {[prefix + m for m in missing]}")

@@ -13,9 +13,7 @@ import json
 import time
 from collections import Counter, defaultdict
 from dataclasses import asdict
-from functools import partial
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -30,6 +28,33 @@ from l2g.config import (
 from l2g.dataset import DataSet, is_up_to_date, read_npz, view_points
 from l2g.io import write_json, write_npz
 from l2g.workers import object_rng, run_all
+
+PACKAGE = Path(__file__).resolve().parent
+# The library code each stage's outputs depend on (as dvc.yaml's deps): part of the hash
+# that per-object files carry, so a change of code redoes them rather than resuming.
+STAGE_CODE = {
+    "objects": ("objects", "io.py"),
+    "render": ("render.py",),
+    "annotate": ("annotate.py", "grasp.py", "sim"),
+}
+
+
+def code_hash(stage: str) -> str:
+    digest = hashlib.sha256()
+    for name in STAGE_CODE[stage]:
+        path = PACKAGE / name
+        for file in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
+            digest.update(file.relative_to(PACKAGE).as_posix().encode())
+            digest.update(file.read_bytes())
+    return digest.hexdigest()[:12]
+
+
+def _key(stage: str, *parts: object) -> str:
+    """The hash per-object files of `stage` carry: config sections, inputs, code."""
+    config = [p for p in parts if not isinstance(p, str)]
+    inputs = "".join(p for p in parts if isinstance(p, str))
+    return f"{stage_hash(*config)}-{inputs}-{code_hash(stage)}"
+
 
 # ---------------------------------------------------------------- objects
 
@@ -74,12 +99,22 @@ def _synthetic_object(task: tuple[str, dict, SyntheticObjectsConfig, str]) -> di
         return cached
     start = time.perf_counter()
     rng = np.random.default_rng(spec["seed"])
-    meta = {"id": spec["id"], "category": spec["category"], "split": spec["split"],
-            "source": "procedural", "stage_hash": key}
+    meta = {
+        "id": spec["id"],
+        "category": spec["category"],
+        "split": spec["split"],
+        "source": "procedural",
+        "stage_hash": key,
+    }
     try:
         obj = generate(spec["category"], rng, spec["split"])
         fields = write_object(ds.root, spec["id"], obj.mesh, obj.parts, density=cfg.density)
-        meta.update(fields, mesh_sha=_files_sha(ds, spec["id"]), params=obj.params, graspable=bool(graspable_width(obj.mesh)))
+        meta.update(
+            fields,
+            mesh_sha=_files_sha(ds, spec["id"]),
+            params=obj.params,
+            graspable=bool(graspable_width(obj.mesh)),
+        )
     except MeshError as err:
         meta["skipped"] = str(err)
     meta["seconds"] = round(time.perf_counter() - start, 3)
@@ -87,7 +122,9 @@ def _synthetic_object(task: tuple[str, dict, SyntheticObjectsConfig, str]) -> di
     return meta
 
 
-def build_synthetic(cfg: SyntheticObjectsConfig, root: Path, workers: int, progress: bool = True) -> dict:
+def build_synthetic(
+    cfg: SyntheticObjectsConfig, root: Path, workers: int, progress: bool = True
+) -> dict:
     """The procedural set: meshes, collision parts, URDFs and the manifest under `root`."""
     from l2g.objects.build import nearest_training_distance
     from l2g.objects.procedural import make_procedural_specs
@@ -95,7 +132,7 @@ def build_synthetic(cfg: SyntheticObjectsConfig, root: Path, workers: int, progr
     ds = DataSet(Path(root))
     counts = {"train": cfg.train, "val": cfg.val, "test": cfg.test}
     specs = [s for s in make_procedural_specs(counts, cfg.seed) if s["category"] in cfg.categories]
-    key = stage_hash(cfg)
+    key = _key("objects", cfg)
     tasks = [(str(ds.root), spec, cfg, key) for spec in specs]
     metas = run_all(_synthetic_object, tasks, workers, desc=f"objects {ds.name}", progress=progress)
     _prune(ds, {m["id"] for m in metas})
@@ -116,32 +153,53 @@ def _test_to_train_distances(ds: DataSet, objects: list[dict], fn) -> dict[str, 
         return {}
     load = lambda o: trimesh.load(ds.mesh(o["id"]), force="mesh", process=False)  # noqa: E731
     dists = fn([load(o) for o in test], [load(o) for o in train])
-    return {o["id"]: round(1000.0 * float(d), 3) for o, d in zip(test, dists)}
+    return {o["id"]: round(1000.0 * float(d), 3) for o, d in zip(test, dists, strict=False)}
 
 
-def _rest_and_write(ds: DataSet, base: str, category: str, source: str, mesh, parts,
-                    rng: np.random.Generator, drops: int, max_poses: int, drop_density: float,
-                    density: float, key: str, extra: dict) -> list[dict]:
+def _rest_and_write(
+    ds: DataSet,
+    base: str,
+    category: str,
+    source: str,
+    mesh,
+    parts,
+    rng: np.random.Generator,
+    drops: int,
+    max_poses: int,
+    drop_density: float,
+    density: float,
+    key: str,
+    extra: dict,
+    start: float,
+) -> list[dict]:
     """Drop a mesh into its stable resting poses and write each pose as one object
-    `<base>-p<k>` (split "test"); a MeshError becomes one skipped entry with the reason."""
+    `<base>-p<k>` (split "test"); a MeshError becomes one skipped entry with the reason.
+    `start` is when the work on this mesh began (perf_counter), for the timing report."""
     from l2g.objects.build import write_object
     from l2g.objects.checks import MeshError, graspable_width
     from l2g.objects.resting import place_resting, resting_poses
 
-    start = time.perf_counter()
     head = {"category": category, "split": "test", "source": source, "stage_hash": key, **extra}
     metas = []
     try:
-        poses = resting_poses(mesh, parts, n_drops=drops, rng=rng, density=drop_density,
-                              max_poses=max_poses)
+        poses = resting_poses(
+            mesh, parts, n_drops=drops, rng=rng, density=drop_density, max_poses=max_poses
+        )
         for k, (rotation, frequency) in enumerate(poses):
             obj_id = f"{base}-p{k}"
             placed_mesh, placed_parts = place_resting(mesh, parts, rotation)
             fields = write_object(ds.root, obj_id, placed_mesh, placed_parts, density=density)
-            metas.append({"id": obj_id, **head, **fields, "mesh_sha": _files_sha(ds, obj_id),
-                          "resting_pose": np.asarray(rotation).round(6).tolist(),
-                          "pose_frequency": float(frequency),
-                          "graspable": bool(graspable_width(placed_mesh))})
+            metas.append(
+                {
+                    "id": obj_id,
+                    **head,
+                    **fields,
+                    "mesh_sha": _files_sha(ds, obj_id),
+                    "resting_pose": np.asarray(rotation).round(6).tolist(),
+                    "pose_frequency": float(frequency),
+                    "graspable": bool(graspable_width(placed_mesh)),
+                }
+            )
     except MeshError as err:
         metas = [{"id": f"{base}-p0", **head, "skipped": str(err)}]
     seconds = round(time.perf_counter() - start, 3)
@@ -165,30 +223,55 @@ def _external_source(task: tuple[str, dict, ExternalObjectsConfig, str]) -> list
     cached = _cached_group(ds, source["id"], cfg.max_poses, key)
     if cached is not None:
         return cached
+    start = time.perf_counter()
     rng = np.random.default_rng(source["seed"])
     category = source["name"] if source["kind"] == "household" else "blob"
     origin = f"pybullet_data/{source['visual'] or source['pieces']}"
     try:
         mesh, parts = load_external(source, rng)
     except MeshError as err:
-        meta = {"id": f"{source['id']}-p0", "category": category, "split": "test",
-                "source": origin, "stage_hash": key, "skipped": str(err), "seconds": 0.0}
+        meta = {
+            "id": f"{source['id']}-p0",
+            "category": category,
+            "split": "test",
+            "source": origin,
+            "stage_hash": key,
+            "skipped": str(err),
+            "seconds": 0.0,
+        }
         _write_meta(ds, meta)
         return [meta]
-    return _rest_and_write(ds, source["id"], category, origin, mesh, parts, rng, cfg.drops,
-                           cfg.max_poses, cfg.drop_density, cfg.density, key,
-                           {"largest_side_mm": round(1000 * float(mesh.extents.max()), 2)})
+    return _rest_and_write(
+        ds,
+        source["id"],
+        category,
+        origin,
+        mesh,
+        parts,
+        rng,
+        cfg.drops,
+        cfg.max_poses,
+        cfg.drop_density,
+        cfg.density,
+        key,
+        {"largest_side_mm": round(1000 * float(mesh.extents.max()), 2)},
+        start,
+    )
 
 
-def build_external(cfg: ExternalObjectsConfig, root: Path, workers: int, progress: bool = True) -> dict:
+def build_external(
+    cfg: ExternalObjectsConfig, root: Path, workers: int, progress: bool = True
+) -> dict:
     """The external unseen set: pybullet_data meshes in their stable resting poses."""
     from l2g.objects.external import list_external_sources
 
     ds = DataSet(Path(root))
-    key = stage_hash(cfg)
+    key = _key("objects", cfg)
     sources = list_external_sources(cfg.count, cfg.seed)
     tasks = [(str(ds.root), src, cfg, key) for src in sources]
-    results = run_all(_external_source, tasks, workers, desc=f"objects {ds.name}", progress=progress)
+    results = run_all(
+        _external_source, tasks, workers, desc=f"objects {ds.name}", progress=progress
+    )
     metas = [m for group in results for m in group]
     _prune(ds, {m["id"] for m in metas})
     objects = [m for m in metas if "skipped" not in m]
@@ -206,24 +289,52 @@ def _user_mesh(task: tuple[str, str, float | None, ExternalObjectsConfig, str]) 
     cached = _cached_group(ds, base, cfg.max_poses, key)
     if cached is not None:
         return cached
+    start = time.perf_counter()
     rng = object_rng(cfg.seed, base)
     try:
         mesh = load_user_mesh(path, scale=scale, require_watertight=True)
         parts = convex_decomposition(mesh, seed=cfg.seed)
     except MeshError as err:
-        meta = {"id": f"{base}-p0", "category": "user", "split": "test", "source": str(path),
-                "stage_hash": key, "skipped": str(err), "seconds": 0.0}
+        meta = {
+            "id": f"{base}-p0",
+            "category": "user",
+            "split": "test",
+            "source": str(path),
+            "stage_hash": key,
+            "skipped": str(err),
+            "seconds": 0.0,
+        }
         _write_meta(ds, meta)
         return [meta]
-    return _rest_and_write(ds, base, "user", str(path), mesh, parts, rng, cfg.drops,
-                           cfg.max_poses, cfg.drop_density, cfg.density, key, {"scale": scale})
+    return _rest_and_write(
+        ds,
+        base,
+        "user",
+        str(path),
+        mesh,
+        parts,
+        rng,
+        cfg.drops,
+        cfg.max_poses,
+        cfg.drop_density,
+        cfg.density,
+        key,
+        {"scale": scale},
+        start,
+    )
 
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
 
 
-def import_meshes(mesh_dir: Path, root: Path, cfg: ExternalObjectsConfig, scale: float | None,
-                  workers: int, progress: bool = True) -> dict:
+def import_meshes(
+    mesh_dir: Path,
+    root: Path,
+    cfg: ExternalObjectsConfig,
+    scale: float | None,
+    workers: int,
+    progress: bool = True,
+) -> dict:
     """A directory of a user's meshes (.obj, .stl, .ply; metres unless `scale` is given)
     as a data set, through the same path as the external set: validation, convex
     decomposition, resting poses, URDFs. Render and annotate it like any other set."""
@@ -237,7 +348,7 @@ def import_meshes(mesh_dir: Path, root: Path, cfg: ExternalObjectsConfig, scale:
     if len(set(stems)) != len(stems):
         raise ValueError(f"{mesh_dir}: two meshes share a file name stem; ids must be unique")
     ds = DataSet(Path(root))
-    key = stage_hash(cfg) + f"-scale{scale}"
+    key = _key("objects", cfg, f"scale{scale}")
     tasks = [(str(ds.root), str(p), scale, cfg, key) for p in paths]
     results = run_all(_user_mesh, tasks, workers, desc=f"import {ds.name}", progress=progress)
     metas = [m for group in results for m in group]
@@ -248,7 +359,12 @@ def import_meshes(mesh_dir: Path, root: Path, cfg: ExternalObjectsConfig, scale:
 
 def _prune(ds: DataSet, keep: set[str]) -> None:
     """Remove per-object files of objects no longer in the set (e.g. fewer per category)."""
-    for sub, suffix in (("meta", ".json"), ("meshes", ".obj"), ("collision", ".obj"), ("urdf", ".urdf")):
+    for sub, suffix in (
+        ("meta", ".json"),
+        ("meshes", ".obj"),
+        ("collision", ".obj"),
+        ("urdf", ".urdf"),
+    ):
         folder = ds.root / sub
         if folder.exists():
             for path in folder.glob(f"*{suffix}"):
@@ -256,11 +372,17 @@ def _prune(ds: DataSet, keep: set[str]) -> None:
                     path.unlink()
 
 
-def _finish_objects(ds: DataSet, kind: str, metas: list[dict], objects: list[dict], cfg: dict) -> dict:
-    skipped = [{"id": m["id"], "source": m.get("source"), "reason": m["skipped"]}
-               for m in metas if "skipped" in m]
-    ds.write_manifest({"set": ds.name, "kind": kind, "config": cfg,
-                       "objects": objects, "skipped": skipped})
+def _finish_objects(
+    ds: DataSet, kind: str, metas: list[dict], objects: list[dict], cfg: dict
+) -> dict:
+    skipped = [
+        {"id": m["id"], "source": m.get("source"), "reason": m["skipped"]}
+        for m in metas
+        if "skipped" in m
+    ]
+    ds.write_manifest(
+        {"set": ds.name, "kind": kind, "config": cfg, "objects": objects, "skipped": skipped}
+    )
     return objects_report(ds)
 
 
@@ -288,9 +410,13 @@ def objects_report(ds: DataSet) -> dict:
         "set": ds.name,
         "objects": len(objs),
         "skipped": manifest["skipped"],
-        "no_graspable_width_share": round(sum(not o["graspable"] for o in objs) / max(1, len(objs)), 4),
+        "no_graspable_width_share": round(
+            sum(not o["graspable"] for o in objs) / max(1, len(objs)), 4
+        ),
         "hausdorff_mm_max": max((o.get("hausdorff_mm") or 0.0 for o in objs), default=None),
-        "seconds_per_object": round(float(np.mean([o["seconds"] for o in objs])), 3) if objs else None,
+        "seconds_per_object": round(float(np.mean([o["seconds"] for o in objs])), 3)
+        if objs
+        else None,
         "categories": cats,
     }
 
@@ -310,31 +436,51 @@ def _render_object(task: tuple[str, dict, RenderConfig, str]) -> dict:
         return {"id": obj["id"], "cached": True}
     mesh = trimesh.load(ds.mesh(obj["id"]), force="mesh", process=False)
     start = time.perf_counter()
-    views = render_views(mesh, cfg.views, object_rng(cfg.seed, obj["id"]),
-                         Intrinsics.from_fov(cfg.width, cfg.height, cfg.fov_y_deg),
-                         elevation_deg=cfg.elevation_deg, distance=cfg.distance,
-                         noise_std=cfg.noise_std)
+    views = render_views(
+        mesh,
+        cfg.views,
+        object_rng(cfg.seed, obj["id"]),
+        Intrinsics.from_fov(cfg.width, cfg.height, cfg.fov_y_deg),
+        elevation_deg=cfg.elevation_deg,
+        distance=cfg.distance,
+        noise_std=cfg.noise_std,
+    )
     ms_per_view = 1000.0 * (time.perf_counter() - start) / cfg.views
     write_npz(path, **views, stage_hash=np.array(key))
-    return {"id": obj["id"], "cached": False, "ms_per_view": ms_per_view,
-            "points": np.diff(views["offsets"]).tolist()}
+    return {
+        "id": obj["id"],
+        "cached": False,
+        "ms_per_view": ms_per_view,
+        "points": np.diff(views["offsets"]).tolist(),
+    }
 
 
 def render_set(cfg: RenderConfig, root: Path, workers: int, progress: bool = True) -> dict:
     """V partial views per object by ray casting; data/<set>/views/<id>.npz."""
     ds = DataSet(Path(root))
     manifest = ds.read_manifest()
-    tasks = [(str(ds.root), o, cfg, stage_hash(cfg) + o["mesh_sha"]) for o in manifest["objects"]]
+    tasks = [
+        (str(ds.root), o, cfg, _key("render", cfg, o["mesh_sha"])) for o in manifest["objects"]
+    ]
     results = run_all(_render_object, tasks, workers, desc=f"render {ds.name}", progress=progress)
     _prune_folder(ds.root / "views", {o["id"] for o in manifest["objects"]}, ".npz")
     fresh = [r for r in results if not r["cached"]]
     points = [p for r in fresh for p in r["points"]]
     return {
-        "set": ds.name, "objects": len(results), "views": len(results) * cfg.views,
+        "set": ds.name,
+        "objects": len(results),
+        "views": len(results) * cfg.views,
         "rendered_now": len(fresh),
-        "ms_per_view": round(float(np.mean([r["ms_per_view"] for r in fresh])), 2) if fresh else None,
-        "points_per_view": {"min": int(min(points)), "median": float(np.median(points)),
-                            "max": int(max(points))} if points else None,
+        "ms_per_view": round(float(np.mean([r["ms_per_view"] for r in fresh])), 2)
+        if fresh
+        else None,
+        "points_per_view": {
+            "min": int(min(points)),
+            "median": float(np.median(points)),
+            "max": int(max(points)),
+        }
+        if points
+        else None,
     }
 
 
@@ -360,17 +506,32 @@ def _annotate_object(task: tuple[str, dict, AnnotateConfig, str]) -> dict:
     if not is_up_to_date(path, key):
         mesh = trimesh.load(ds.mesh(obj["id"]), force="mesh", process=False)
         rng = object_rng(cfg.seed, obj["id"])
-        cand = annotate_candidates(mesh, n_candidates=cfg.candidates, n_angles=cfg.angles, rng=rng,
-                                   mu=cfg.mu, max_width=cfg.max_width,
-                                   enclosing_share=cfg.enclosing_share)
+        cand = annotate_candidates(
+            mesh,
+            n_candidates=cfg.candidates,
+            n_angles=cfg.angles,
+            rng=rng,
+            mu=cfg.mu,
+            max_width=cfg.max_width,
+            enclosing_share=cfg.enclosing_share,
+        )
         start = time.perf_counter()
         sim = GraspSimulator(ds.urdf(obj["id"]), mode=cfg.sim_mode)
         outcome = sim.run(cand["centres"], cand["quats_wxyz"]).astype(np.int8)
         sim.close()
         seconds = time.perf_counter() - start
-        write_npz(path, contacts=cand["contacts"], cos=cand["cos"], centres=cand["centres"],
-                  quats_wxyz=cand["quats_wxyz"], widths=cand["widths"], success=outcome == 0,
-                  outcome=outcome, sim_seconds=np.array(seconds), stage_hash=np.array(key))
+        write_npz(
+            path,
+            contacts=cand["contacts"],
+            cos=cand["cos"],
+            centres=cand["centres"],
+            quats_wxyz=cand["quats_wxyz"],
+            widths=cand["widths"],
+            success=outcome == 0,
+            outcome=outcome,
+            sim_seconds=np.array(seconds),
+            stage_hash=np.array(key),
+        )
     return _annotation_summary(ds, obj)
 
 
@@ -379,9 +540,12 @@ def _annotation_summary(ds: DataSet, obj: dict) -> dict:
     from l2g.render import visible_contacts
 
     grasps = read_npz(ds.grasps(obj["id"]), ("outcome", "contacts", "success"))
-    summary = {"id": obj["id"], "category": obj["category"],
-               "outcomes": np.bincount(grasps["outcome"], minlength=7).tolist(),
-               "sim_seconds": float(grasps["sim_seconds"])}
+    summary = {
+        "id": obj["id"],
+        "category": obj["category"],
+        "outcomes": np.bincount(grasps["outcome"], minlength=7).tolist(),
+        "sim_seconds": float(grasps["sim_seconds"]),
+    }
     views_path = ds.views(obj["id"])
     if views_path.exists():
         views = read_npz(views_path, ("points", "offsets"))
@@ -398,14 +562,25 @@ def annotate_set(cfg: AnnotateConfig, root: Path, workers: int, progress: bool =
     data/<set>/grasps/<id>.npz and a report of outcomes per category."""
     ds = DataSet(Path(root))
     manifest = ds.read_manifest()
-    tasks = [(str(ds.root), o, cfg, stage_hash(cfg) + o["mesh_sha"]) for o in manifest["objects"]]
-    results = run_all(_annotate_object, tasks, workers, desc=f"annotate {ds.name}", progress=progress)
+    tasks = [
+        (str(ds.root), o, cfg, _key("annotate", cfg, o["mesh_sha"])) for o in manifest["objects"]
+    ]
+    results = run_all(
+        _annotate_object, tasks, workers, desc=f"annotate {ds.name}", progress=progress
+    )
     _prune_folder(ds.root / "grasps", {o["id"] for o in manifest["objects"]}, ".npz")
     return annotation_report(ds.name, results)
 
 
-OUTCOME_KEYS = ("success", "collision_ground", "collision_object", "untouched",
-                "incorrect_contact", "fallen", "timeout")
+OUTCOME_KEYS = (
+    "success",
+    "collision_ground",
+    "collision_object",
+    "untouched",
+    "incorrect_contact",
+    "fallen",
+    "timeout",
+)
 
 
 def annotation_report(name: str, results: list[dict]) -> dict:
@@ -414,13 +589,19 @@ def annotation_report(name: str, results: list[dict]) -> dict:
         total = int(hist.sum())
         visible = [v for r in rows for v in r.get("visible_positive_contacts", [])]
         return {
-            "objects": len(rows), "grasps": total,
+            "objects": len(rows),
+            "grasps": total,
             "positive_rate": round(float(hist[0]) / max(1, total), 4),
-            "outcomes": {k: int(n) for k, n in zip(OUTCOME_KEYS, hist)},
+            "outcomes": {k: int(n) for k, n in zip(OUTCOME_KEYS, hist, strict=False)},
             "objects_without_positive": sum(r["outcomes"][0] == 0 for r in rows),
             "visible_positive_grasps_per_view": {
-                "min": int(min(visible)), "median": float(np.median(visible)), "max": int(max(visible)),
-                "views_with_none": sum(v == 0 for v in visible)} if visible else None,
+                "min": int(min(visible)),
+                "median": float(np.median(visible)),
+                "max": int(max(visible)),
+                "views_with_none": sum(v == 0 for v in visible),
+            }
+            if visible
+            else None,
         }
 
     by_cat: dict[str, list[dict]] = defaultdict(list)
@@ -428,9 +609,12 @@ def annotation_report(name: str, results: list[dict]) -> dict:
         by_cat[r["category"]].append(r)
     sim_seconds = sum(r["sim_seconds"] for r in results)
     total = block(results) if results else {}
-    return {"set": name, **total,
-            "trials_per_s": round(total.get("grasps", 0) / sim_seconds, 1) if sim_seconds else None,
-            "categories": {c: block(rows) for c, rows in sorted(by_cat.items())}}
+    return {
+        "set": name,
+        **total,
+        "trials_per_s": round(total.get("grasps", 0) / sim_seconds, 1) if sim_seconds else None,
+        "categories": {c: block(rows) for c, rows in sorted(by_cat.items())},
+    }
 
 
 # ---------------------------------------------------------------- stats
@@ -451,14 +635,20 @@ def data_stats(data_root: Path) -> dict:
                 rows.append(_annotation_summary(ds, obj))
         report = annotation_report(ds.name, rows) if rows else {"categories": {}}
         sets[ds.name] = {
-            "objects": len(objects), "views": views, "grasps": report.get("grasps", 0),
-            "positive_rate": report.get("positive_rate"), "outcomes": report.get("outcomes"),
+            "objects": len(objects),
+            "views": views,
+            "grasps": report.get("grasps", 0),
+            "positive_rate": report.get("positive_rate"),
+            "outcomes": report.get("outcomes"),
             "splits": dict(Counter(o["split"] for o in objects)),
             "skipped": len(ds.read_manifest()["skipped"]),
             "categories": {
-                cat: {"objects": sum(o["category"] == cat for o in objects),
-                      "grasps": block["grasps"], "positive_rate": block["positive_rate"],
-                      "outcomes": block["outcomes"]}
+                cat: {
+                    "objects": sum(o["category"] == cat for o in objects),
+                    "grasps": block["grasps"],
+                    "positive_rate": block["positive_rate"],
+                    "outcomes": block["outcomes"],
+                }
                 for cat, block in report["categories"].items()
             },
         }
@@ -495,8 +685,9 @@ def run_data_stage(
         elif set_name == "external":
             report = build_external(config.objects.external, root, workers, progress)
         else:
-            raise ValueError(f"`objects` builds the sets {DATA_SETS}; import others with "
-                             "`l2g-exp data import`")
+            raise ValueError(
+                f"`objects` builds the sets {DATA_SETS}; import others with `l2g-exp data import`"
+            )
     elif stage == "render":
         report = render_set(config.render, root, workers, progress)
     else:

@@ -28,11 +28,14 @@ def tool_env() -> dict[str, str]:
 
 
 def run(cmd: list[str], cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
-    proc = subprocess.run(cmd, cwd=cwd, env=tool_env(), capture_output=True, text=True,
-                          timeout=timeout)
+    proc = subprocess.run(
+        cmd, cwd=cwd, env=tool_env(), capture_output=True, text=True, timeout=timeout
+    )
     if proc.returncode != 0:
-        raise AssertionError(f"{' '.join(cmd)} failed ({proc.returncode}):\n"
-                             f"{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}")
+        raise AssertionError(
+            f"{' '.join(cmd)} failed ({proc.returncode}):\n"
+            f"{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
+        )
     return proc
 
 
@@ -40,8 +43,9 @@ def make_repo(dest: Path, profile: str) -> Path:
     """A git repository with the project's pipeline and params.yaml = default + profile."""
     dest.mkdir(parents=True)
     for name in ("l2g", "stages", "profiles", ".dvc"):
-        shutil.copytree(ROOT / name, dest / name,
-                        ignore=shutil.ignore_patterns("__pycache__", "tmp", "cache"))
+        shutil.copytree(
+            ROOT / name, dest / name, ignore=shutil.ignore_patterns("__pycache__", "tmp", "cache")
+        )
     for name in ("dvc.yaml", ".gitignore", "pyproject.toml"):
         shutil.copy2(ROOT / name, dest / name)
     params = load_params(ROOT / "params.yaml", profile)

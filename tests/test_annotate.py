@@ -40,12 +40,21 @@ def assert_face_pairs(pairs: dict, half: np.ndarray, centre: np.ndarray) -> None
 
 @pytest.mark.parametrize("mu", [0.5, 0.0])
 def test_cube_pairs_are_antipodal(cube, mu):
-    pairs = sample_antipodal_pairs(cube, 300, np.random.default_rng(0), mu=mu)
+    pairs = sample_antipodal_pairs(cube, 300, np.random.default_rng(0), mu=mu, min_contact_z=-1.0)
     assert pairs["contacts"].shape == pairs["normals"].shape == (300, 2, 3)
     assert_face_pairs(pairs, np.full(3, 0.025), np.array([0.0, 0.0, 0.025]))
     assert int(pairs["n_accepted"]) == int(pairs["n_sampled"])  # every face pair is in reach
     axes = np.argmax(np.abs(pairs["normals"][:, 0]), axis=1)
     assert set(axes) == {0, 1, 2}
+
+
+def test_no_contact_on_the_face_resting_on_the_table(cube):
+    pairs = sample_antipodal_pairs(cube, 300, np.random.default_rng(0))
+    assert (pairs["contacts"][..., 2] > 0.002).all()
+    axes = np.argmax(np.abs(pairs["normals"][:, 0]), axis=1)
+    assert set(axes) == {0, 1}  # the top-bottom pairs would need a finger under the table
+    rate = int(pairs["n_accepted"]) / int(pairs["n_sampled"])
+    assert rate == pytest.approx(4 / 6, abs=0.06)  # the side faces: 4 of the 6
 
 
 def test_long_box_never_spans_its_long_side():
@@ -56,7 +65,9 @@ def test_long_box_never_spans_its_long_side():
     assert np.all(np.abs(pairs["normals"][:, 0, 0]) < 1e-12)
     assert_face_pairs(pairs, np.array([0.05, 0.025, 0.025]), np.array([0.0, 0.0, 0.025]))
     rate = int(pairs["n_accepted"]) / int(pairs["n_sampled"])
-    assert rate == pytest.approx(0.8, abs=0.05)  # the two 5 x 5 ends are 1/5 of the area
+    # the 10 x 5 sides facing y are 100 of 250 cm^2: the 5 x 5 ends are too far apart and
+    # the top-bottom pairs touch the table
+    assert rate == pytest.approx(0.4, abs=0.05)
 
 
 def test_sphere_pairs_pass_through_the_centre():

@@ -114,8 +114,8 @@ def test_cavities_stay_open(objects):
     bowl = objects[("bowl", "train", 0)]
     bowl_inside = _axis_points(bowl.params["wall"] + 0.003, bowl.params["height"] - 0.002)
     box = objects[("tissue_box", "train", 0)]
-    h, t = box.params["height"], box.params["wall"]
-    box_inside = _axis_points(t + 0.003, h - 0.0005)  # the hollow, then up through the slot
+    h, d = box.params["height"], box.params["slot_depth"]
+    box_inside = _axis_points(h - d + 0.001, h - 0.0005)  # the recess, up through the slot
     for obj, points in ((mug, inside), (bowl, bowl_inside), (box, box_inside)):
         assert not points_inside_parts(points, obj.parts).any(), obj.category
         assert not obj.mesh.contains(points).any(), obj.category

@@ -37,7 +37,9 @@ def test_repro_writes_every_set(smoke_repo: Path):
             assert set(np.unique(grasps["outcome"])) <= {0, 1, 2, 3, 5, 6}
             assert np.array_equal(grasps["success"], grasps["outcome"] == 0)
         for stage in ("objects", "render", "annotate"):
-            report = json.loads((smoke_repo / "reports" / "data" / f"{stage}-{name}.json").read_text())
+            report = json.loads(
+                (smoke_repo / "reports" / "data" / f"{stage}-{name}.json").read_text()
+            )
             assert report["set"] == name
     synthetic = DataSet(smoke_repo / "data" / "synthetic").objects()
     expected = len(cfg.objects.synthetic.categories) * 3
@@ -51,8 +53,9 @@ def test_repro_again_is_up_to_date(smoke_repo: Path):
 
 
 def test_stats_json_schema(smoke_repo: Path):
-    stats = json.loads(run(["l2g-exp", "data", "stats", "--json", "--data-root", "data"],
-                           smoke_repo).stdout)
+    stats = json.loads(
+        run(["l2g-exp", "data", "stats", "--json", "--data-root", "data"], smoke_repo).stdout
+    )
     for name in SETS:
         block = stats["sets"][name]
         assert {"objects", "views", "grasps", "positive_rate", "categories"} <= set(block)
@@ -70,14 +73,16 @@ def test_interrupted_render_resumes_and_is_deterministic(smoke_repo: Path, tmp_p
     before = read_npz(ds.views(ids[0]))
     ds.views(ids[0]).unlink()  # never written
     ds.views(ids[1]).write_bytes(b"half a file")  # a corrupt leftover
-    report = render_set(load_config(smoke_repo / "params.yaml").render, dst, workers=1,
-                        progress=False)
+    report = render_set(
+        load_config(smoke_repo / "params.yaml").render, dst, workers=1, progress=False
+    )
     assert report["rendered_now"] == 2
     after = read_npz(ds.views(ids[0]))
     np.testing.assert_array_equal(before["points"], after["points"])
     np.testing.assert_array_equal(before["camera_poses"], after["camera_poses"])
-    again = render_set(load_config(smoke_repo / "params.yaml").render, dst, workers=1,
-                       progress=False)
+    again = render_set(
+        load_config(smoke_repo / "params.yaml").render, dst, workers=1, progress=False
+    )
     assert again["rendered_now"] == 0
 
 
@@ -86,8 +91,9 @@ def test_annotate_is_deterministic_across_workers(smoke_repo: Path, tmp_path: Pa
     shutil.copytree(smoke_repo / "data" / "synthetic", dst)
     shutil.rmtree(dst / "grasps")
     cfg = load_config(smoke_repo / "params.yaml")
-    run_data_stage("annotate", "synthetic", cfg, tmp_path, tmp_path / "reports", workers=2,
-                   progress=False)
+    run_data_stage(
+        "annotate", "synthetic", cfg, tmp_path, tmp_path / "reports", workers=2, progress=False
+    )
     for obj in DataSet(dst).objects():
         a = read_npz(DataSet(dst).grasps(obj["id"]))
         b = read_npz(DataSet(smoke_repo / "data" / "synthetic").grasps(obj["id"]))
@@ -106,7 +112,10 @@ def test_import_user_meshes_skips_bad_files_with_reasons(smoke_repo: Path, tmp_p
     bad.vertices[0] = [np.nan, 0.0, 0.0]
     (meshes / "nan.obj").write_text(
         "\n".join(f"v {x} {y} {z}" for x, y, z in bad.vertices)
-        + "\n" + "\n".join(f"f {a + 1} {b + 1} {c + 1}" for a, b, c in bad.faces) + "\n")
+        + "\n"
+        + "\n".join(f"f {a + 1} {b + 1} {c + 1}" for a, b, c in bad.faces)
+        + "\n"
+    )
     cfg = load_config(smoke_repo / "params.yaml").objects.external
     report = import_meshes(meshes, tmp_path / "mine", cfg, scale=None, workers=1, progress=False)
     ds = DataSet(tmp_path / "mine")

@@ -172,25 +172,18 @@ def sample_surface(mesh: trimesh.Trimesh, n: int, rng: np.random.Generator) -> n
     return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
 
 
-def surface_distance(points: np.ndarray, mesh: trimesh.Trimesh) -> np.ndarray:
-    """(N,) unsigned distance from each point (N, 3) to the mesh surface (exact).
-
-    The mesh is split into triangles no longer than DISTANCE_EDGE. With d_c the distance
-    to the nearest triangle centroid (an upper bound: centroids lie on the surface) and
-    r the largest centroid-to-corner distance, the nearest triangle has its centroid
-    within d_c + r, so testing those triangles exactly (trimesh's closest point on a
-    triangle) gives the exact distance. Points further than DISTANCE_FAR from every
-    centroid get d_c (at most r too large): far beyond any tolerance anyway.
-    Much faster than trimesh.proximity for this use.
-    """
-    query = _DistanceQuery(mesh)
-    return query.exact(np.asarray(points, dtype=np.float64).reshape(-1, 3))
-
-
 def max_surface_distance(points: np.ndarray, mesh: trimesh.Trimesh) -> float:
-    """max_i distance(points_i, mesh surface): surface_distance's maximum, computed
-    exactly for the points whose upper bound (d_c) could still beat the running maximum,
-    in batches by decreasing bound (most points are skipped)."""
+    """The largest distance (m) from the points (N, 3) to the mesh surface.
+
+    The mesh is split into triangles no longer than DISTANCE_EDGE. With d_c a point's
+    distance to the nearest triangle centroid (an upper bound: centroids lie on the
+    surface) and r the largest centroid-to-corner distance, the nearest triangle has its
+    centroid within d_c + r, so testing those triangles exactly (trimesh's closest point
+    on a triangle) gives the exact distance. Points are refined in batches by decreasing
+    d_c until no remaining bound can beat the running maximum, so most are skipped.
+    Points further than DISTANCE_FAR from every centroid keep d_c (at most r too large):
+    far beyond any tolerance anyway. Much faster than trimesh.proximity for this use.
+    """
     query = _DistanceQuery(mesh)
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     bound, _ = query.tree.query(points)
@@ -216,9 +209,8 @@ class _DistanceQuery:
         self.reach = float(np.linalg.norm(self.triangles - centroids[:, None], axis=2).max())
         self.tree = cKDTree(centroids)
 
-    def exact(self, points: np.ndarray, bound: np.ndarray | None = None) -> np.ndarray:
-        if bound is None:
-            bound, _ = self.tree.query(points)
+    def exact(self, points: np.ndarray, bound: np.ndarray) -> np.ndarray:
+        """Distances of points (N, 3) given their centroid bounds d_c (N,)."""
         near = np.flatnonzero(bound <= DISTANCE_FAR)
         out = bound.copy()
         if len(near) == 0:
@@ -245,8 +237,9 @@ def hausdorff_distance(
     equivalent of sampling part surfaces and dropping samples inside other parts: the
     union's surface is the part surface that lies inside no other part. Then n_samples
     points are drawn on each surface and the largest nearest-surface distance to the
-    other surface is taken, both ways. A filled cavity (a closed mug) shows up as a
-    large distance from the cavity's walls to the union.
+    other surface is taken, both ways (max_surface_distance: exact up to 6 mm, an upper
+    bound beyond). A filled cavity (a closed mug) shows up as a large distance from the
+    cavity's walls to the union.
     """
     rng = np.random.default_rng(0) if rng is None else rng
     union = union_mesh(parts)

@@ -9,7 +9,7 @@ decomposition: solids of revolution are cut into profile bands (one convex hull 
 whose 2D profile, hull-filled, stays within PROFILE_TOL), thin-walled rings (a bowl's or a
 mug's wall, a can's rim) into angular wedges of those bands (wedge count chosen so a
 chord sags by at most ANGULAR_TOL), boxes, wheels, cabins and handle pieces are their own
-hulls. Cavities (cup insides, the tissue box's slot and hollow) stay open by
+hulls. Cavities (cup insides, the tissue box's slot recess) stay open by
 construction. Measured against CoACD on the same objects (threshold 0.05 / 0.03, 16 / 32
 parts): CoACD took 1.5-19 s per object and stayed 2-9 mm from bowls, mugs and cans;
 construction takes 0.01-0.1 s and stays within 1.5 mm (more parts on bowls: ~120).
@@ -103,7 +103,7 @@ RANGES: dict[str, dict[str, tuple[float, float]]] = {
         "width": (0.062, 0.080),
         "length": (0.080, 0.148),
         "height": (0.062, 0.130),
-        "wall": (0.0025, 0.005),
+        "slot_depth": (0.012, 0.030),  # the recess under the opening; below it, tissues
         "slot_length": (0.45, 0.75),  # / length
         "slot_width": (0.012, 0.025),
     },
@@ -140,16 +140,19 @@ RANGES: dict[str, dict[str, tuple[float, float]]] = {
     },
 }
 
-# The parameter band reserved for the test split, per category.
+# The parameter band reserved for the test split, per category: train and val never
+# draw inside it, test only inside it (interpolation bands: a test object is new in
+# shape, not out of the size range). Where a range is derived (cylinder, can and mug
+# heights = aspect x diameter), "height" is a feasibility bound, not drawn.
 HELD_OUT: dict[str, tuple[str, tuple[float, float]]] = {
     "bowl": ("wall_exponent", (1.8, 2.4)),  # round (elliptical) walls; train: conical, boxy
-    "bottle": ("neck_ratio", (0.30, 0.38)),
-    "mug": ("aspect", (1.05, 1.20)),
-    "cylinder": ("aspect", (1.20, 1.45)),
-    "cuboid": ("aspect", (1.30, 1.50)),
-    "tissue_box": ("length", (0.105, 0.120)),
-    "soda_can": ("aspect", (1.65, 1.80)),
-    "toy_car": ("cabin_fraction", (0.45, 0.60)),
+    "bottle": ("neck_ratio", (0.30, 0.38)),  # medium necks; train: thin and wide necks
+    "mug": ("aspect", (1.05, 1.20)),  # cup height / diameter
+    "cylinder": ("aspect", (1.20, 1.45)),  # height / diameter
+    "cuboid": ("aspect", (1.30, 1.50)),  # depth / width of the footprint
+    "tissue_box": ("length", (0.105, 0.120)),  # box length
+    "soda_can": ("aspect", (1.65, 1.80)),  # height / diameter
+    "toy_car": ("cabin_fraction", (0.45, 0.60)),  # cabin length / car length
 }
 
 # Categorical variety (not held out): tissue-box slot outlines.
@@ -680,10 +683,13 @@ def _box_corners(hx: float, hy: float, z0: float, z1: float, x0: float = 0.0) ->
 
 
 def _tissue_box(draw: _Drawer):
+    """A full tissue box: a closed box whose top has a slot opening onto a recess of
+    `slot_depth`, solid below it (the tissues). A hollow box would make every wall pinch
+    a candidate whose inner finger sits in a closed cavity no finger can reach."""
     width = draw("width")
     length = draw("length")
     height = draw("height")
-    t = draw("wall")
+    depth = draw("slot_depth")
     slot_len = draw("slot_length") * length
     slot_w = draw("slot_width")
     shape = draw.choice("slot_shape", SLOT_SHAPES)
@@ -691,20 +697,10 @@ def _tissue_box(draw: _Drawer):
     hx, hy = width / 2.0, length / 2.0
 
     outer = convex_hull(_box_corners(hx, hy, 0.0, height))
-    cavity = convex_hull(_box_corners(hx - t, hy - t, t, height - t))
-    opening = convex_hull(_prism(slot, height - t - 0.001, height + 0.001))
-    mesh = from_manifold(to_manifold(outer) - to_manifold(cavity) - to_manifold(opening))
-
-    end_wall = _box_corners(hx - t, t / 2, t, height - t)  # between the side walls
-    walls = [
-        _box_corners(hx, hy, 0.0, t),  # bottom
-        _box_corners(t / 2, hy, t, height - t, x0=hx - t / 2),  # sides
-        _box_corners(t / 2, hy, t, height - t, x0=-hx + t / 2),
-        end_wall + [0.0, hy - t / 2, 0.0],  # ends
-        end_wall - [0.0, hy - t / 2, 0.0],
-    ]
-    parts = [convex_hull(w) for w in walls]
-    parts += [convex_hull(_prism(p, height - t, height)) for p in _plate_sectors(slot, hx, hy)]
+    opening = convex_hull(_prism(slot, height - depth, height + 0.001))
+    mesh = from_manifold(to_manifold(outer) - to_manifold(opening))
+    parts = [convex_hull(_box_corners(hx, hy, 0.0, height - depth))]
+    parts += [convex_hull(_prism(p, height - depth, height)) for p in _plate_sectors(slot, hx, hy)]
     return mesh, parts
 
 
