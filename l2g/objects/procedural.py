@@ -12,7 +12,7 @@ chord sags by at most ANGULAR_TOL), boxes, wheels, cabins and handle pieces are 
 hulls. Cavities (cup insides, the tissue box's slot recess) stay open by
 construction. Measured against CoACD on the same objects (threshold 0.05 / 0.03, 16 / 32
 parts): CoACD took 1.5-19 s per object and stayed 2-9 mm from bowls, mugs and cans;
-construction takes 0.01-0.1 s and stays within 1.5 mm (more parts on bowls: ~120).
+construction takes 0.01-0.1 s and stays within 2 mm (bowls need the most parts: ~85).
 
 Sizes follow ShapeNetSem-8 as the paper scales it (smallest side > 60 mm, largest <
 150 mm); each category keeps one extent in about 60-80 mm (or a wall the fingers can
@@ -44,9 +44,9 @@ CATEGORIES = (
 )
 SPLITS = ("train", "val", "test")
 
-N_THETA = 48  # angular segments of every solid of revolution (a 74 mm radius sags 0.16 mm)
+N_THETA = 32  # angular segments of every solid of revolution (a 74 mm radius sags 0.36 mm)
 PROFILE_TOL = 0.0005  # m: how far a part's 2D profile hull may reach outside the profile
-ANGULAR_TOL = 0.001  # m: sag allowed where a wedge's hull replaces an inner arc by a chord
+ANGULAR_TOL = 0.0015  # m: sag allowed where a wedge's hull replaces an inner arc by a chord
 EXCESS_STEP = 0.0003  # m: sampling step along profile hulls when measuring their excess
 PROFILE_POINTS = 24  # samples along each curved profile segment
 
