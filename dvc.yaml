@@ -65,3 +65,23 @@ stages:
       metrics:
         - reports/data/annotate-${item}.json:
             cache: false
+  data_report:
+    cmd: python stages/data_report.py
+    deps:
+      - stages/data_report.py
+      - data/synthetic/grasps
+      - data/external/grasps
+      - data/synthetic/views
+      - data/external/views
+      - reports/data/objects-synthetic.json
+      - reports/data/objects-external.json
+      - reports/data/annotate-synthetic.json
+      - reports/data/annotate-external.json
+    params:
+      - profile
+    outs:
+      - reports/data.md:
+          cache: false
+    metrics:
+      - reports/data_stats.json:
+          cache: false

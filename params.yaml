@@ -1,6 +1,7 @@
 # The default profile: the whole chain on a 2-core CPU. Grouped by stage; every key is
 # checked against l2g/config.py (an unknown or mistyped key is an error). Profiles in
 # profiles/ override some of these keys. Lengths in metres, angles in degrees.
+profile: default      # the name reports/ carry; each profile overrides it
 objects:
   synthetic:          # procedural ShapeNetSem-8-like set (l2g/objects/procedural.py)
     categories: [bowl, bottle, mug, cylinder, cuboid, tissue_box, soda_can, toy_car]

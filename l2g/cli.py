@@ -66,43 +66,36 @@ def _data_stage(
     typer.echo(json.dumps({k: v for k, v in report.items() if k != "categories"}, indent=2))
 
 
-@data_app.command("objects")
-def data_objects(
-    set_name: str = typer.Argument(..., metavar="SET", help="synthetic | external"),
-    params: Path = ParamsOpt,
-    profile: str | None = ProfileOpt,
-    data_root: Path = DataRootOpt,
-    reports_root: Path = ReportsOpt,
-    workers: int | None = WorkersOpt,
-) -> None:
-    """Build a set's objects: meshes, collision parts, URDFs and the manifest."""
-    _data_stage("objects", set_name, params, profile, data_root, reports_root, workers)
+def _register_data_stage(stage: str, set_help: str, doc: str) -> None:
+    """`l2g-exp data STAGE SET`: the same call as the DVC stage STAGE@SET."""
+
+    def command(
+        set_name: str = typer.Argument(..., metavar="SET", help=set_help),
+        params: Path = ParamsOpt,
+        profile: str | None = ProfileOpt,
+        data_root: Path = DataRootOpt,
+        reports_root: Path = ReportsOpt,
+        workers: int | None = WorkersOpt,
+    ) -> None:
+        _data_stage(stage, set_name, params, profile, data_root, reports_root, workers)
+
+    command.__doc__ = doc
+    data_app.command(stage)(command)
 
 
-@data_app.command("render")
-def data_render(
-    set_name: str = typer.Argument(..., metavar="SET"),
-    params: Path = ParamsOpt,
-    profile: str | None = ProfileOpt,
-    data_root: Path = DataRootOpt,
-    reports_root: Path = ReportsOpt,
-    workers: int | None = WorkersOpt,
-) -> None:
-    """Render partial point clouds of every object of a set."""
-    _data_stage("render", set_name, params, profile, data_root, reports_root, workers)
-
-
-@data_app.command("annotate")
-def data_annotate(
-    set_name: str = typer.Argument(..., metavar="SET"),
-    params: Path = ParamsOpt,
-    profile: str | None = ProfileOpt,
-    data_root: Path = DataRootOpt,
-    reports_root: Path = ReportsOpt,
-    workers: int | None = WorkersOpt,
-) -> None:
-    """Sample antipodal candidates and label each in the simulator."""
-    _data_stage("annotate", set_name, params, profile, data_root, reports_root, workers)
+_register_data_stage(
+    "objects",
+    "synthetic | external",
+    "Build a set's objects: meshes, collision parts, URDFs and the manifest.",
+)
+_register_data_stage(
+    "render", "a set under --data-root", "Render partial point clouds of every object of a set."
+)
+_register_data_stage(
+    "annotate",
+    "a set under --data-root",
+    "Sample antipodal candidates and label each in the simulator.",
+)
 
 
 @data_app.command("import")

@@ -117,6 +117,7 @@ class AnnotateConfig:
 
 @dataclass(frozen=True)
 class Config:
+    profile: str = "default"  # each profile sets its own name; reports say which made them
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     annotate: AnnotateConfig = field(default_factory=AnnotateConfig)

@@ -26,7 +26,8 @@ from l2g.config import (
     stage_hash,
 )
 from l2g.dataset import DataSet, is_up_to_date, read_npz, view_points
-from l2g.io import write_json, write_npz
+from l2g.io import write_json, write_npz, write_text
+from l2g.sim import OUTCOME_NAMES
 from l2g.workers import object_rng, run_all
 
 PACKAGE = Path(__file__).resolve().parent
@@ -209,6 +210,23 @@ def _rest_and_write(
     return metas
 
 
+def _skipped(
+    ds: DataSet, obj_id: str, category: str, source: str, key: str, err: Exception
+) -> dict:
+    """The manifest entry of a mesh that was skipped, with the reason."""
+    meta = {
+        "id": obj_id,
+        "category": category,
+        "split": "test",
+        "source": source,
+        "stage_hash": key,
+        "skipped": str(err),
+        "seconds": 0.0,
+    }
+    _write_meta(ds, meta)
+    return meta
+
+
 def _cached_group(ds: DataSet, base: str, max_poses: int, key: str) -> list[dict] | None:
     cached = [_cached_meta(ds, f"{base}-p{k}", key) for k in range(max_poses)]
     return [m for m in cached if m is not None] if cached[0] is not None else None
@@ -230,17 +248,7 @@ def _external_source(task: tuple[str, dict, ExternalObjectsConfig, str]) -> list
     try:
         mesh, parts = load_external(source, rng)
     except MeshError as err:
-        meta = {
-            "id": f"{source['id']}-p0",
-            "category": category,
-            "split": "test",
-            "source": origin,
-            "stage_hash": key,
-            "skipped": str(err),
-            "seconds": 0.0,
-        }
-        _write_meta(ds, meta)
-        return [meta]
+        return [_skipped(ds, f"{source['id']}-p0", category, origin, key, err)]
     return _rest_and_write(
         ds,
         source["id"],
@@ -295,17 +303,7 @@ def _user_mesh(task: tuple[str, str, float | None, ExternalObjectsConfig, str]) 
         mesh = load_user_mesh(path, scale=scale, require_watertight=True)
         parts = convex_decomposition(mesh, seed=cfg.seed)
     except MeshError as err:
-        meta = {
-            "id": f"{base}-p0",
-            "category": "user",
-            "split": "test",
-            "source": str(path),
-            "stage_hash": key,
-            "skipped": str(err),
-            "seconds": 0.0,
-        }
-        _write_meta(ds, meta)
-        return [meta]
+        return [_skipped(ds, f"{base}-p0", "user", str(path), key, err)]
     return _rest_and_write(
         ds,
         base,
@@ -572,17 +570,6 @@ def annotate_set(cfg: AnnotateConfig, root: Path, workers: int, progress: bool =
     return annotation_report(ds.name, results)
 
 
-OUTCOME_KEYS = (
-    "success",
-    "collision_ground",
-    "collision_object",
-    "untouched",
-    "incorrect_contact",
-    "fallen",
-    "timeout",
-)
-
-
 def annotation_report(name: str, results: list[dict]) -> dict:
     def block(rows: list[dict]) -> dict:
         hist = np.sum([r["outcomes"] for r in rows], axis=0)
@@ -592,7 +579,7 @@ def annotation_report(name: str, results: list[dict]) -> dict:
             "objects": len(rows),
             "grasps": total,
             "positive_rate": round(float(hist[0]) / max(1, total), 4),
-            "outcomes": {k: int(n) for k, n in zip(OUTCOME_KEYS, hist, strict=False)},
+            "outcomes": {k: int(n) for k, n in zip(OUTCOME_NAMES, hist, strict=False)},
             "objects_without_positive": sum(r["outcomes"][0] == 0 for r in rows),
             "visible_positive_grasps_per_view": {
                 "min": int(min(visible)),
@@ -707,3 +694,109 @@ def stage_main(stage: str, argv: list[str]) -> None:
     if len(argv) != 1:
         raise SystemExit(f"usage: python stages/{stage}.py SET")
     run_data_stage(stage, argv[0], load_config("params.yaml"), workers=default_workers())
+
+
+def _git_commit(cwd: Path) -> str:
+    import subprocess
+
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return out.stdout.strip() + ("+changes" if dirty else "")
+
+
+def data_report(data_root: Path, reports_root: Path, profile: str = "default") -> str:
+    """reports/data.md: per set and category, objects, views, grasps, positive rate and the
+    outcome shares, with the collision-model and split checks from the stage reports."""
+    stats = data_stats(data_root)
+    reports_root = Path(reports_root)
+    lines = [
+        "# Grasp data",
+        "",
+        f"Profile `{profile}`, commit `{_git_commit(reports_root.resolve().parent)}`. "
+        "Written by the `data_report` stage from data/ and reports/data/*.json.",
+        "",
+    ]
+    names = ["success", "collision_ground", "collision_object", "untouched", "fallen", "timeout"]
+    for name, s in stats["sets"].items():
+        objects = _read_report(reports_root / "data" / f"objects-{name}.json")
+        annotate = _read_report(reports_root / "data" / f"annotate-{name}.json")
+        lines += [
+            f"## {name}",
+            "",
+            f"{s['objects']} objects {s['splits']}, {s['views']} views, {s['grasps']} "
+            f"labelled candidates, positive rate {_pct(s['positive_rate'])}, "
+            f"{s['skipped']} meshes skipped.",
+            "",
+        ]
+        lines += [
+            "| category | objects | grasps | positive | " + " | ".join(names[1:]) + " |",
+            "|---" * (4 + len(names) - 1) + "|",
+        ]
+        for cat, c in s["categories"].items():
+            shares = [_pct(c["outcomes"][k] / max(1, c["grasps"])) for k in names[1:]]
+            lines.append(
+                f"| {cat} | {c['objects']} | {c['grasps']} | {_pct(c['positive_rate'])} | "
+                + " | ".join(shares)
+                + " |"
+            )
+        lines.append("")
+        if objects:
+            cats = objects.get("categories", {})
+            lines += [
+                f"Collision models: worst Hausdorff distance to the mesh "
+                f"{objects['hausdorff_mm_max']:.2f} mm (limit 2 mm); objects without a "
+                f"graspable width: {_pct(objects['no_graspable_width_share'])}."
+            ]
+            chamfer = {
+                c: v["test_nearest_train_chamfer_mm"]
+                for c, v in cats.items()
+                if v.get("test_nearest_train_chamfer_mm")
+            }
+            if chamfer:
+                lines += [
+                    "",
+                    "Test objects' Chamfer distance to their nearest training object "
+                    "(mm): "
+                    + "; ".join(
+                        f"{c} " + ", ".join(f"{d:.1f}" for d in v) for c, v in chamfer.items()
+                    )
+                    + ".",
+                ]
+            for skip in objects.get("skipped", []):
+                lines.append(f"- skipped {skip['source']}: {skip['reason']}")
+        if annotate and annotate.get("visible_positive_grasps_per_view"):
+            v = annotate["visible_positive_grasps_per_view"]
+            lines += [
+                "",
+                f"Positive grasps with both contacts visible (within 3.5 mm of a cloud "
+                f"point) per view: median {v['median']:.0f}, min {v['min']}, max {v['max']}; "
+                f"{v['views_with_none']} views have none.",
+            ]
+        lines.append("")
+    text = "\n".join(lines)
+    write_text(reports_root / "data.md", text)
+    write_json(reports_root / "data_stats.json", stats)
+    return text
+
+
+def _read_report(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"

@@ -1,4 +1,5 @@
 # A larger CPU run over several sittings (resumable stage by stage). Overrides params.yaml.
+profile: cpu-full
 objects:
   synthetic:
     train: 20

@@ -1,4 +1,5 @@
 # Tests: the whole chain in seconds. Overrides params.yaml.
+profile: smoke
 objects:
   synthetic:
     categories: [bottle, mug, cuboid]

@@ -47,6 +47,15 @@ def test_repro_writes_every_set(smoke_repo: Path):
     assert {o["split"] for o in synthetic} == {"train", "val", "test"}
 
 
+def test_data_report_names_profile_and_categories(smoke_repo: Path):
+    text = (smoke_repo / "reports" / "data.md").read_text()
+    assert "Profile `smoke`" in text
+    for cat in load_config(smoke_repo / "params.yaml").objects.synthetic.categories:
+        assert f"| {cat} |" in text
+    stats = json.loads((smoke_repo / "reports" / "data_stats.json").read_text())
+    assert set(stats["sets"]) == set(SETS)
+
+
 def test_repro_again_is_up_to_date(smoke_repo: Path):
     out = run(["dvc", "status"], smoke_repo).stdout
     assert "up to date" in out, out

@@ -30,18 +30,9 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
+from l2g.config import CATEGORIES
 from l2g.objects.collision import convex_hull, from_manifold, to_manifold
 
-CATEGORIES = (
-    "bowl",
-    "bottle",
-    "mug",
-    "cylinder",
-    "cuboid",
-    "tissue_box",
-    "soda_can",
-    "toy_car",
-)
 SPLITS = ("train", "val", "test")
 
 N_THETA = 32  # angular segments of every solid of revolution (a 74 mm radius sags 0.36 mm)
