@@ -69,6 +69,7 @@ stages:
     cmd: python stages/data_report.py
     deps:
       - stages/data_report.py
+      - l2g/pipeline.py
       - data/synthetic/grasps
       - data/external/grasps
       - data/synthetic/views

@@ -378,10 +378,17 @@ def _finish_objects(
         for m in metas
         if "skipped" in m
     ]
+    # timings stay out of the manifest: it is then the same for the same objects, and the
+    # stages downstream of it do not rerun when the objects are rebuilt unchanged
+    timeless = [{k: v for k, v in o.items() if k != "seconds"} for o in objects]
     ds.write_manifest(
-        {"set": ds.name, "kind": kind, "config": cfg, "objects": objects, "skipped": skipped}
+        {"set": ds.name, "kind": kind, "config": cfg, "objects": timeless, "skipped": skipped}
     )
-    return objects_report(ds)
+    report = objects_report(ds)
+    report["seconds_per_object"] = (
+        round(float(np.mean([o["seconds"] for o in objects])), 3) if objects else None
+    )
+    return report
 
 
 def objects_report(ds: DataSet) -> dict:
@@ -412,9 +419,6 @@ def objects_report(ds: DataSet) -> dict:
             sum(not o["graspable"] for o in objs) / max(1, len(objs)), 4
         ),
         "hausdorff_mm_max": max((o.get("hausdorff_mm") or 0.0 for o in objs), default=None),
-        "seconds_per_object": round(float(np.mean([o["seconds"] for o in objs])), 3)
-        if objs
-        else None,
         "categories": cats,
     }
 
@@ -707,8 +711,17 @@ def _git_commit(cwd: Path) -> str:
             text=True,
             check=True,
         )
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+        dirty = subprocess.run(  # the pipeline's own outputs do not count as changes
+            [
+                "git",
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ".",
+                ":!reports",
+                ":!dvc.lock",
+            ],
             cwd=cwd,
             capture_output=True,
             text=True,
