@@ -33,6 +33,7 @@ stages:
       deps:
         - stages/render.py
         - l2g/render.py
+        - l2g/pipeline.py
         - data/${item}/manifest.json
         - data/${item}/meshes
       params:
@@ -50,6 +51,7 @@ stages:
       deps:
         - stages/annotate.py
         - l2g/annotate.py
+        - l2g/pipeline.py
         - l2g/grasp.py
         - l2g/sim
         - data/${item}/manifest.json

@@ -122,12 +122,6 @@ class Config:
     render: RenderConfig = field(default_factory=RenderConfig)
     annotate: AnnotateConfig = field(default_factory=AnnotateConfig)
 
-    def section(self, name: str) -> Any:
-        node: Any = self
-        for part in name.split("."):
-            node = getattr(node, part)
-        return node
-
 
 def stage_hash(*sections: Any) -> str:
     """A short, stable hash of config sections (dataclasses), to tag outputs with."""

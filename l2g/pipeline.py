@@ -40,6 +40,11 @@ STAGE_CODE = {
 }
 
 
+# The layout of each stage's per-object files: bump when what a file holds changes, so
+# files of the old layout are redone rather than resumed.
+FILE_FORMAT = {"objects": 1, "render": 2, "annotate": 1}
+
+
 def code_hash(stage: str) -> str:
     digest = hashlib.sha256()
     for name in STAGE_CODE[stage]:
@@ -54,7 +59,7 @@ def _key(stage: str, *parts: object) -> str:
     """The hash per-object files of `stage` carry: config sections, inputs, code."""
     config = [p for p in parts if not isinstance(p, str)]
     inputs = "".join(p for p in parts if isinstance(p, str))
-    return f"{stage_hash(*config)}-{inputs}-{code_hash(stage)}"
+    return f"{stage_hash(*config)}-{inputs}-{code_hash(stage)}-v{FILE_FORMAT[stage]}"
 
 
 # ---------------------------------------------------------------- objects
@@ -165,10 +170,7 @@ def _rest_and_write(
     mesh,
     parts,
     rng: np.random.Generator,
-    drops: int,
-    max_poses: int,
-    drop_density: float,
-    density: float,
+    cfg: ExternalObjectsConfig,
     key: str,
     extra: dict,
     start: float,
@@ -184,12 +186,17 @@ def _rest_and_write(
     metas = []
     try:
         poses = resting_poses(
-            mesh, parts, n_drops=drops, rng=rng, density=drop_density, max_poses=max_poses
+            mesh,
+            parts,
+            n_drops=cfg.drops,
+            rng=rng,
+            density=cfg.drop_density,
+            max_poses=cfg.max_poses,
         )
         for k, (rotation, frequency) in enumerate(poses):
             obj_id = f"{base}-p{k}"
             placed_mesh, placed_parts = place_resting(mesh, parts, rotation)
-            fields = write_object(ds.root, obj_id, placed_mesh, placed_parts, density=density)
+            fields = write_object(ds.root, obj_id, placed_mesh, placed_parts, density=cfg.density)
             metas.append(
                 {
                     "id": obj_id,
@@ -257,10 +264,7 @@ def _external_source(task: tuple[str, dict, ExternalObjectsConfig, str]) -> list
         mesh,
         parts,
         rng,
-        cfg.drops,
-        cfg.max_poses,
-        cfg.drop_density,
-        cfg.density,
+        cfg,
         key,
         {"largest_side_mm": round(1000 * float(mesh.extents.max()), 2)},
         start,
@@ -312,10 +316,7 @@ def _user_mesh(task: tuple[str, str, float | None, ExternalObjectsConfig, str]) 
         mesh,
         parts,
         rng,
-        cfg.drops,
-        cfg.max_poses,
-        cfg.drop_density,
-        cfg.density,
+        cfg,
         key,
         {"scale": scale},
         start,
@@ -378,9 +379,9 @@ def _finish_objects(
         for m in metas
         if "skipped" in m
     ]
-    # timings stay out of the manifest: it is then the same for the same objects, and the
-    # stages downstream of it do not rerun when the objects are rebuilt unchanged
-    timeless = [{k: v for k, v in o.items() if k != "seconds"} for o in objects]
+    # timings and code hashes stay out of the manifest: it is then the same for the same
+    # objects, and the stages downstream of it do not rerun when they are rebuilt unchanged
+    timeless = [{k: v for k, v in o.items() if k not in ("seconds", "stage_hash")} for o in objects]
     ds.write_manifest(
         {"set": ds.name, "kind": kind, "config": cfg, "objects": timeless, "skipped": skipped}
     )
@@ -434,8 +435,15 @@ def _render_object(task: tuple[str, dict, RenderConfig, str]) -> dict:
     root, obj, cfg, key = task
     ds = DataSet(Path(root))
     path = ds.views(obj["id"])
-    if is_up_to_date(path, key):
-        return {"id": obj["id"], "cached": True}
+    cached = is_up_to_date(path, key)
+    if cached:
+        views = read_npz(path, ("offsets", "ms_per_view"))
+        return {
+            "id": obj["id"],
+            "cached": True,
+            "ms_per_view": float(views["ms_per_view"]),
+            "points": np.diff(views["offsets"]).tolist(),
+        }
     mesh = trimesh.load(ds.mesh(obj["id"]), force="mesh", process=False)
     start = time.perf_counter()
     views = render_views(
@@ -448,7 +456,7 @@ def _render_object(task: tuple[str, dict, RenderConfig, str]) -> dict:
         noise_std=cfg.noise_std,
     )
     ms_per_view = 1000.0 * (time.perf_counter() - start) / cfg.views
-    write_npz(path, **views, stage_hash=np.array(key))
+    write_npz(path, **views, ms_per_view=np.array(ms_per_view), stage_hash=np.array(key))
     return {
         "id": obj["id"],
         "cached": False,
@@ -467,14 +475,14 @@ def render_set(cfg: RenderConfig, root: Path, workers: int, progress: bool = Tru
     results = run_all(_render_object, tasks, workers, desc=f"render {ds.name}", progress=progress)
     _prune_folder(ds.root / "views", {o["id"] for o in manifest["objects"]}, ".npz")
     fresh = [r for r in results if not r["cached"]]
-    points = [p for r in fresh for p in r["points"]]
+    points = [p for r in results for p in r["points"]]
     return {
         "set": ds.name,
         "objects": len(results),
         "views": len(results) * cfg.views,
         "rendered_now": len(fresh),
-        "ms_per_view": round(float(np.mean([r["ms_per_view"] for r in fresh])), 2)
-        if fresh
+        "ms_per_view": round(float(np.mean([r["ms_per_view"] for r in results])), 2)
+        if results
         else None,
         "points_per_view": {
             "min": int(min(points)),

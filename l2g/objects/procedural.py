@@ -412,6 +412,12 @@ def _axis_pairs(outer: np.ndarray) -> np.ndarray:
     return np.column_stack([np.zeros(len(outer)), outer[:, 1]])
 
 
+def _solid_of_revolution(outer: np.ndarray) -> tuple[trimesh.Trimesh, list[trimesh.Trimesh]]:
+    """Mesh and convex parts of the solid swept by an outer profile chain (M, 2) (r, z)."""
+    axis = _axis_pairs(outer)
+    return revolve(np.vstack([outer, axis[::-1]])), revolved_parts(outer, axis)
+
+
 def _ease(n: int) -> np.ndarray:
     """n parameters in [0, 1], denser near both ends (where profile curvature is high)."""
     return 0.5 - 0.5 * np.cos(np.pi * np.linspace(0.0, 1.0, n))
@@ -502,9 +508,7 @@ def _bottle(draw: _Drawer):
         ]
     )
     outer = np.vstack([[0.0, 0.0], base, body[1:], shoulder[1:], top])
-    return revolve(np.vstack([outer, _axis_pairs(outer)[::-1]])), revolved_parts(
-        outer, _axis_pairs(outer)
-    )
+    return _solid_of_revolution(outer)
 
 
 def _cylinder(draw: _Drawer):
@@ -524,9 +528,7 @@ def _cylinder(draw: _Drawer):
             [0.0, height],
         ]
     )
-    return revolve(np.vstack([outer, _axis_pairs(outer)[::-1]])), revolved_parts(
-        outer, _axis_pairs(outer)
-    )
+    return _solid_of_revolution(outer)
 
 
 def _soda_can(draw: _Drawer):
