@@ -1,0 +1,141 @@
+"""L2G training losses (REFERENCE.md, "L2G details (code)").
+
+Every loss is computed in the authors' normalised, anisotropically scaled frame (x, y divided
+by 0.11 m, z by 0.22 m; `l2g.models.geometry`), as in their code: distances are in normalised
+units, sigma in squared normalised units, and quaternions are those of the frames built from
+the normalised contacts. Metres appear only at test time.
+
+L = alpha * L_cc + sigma + (L_centre + lam * L_quat) + BCE, alpha = 10, lam = 0.1.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from l2g.models.geometry import contacts_to_pose_torch
+from l2g.models.pointnet2 import _square_distances
+
+
+def _pad(targets: list[Tensor]) -> tuple[Tensor, Tensor]:
+    """A list of (T_b, 3) -> padded (B, T, 3) and mask (B, T) bool."""
+    t = max(x.shape[0] for x in targets)
+    ref = targets[0]
+    padded = ref.new_zeros(len(targets), t, 3)
+    mask = torch.zeros(len(targets), t, dtype=torch.bool, device=ref.device)
+    for b, x in enumerate(targets):
+        padded[b, : x.shape[0]] = x
+        mask[b, : x.shape[0]] = True
+    return padded, mask
+
+
+def closeness_coverage_loss(
+    sampled: Tensor, targets: Tensor | list[Tensor], mask: Tensor | None = None
+) -> Tensor:
+    """SampleNet's simplification loss on the pre-projection points, normalised frame.
+
+    sampled: (B, M, 3); targets: a list of (T_b, 3) or padded (B, T, 3) with mask (B, T) bool
+    (None: all valid). With squared nearest-neighbour distances, as SampleNet:
+    mean_s min_t |s - t|^2 + mean_t min_s |t - s|^2 + max_s min_t |s - t|^2, per cloud, then
+    averaged over the batch. Every cloud needs at least one target.
+    """
+    if isinstance(targets, list):
+        targets, mask = _pad(targets)
+    if mask is None:
+        mask = torch.ones(targets.shape[:2], dtype=torch.bool, device=targets.device)
+    counts = mask.sum(-1)
+    if (counts == 0).any():
+        raise ValueError(
+            "closeness_coverage_loss: a cloud has no sampling targets; drop such views from "
+            "the training set"
+        )
+    d2 = _square_distances(sampled, targets)  # (B, M, T)
+    to_target = d2.masked_fill(~mask[:, None, :], float("inf")).amin(-1)  # (B, M)
+    to_sample = d2.amin(1).masked_fill(~mask, 0.0)  # (B, T)
+    closeness = to_target.mean(-1) + to_target.amax(-1)
+    coverage = to_sample.sum(-1) / counts
+    return (closeness + coverage).mean()
+
+
+def projection_loss(sigma: Tensor) -> Tensor:
+    """SampleNet's projection loss: the temperature sigma itself (squared normalised units)."""
+    return sigma
+
+
+def quat_angle(q1: Tensor, q2: Tensor) -> Tensor:
+    """arccos(|<q1, q2>|) of (..., 4) unit quaternions -> (...,) radians (half the rotation
+    angle), computed as 2 atan2(|q1 - s q2|, |q1 + s q2|) with s = sign <q1, q2>: the same
+    value, exactly 0 for equal rotations, with a finite gradient there (arccos has none)."""
+    s = torch.where((q1 * q2).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(q1)
+    a = torch.linalg.vector_norm(q1 - s * q2, dim=-1)
+    b = torch.linalg.vector_norm(q1 + s * q2, dim=-1)
+    return 2.0 * torch.atan2(a, b)
+
+
+def regression_loss(
+    pred_c1: Tensor,
+    pred_c2: Tensor,
+    pred_cos: Tensor,
+    pos_c1: Tensor,
+    pos_c2: Tensor,
+    pos_cos: Tensor,
+    pos_mask: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Grasp regression loss, normalised frame -> (L_centre, L_quat).
+
+    pred_c1, pred_c2: (B, M, 3), pred_cos: (B, M) the predicted grasps; pos_c1, pos_c2:
+    (B, P, 3), pos_cos: (B, P), pos_mask: (B, P) bool (None: all valid) the positive
+    annotations. Each prediction is matched to the positive whose first contact, in either
+    contact order, is nearest to pred_c1. L_centre = mean |centre - centre+| (normalised
+    units); L_quat = mean arccos(|<q, q+>|) (radians) with the quaternions of
+    `contacts_to_pose_torch` (which does not depend on the contact order).
+    """
+    if pos_mask is None:
+        pos_mask = torch.ones(pos_c1.shape[:2], dtype=torch.bool, device=pos_c1.device)
+    if not pos_mask.any(-1).all():
+        raise ValueError("regression_loss: a cloud has no positive annotation")
+    first = torch.cat([pos_c1, pos_c2], dim=1)  # (B, 2P, 3): both contact orders
+    second = torch.cat([pos_c2, pos_c1], dim=1)
+    cos = torch.cat([pos_cos, pos_cos], dim=1)
+    mask = torch.cat([pos_mask, pos_mask], dim=1)
+    d2 = _square_distances(pred_c1.detach(), first).masked_fill(~mask[:, None, :], float("inf"))
+    match = d2.argmin(-1)  # (B, M)
+    batch = torch.arange(match.shape[0], device=match.device)[:, None]
+    gt_c1, gt_c2, gt_cos = first[batch, match], second[batch, match], cos[batch, match]
+    centre, quat, _ = contacts_to_pose_torch(pred_c1, pred_c2, pred_cos)
+    gt_centre, gt_quat, _ = contacts_to_pose_torch(gt_c1, gt_c2, gt_cos)
+    l_centre = torch.linalg.vector_norm(centre - gt_centre, dim=-1).mean()
+    return l_centre, quat_angle(quat, gt_quat).mean()
+
+
+def classification_loss(logits: Tensor, labels: Tensor) -> Tensor:
+    """Binary cross-entropy of the classifier logits (B, G) against labels (B, G) in {0, 1}."""
+    return F.binary_cross_entropy_with_logits(logits, labels.to(logits.dtype))
+
+
+def l2g_loss(
+    out: dict[str, Tensor], batch: dict, alpha: float = 10.0, lam: float = 0.1
+) -> tuple[Tensor, dict[str, Tensor]]:
+    """The total L2G loss of `L2GNet.forward_train` output and a batch, normalised frame.
+
+    batch keys: sample_targets (list of (T_b, 3) or padded (B, T, 3)) with optional
+    sample_mask (B, T); pos_c1, pos_c2 (B, P, 3), pos_cos (B, P), optional pos_mask (B, P);
+    cls_labels (B, G). total = alpha * L_cc + sigma + (L_centre + lam * L_quat) + BCE.
+    Returns (total, parts) with parts cc, sigma, centre, quat, bce (detached).
+    """
+    cc = closeness_coverage_loss(out["sampled"], batch["sample_targets"], batch.get("sample_mask"))
+    sigma = projection_loss(out["sigma"])
+    centre, quat = regression_loss(
+        out["projected"],
+        out["pred_c2"],
+        out["pred_cos"],
+        batch["pos_c1"],
+        batch["pos_c2"],
+        batch["pos_cos"],
+        batch.get("pos_mask"),
+    )
+    bce = classification_loss(out["cls_logits"], batch["cls_labels"])
+    total = alpha * cc + sigma + (centre + lam * quat) + bce
+    parts = {"cc": cc, "sigma": sigma, "centre": centre, "quat": quat, "bce": bce}
+    return total, {k: v.detach() for k, v in parts.items()}
