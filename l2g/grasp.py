@@ -43,15 +43,15 @@ MAX_WIDTH = 0.085  # m, the gripper's maximum opening
 SIM_OFFSET = 0.015  # m, gripper frame placed this far back along its own +Z for simulation
 
 TIE_TOL = 1e-12  # relative size of a component of the unit closing axis treated as zero
-_PERTURB_TOL = 1e-6  # authors' threshold on |X_x * X_y| below which X is perturbed
-_PERTURB = 1e-3  # authors' perturbation added to each component of X
-_NORM_EPS = 1e-12  # as torch.nn.functional.normalize: a zero vector stays zero
+PERTURB_TOL = 1e-6  # authors' threshold on |X_x * X_y| below which X is perturbed
+PERTURB = 1e-3  # authors' perturbation added to each component of X
+NORM_EPS = 1e-12  # as torch.nn.functional.normalize: a zero vector stays zero
 _Z_WORLD = np.array([0.0, 0.0, 1.0])
 
 
 def _normalize(v: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 3) unit vectors; norms below _NORM_EPS are clamped (zero stays zero)."""
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), _NORM_EPS)
+    """(..., 3) -> (..., 3) unit vectors; norms below NORM_EPS are clamped (zero stays zero)."""
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), NORM_EPS)
 
 
 def _check_contacts(contacts: np.ndarray) -> np.ndarray:
@@ -82,8 +82,8 @@ def canonical_contacts(contacts: np.ndarray) -> np.ndarray:
 def _gripper_x(contacts: np.ndarray) -> np.ndarray:
     """(G, 2, 3) canonical contacts -> (G, 3) the authors' X axis (with the 0.001 guard)."""
     x = _normalize(contacts[..., 0, :] - contacts[..., 1, :])
-    perturb = np.abs(x[..., 0] * x[..., 1]) <= _PERTURB_TOL
-    return np.where(perturb[..., None], _normalize(x + _PERTURB), x)
+    perturb = np.abs(x[..., 0] * x[..., 1]) <= PERTURB_TOL
+    return np.where(perturb[..., None], _normalize(x + PERTURB), x)
 
 
 def _tangent_y(x: np.ndarray) -> np.ndarray:

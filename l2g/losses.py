@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from l2g.models.geometry import contacts_to_pose_torch
-from l2g.models.pointnet2 import _square_distances
+from l2g.models.pointnet2 import square_distances
 
 
 def _pad(targets: list[Tensor]) -> tuple[Tensor, Tensor]:
@@ -50,7 +50,7 @@ def closeness_coverage_loss(
             "closeness_coverage_loss: a cloud has no sampling targets; drop such views from "
             "the training set"
         )
-    d2 = _square_distances(sampled, targets)  # (B, M, T)
+    d2 = square_distances(sampled, targets)  # (B, M, T)
     to_target = d2.masked_fill(~mask[:, None, :], float("inf")).amin(-1)  # (B, M)
     to_sample = d2.amin(1).masked_fill(~mask, 0.0)  # (B, T)
     closeness = to_target.mean(-1) + to_target.amax(-1)
@@ -99,7 +99,7 @@ def regression_loss(
     second = torch.cat([pos_c2, pos_c1], dim=1)
     cos = torch.cat([pos_cos, pos_cos], dim=1)
     mask = torch.cat([pos_mask, pos_mask], dim=1)
-    d2 = _square_distances(pred_c1.detach(), first).masked_fill(~mask[:, None, :], float("inf"))
+    d2 = square_distances(pred_c1.detach(), first).masked_fill(~mask[:, None, :], float("inf"))
     match = d2.argmin(-1)  # (B, M)
     batch = torch.arange(match.shape[0], device=match.device)[:, None]
     gt_c1, gt_c2, gt_cos = first[batch, match], second[batch, match], cos[batch, match]

@@ -16,7 +16,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from l2g.grasp import _NORM_EPS, _PERTURB, _PERTURB_TOL, TIE_TOL
+from l2g.grasp import NORM_EPS, PERTURB, PERTURB_TOL, TIE_TOL
 
 NORMALISE = (0.11, 0.11, 0.22)  # metres per normalised unit along x, y, z
 _SIN2_FLOOR = 1e-12  # 1 - cos^2 floor: a finite gradient of sqrt at cos = +-1
@@ -37,8 +37,8 @@ def denormalise_points(points_n: Tensor) -> Tensor:
 
 
 def _normalize(v: Tensor) -> Tensor:
-    """(..., 3) -> (..., 3) unit vectors; norms below _NORM_EPS are clamped (zero stays zero)."""
-    return v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(_NORM_EPS)
+    """(..., 3) -> (..., 3) unit vectors; norms below NORM_EPS are clamped (zero stays zero)."""
+    return v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(NORM_EPS)
 
 
 def canonical_contacts_torch(c1: Tensor, c2: Tensor) -> tuple[Tensor, Tensor]:
@@ -59,8 +59,8 @@ def grasp_frame_torch(c1: Tensor, c2: Tensor, cos: Tensor) -> Tensor:
     a, b = canonical_contacts_torch(c1, c2)
     cos = cos.clamp(-1.0, 1.0)
     x = _normalize(a - b)
-    perturb = (x[..., 0] * x[..., 1]).abs() <= _PERTURB_TOL
-    x = torch.where(perturb[..., None], _normalize(x + _PERTURB), x)
+    perturb = (x[..., 0] * x[..., 1]).abs() <= PERTURB_TOL
+    x = torch.where(perturb[..., None], _normalize(x + PERTURB), x)
     z_world = torch.zeros_like(x)
     z_world[..., 2] = 1.0
     t_y = _normalize(torch.linalg.cross(z_world, x))

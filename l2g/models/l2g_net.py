@@ -20,8 +20,8 @@ from l2g.models.pointnet2 import (
     PointNet2Config,
     PointNet2Indices,
     PointNet2MSG,
-    _square_distances,
     gather_points,
+    square_distances,
 )
 
 VARIANTS = ("full",)  # the ablations ("no_sample", "fps", "no_proj") are not built yet
@@ -71,7 +71,7 @@ def _check_cloud(cloud: Tensor, need: int, what: str) -> None:
 def knn(query: Tensor, cloud: Tensor, k: int) -> Tensor:
     """Indices (B, M, k) long of the k nearest of cloud: (B, N, 3) to each of query: (B, M, 3),
     nearest first."""
-    return _square_distances(query, cloud).topk(k, dim=-1, largest=False, sorted=True).indices
+    return square_distances(query, cloud).topk(k, dim=-1, largest=False, sorted=True).indices
 
 
 class ContactSampler(nn.Module):

@@ -33,7 +33,7 @@ from torch import Tensor, nn
 _EPS = 1e-8  # the reference three_interpolate's 1 / (d + eps)
 
 
-def _square_distances(a: Tensor, b: Tensor) -> Tensor:
+def square_distances(a: Tensor, b: Tensor) -> Tensor:
     """Squared distances (B, M, K) between a: (B, M, 3) and b: (B, K, 3), summed per coordinate
     as the reference kernels do (exact for coincident points, no (B, M, K, 3) temporary)."""
     d2 = (a[:, :, None, 0] - b[:, None, :, 0]) ** 2
@@ -98,13 +98,13 @@ def ball_query(radius: float, nsample: int, points: Tensor, centres: Tensor) -> 
     """Indices (B, S, nsample) long of the first nsample points of points: (B, N, 3) strictly
     within `radius` of each of centres: (B, S, 3), in index order, padded with the first one
     found. A centre that is a cloud point always finds itself."""
-    return _ball_query_d2(_square_distances(centres, points), radius, nsample)
+    return _ball_query_d2(square_distances(centres, points), radius, nsample)
 
 
 def three_nn(xyz_dst: Tensor, xyz_src: Tensor) -> tuple[Tensor, Tensor]:
     """The 3 nearest of xyz_src: (B, S, 3) to each of xyz_dst: (B, N, 3): indices (B, N, 3)
     long and inverse-distance weights (B, N, 3) summing to 1 (fewer than 3 when S < 3)."""
-    d2 = _square_distances(xyz_dst, xyz_src)
+    d2 = square_distances(xyz_dst, xyz_src)
     d2, idx = d2.topk(min(3, xyz_src.shape[1]), dim=-1, largest=False)
     recip = 1.0 / (d2.clamp_min(0).sqrt() + _EPS)
     return idx, recip / recip.sum(-1, keepdim=True)
@@ -158,7 +158,7 @@ class SetAbstractionMSG(nn.Module):
         """Centre indices (B, npoint) into xyz: (B, N, 3) and, per scale, ball indices
         (B, npoint, nsample)."""
         centre_idx = farthest_point_sample(xyz, self.npoint)
-        d2 = _square_distances(gather_points(xyz, centre_idx), xyz)
+        d2 = square_distances(gather_points(xyz, centre_idx), xyz)
         groups = tuple(
             _ball_query_d2(d2, r, k) for r, k in zip(self.radii, self.nsamples, strict=True)
         )
