@@ -61,13 +61,9 @@ def _check_contacts(contacts: np.ndarray) -> np.ndarray:
     return contacts
 
 
-def canonical_contacts(contacts: np.ndarray) -> np.ndarray:
-    """(G, 2, 3) contact pairs -> (G, 2, 3) the same pairs in canonical order.
-
-    The order is kept where X = normalize(c1 - c2) has X_z > 0 and swapped where X_z < 0; a
-    horizontal X (|X_z| <= TIE_TOL) is ordered so that X_x > 0, and if also |X_x| <= TIE_TOL,
-    so that X_y > 0 (module docstring). The result does not depend on the input order.
-    """
+def canonical_order_kept(contacts: np.ndarray) -> np.ndarray:
+    """(G, 2, 3) contact pairs -> (G,) bool: True where the canonical order is the given one
+    (see `canonical_contacts`)."""
     contacts = _check_contacts(contacts)
     d = contacts[..., 0, :] - contacts[..., 1, :]
     tol = TIE_TOL * np.linalg.norm(d, axis=-1)
@@ -76,7 +72,30 @@ def canonical_contacts(contacts: np.ndarray) -> np.ndarray:
     x_tie = np.abs(dx) <= tol
     keep = np.where(~z_tie, dz > 0, np.where(~x_tie, dx > 0, dy > 0))
     keep |= tol == 0  # coincident contacts: nothing to order
+    return keep
+
+
+def canonical_contacts(contacts: np.ndarray) -> np.ndarray:
+    """(G, 2, 3) contact pairs -> (G, 2, 3) the same pairs in canonical order.
+
+    The order is kept where X = normalize(c1 - c2) has X_z > 0 and swapped where X_z < 0; a
+    horizontal X (|X_z| <= TIE_TOL) is ordered so that X_x > 0, and if also |X_x| <= TIE_TOL,
+    so that X_y > 0 (module docstring). The result does not depend on the input order.
+    """
+    keep = canonical_order_kept(contacts)
     return np.where(keep[..., None, None], contacts, contacts[..., ::-1, :])
+
+
+def ordered_to_canonical_cos(contacts: np.ndarray, cos: np.ndarray) -> np.ndarray:
+    """Pitch cosines relative to the given contact order -> the canonical ones (and back: the
+    map is its own inverse). (G, 2, 3), (G,) -> (G,).
+
+    The canonical frame flips X where it swaps the contacts; a flipped X flips tY and keeps
+    tZ, so the same approach Z has cos negated. A pitch relative to the order c1 -> c2 (X =
+    normalize(c1 - c2) never flipped) is a continuous function of the contacts, which a
+    network can regress; the canonical one jumps where X crosses the horizontal.
+    """
+    return np.where(canonical_order_kept(contacts), cos, -np.asarray(cos))
 
 
 def _gripper_x(contacts: np.ndarray) -> np.ndarray:
@@ -269,3 +288,9 @@ def sim_gripper_pose(centres: np.ndarray, quats_wxyz: np.ndarray) -> tuple[np.nd
     z_axis = quat_wxyz_to_matrix(quats_wxyz)[..., :, 2]
     positions = centres + SIM_OFFSET * z_axis
     return positions, quat_wxyz_to_xyzw(quats_wxyz)
+
+
+def top_count(n: int, k: float) -> int:
+    """Number of grasps in the top k% of n ranked ones: max(1, int(k / 100 * n)), 0 when n == 0
+    (the rule-based evaluator's rounding, REFERENCE.md; used for every top-k% metric here)."""
+    return max(1, int(k / 100 * n)) if n > 0 else 0

@@ -14,7 +14,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from l2g.models.geometry import contacts_to_pose_torch
+from l2g.models.geometry import (
+    contacts_to_pose_torch,
+    finger_swap_torch,
+    ordered_to_canonical_cos_torch,
+)
 from l2g.models.pointnet2 import square_distances
 
 
@@ -73,6 +77,9 @@ def quat_angle(q1: Tensor, q2: Tensor) -> Tensor:
     return 2.0 * torch.atan2(a, b)
 
 
+TIE_D2 = 1e-10  # squared normalised units: first contacts this close count as the same point
+
+
 def regression_loss(
     pred_c1: Tensor,
     pred_c2: Tensor,
@@ -86,10 +93,18 @@ def regression_loss(
 
     pred_c1, pred_c2: (B, M, 3), pred_cos: (B, M) the predicted grasps; pos_c1, pos_c2:
     (B, P, 3), pos_cos: (B, P), pos_mask: (B, P) bool (None: all valid) the positive
-    annotations. Each prediction is matched to the positive whose first contact, in either
-    contact order, is nearest to pred_c1. L_centre = mean |centre - centre+| (normalised
+    annotations. Cosines are relative to the given contact order
+    (`l2g.grasp.ordered_to_canonical_cos`), for predictions and annotations alike. Each
+    prediction is matched to the positive whose first contact, in either
+    contact order, is nearest to pred_c1; where several positives share that contact (the
+    pitches of one contact pair), to the one nearest in rotation to the prediction, so that
+    the regressor may settle on any of a contact's successful pitches instead of being pulled
+    to their mean by an arbitrary pick. L_centre = mean |centre - centre+| (normalised
     units); L_quat = mean arccos(|<q, q+>|) (radians) with the quaternions of
-    `contacts_to_pose_torch` (which does not depend on the contact order).
+    `contacts_to_pose_torch`, the smaller over the two finger orders of q+ (as the metrics):
+    the canonical closing axis of a near-horizontal grasp flips with the sign of a hair of
+    height between its contacts, which turns the authors' loss into a near-constant pi / 2
+    on most grasps of boxes and cylinders.
     """
     if pos_mask is None:
         pos_mask = torch.ones(pos_c1.shape[:2], dtype=torch.bool, device=pos_c1.device)
@@ -97,16 +112,30 @@ def regression_loss(
         raise ValueError("regression_loss: a cloud has no positive annotation")
     first = torch.cat([pos_c1, pos_c2], dim=1)  # (B, 2P, 3): both contact orders
     second = torch.cat([pos_c2, pos_c1], dim=1)
-    cos = torch.cat([pos_cos, pos_cos], dim=1)
+    cos = torch.cat([pos_cos, -pos_cos], dim=1)  # order-relative: the swap negates it
     mask = torch.cat([pos_mask, pos_mask], dim=1)
     d2 = square_distances(pred_c1.detach(), first).masked_fill(~mask[:, None, :], float("inf"))
-    match = d2.argmin(-1)  # (B, M)
+    centre, quat, _ = contacts_to_pose_torch(
+        pred_c1, pred_c2, ordered_to_canonical_cos_torch(pred_c1, pred_c2, pred_cos)
+    )
+    _, all_quat, _ = contacts_to_pose_torch(
+        first, second, ordered_to_canonical_cos_torch(first, second, cos)
+    )  # (B, 2P, 4)
+    # Ties: the pitches of one contact pair share its first contact exactly; among the
+    # positives at the nearest first contact take the one nearest in rotation.
+    tied = d2 <= d2.amin(-1, keepdim=True) + TIE_D2
+    q = quat.detach()
+    dot = torch.maximum(
+        torch.einsum("bmq,bpq->bmp", q, all_quat).abs(),
+        torch.einsum("bmq,bpq->bmp", q, finger_swap_torch(all_quat)).abs(),
+    )
+    match = dot.masked_fill(~tied, -1.0).argmax(-1)  # (B, M)
     batch = torch.arange(match.shape[0], device=match.device)[:, None]
-    gt_c1, gt_c2, gt_cos = first[batch, match], second[batch, match], cos[batch, match]
-    centre, quat, _ = contacts_to_pose_torch(pred_c1, pred_c2, pred_cos)
-    gt_centre, gt_quat, _ = contacts_to_pose_torch(gt_c1, gt_c2, gt_cos)
+    gt_centre = 0.5 * (first[batch, match] + second[batch, match])
+    gt_quat = all_quat[batch, match]
     l_centre = torch.linalg.vector_norm(centre - gt_centre, dim=-1).mean()
-    return l_centre, quat_angle(quat, gt_quat).mean()
+    l_quat = torch.minimum(quat_angle(quat, gt_quat), quat_angle(quat, finger_swap_torch(gt_quat)))
+    return l_centre, l_quat.mean()
 
 
 def classification_loss(logits: Tensor, labels: Tensor) -> Tensor:

@@ -337,3 +337,29 @@ def test_sim_gripper_pose_top_down():
     positions, _ = g.sim_gripper_pose(centres, quats)
     np.testing.assert_allclose(positions, centres + g.SIM_OFFSET * TZ_HAND, atol=1e-15)
     np.testing.assert_allclose(positions, [[0.0, 0.0, 0.065]], atol=1e-4)
+
+
+def test_order_relative_cos_is_continuous_and_consistent():
+    """The same physical grasp from either contact order: negate the order-relative cosine."""
+    rng = np.random.default_rng(3)
+    contacts = rng.uniform(-0.05, 0.05, (200, 2, 3))
+    contacts[:100, :, 2] = 0.05  # horizontal closing axes: where the canonical frame flips
+    contacts[:100, 1, 2] += rng.choice([-1e-9, 1e-9], 100)
+    ordered = rng.uniform(-1, 1, 200)
+    _, q, _ = g.contacts_to_pose(contacts, g.ordered_to_canonical_cos(contacts, ordered))
+    swapped = contacts[:, ::-1]
+    _, q_swapped, _ = g.contacts_to_pose(swapped, g.ordered_to_canonical_cos(swapped, -ordered))
+    assert np.allclose(g.rotation_angle(q, q_swapped, symmetric=True), 0.0, atol=2e-3)
+    # a hair of height either way: the same order-relative cosine gives the same approach
+    a = contacts[:1].copy()
+    a[0, 1, 2] = 0.05 + 1e-9
+    b = a.copy()
+    b[0, 1, 2] = 0.05 - 1e-9
+    za = g.quat_wxyz_to_matrix(g.contacts_to_pose(a, g.ordered_to_canonical_cos(a, [0.6]))[1])[
+        0, :, 2
+    ]
+    zb = g.quat_wxyz_to_matrix(g.contacts_to_pose(b, g.ordered_to_canonical_cos(b, [0.6]))[1])[
+        0, :, 2
+    ]
+    assert np.allclose(za, zb, atol=1e-3)
+    assert g.ordered_to_canonical_cos(a, [0.6]) == -g.ordered_to_canonical_cos(b, [0.6])

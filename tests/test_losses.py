@@ -59,10 +59,10 @@ def positives() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
 def test_regression_zero_for_perfect_prediction_either_order() -> None:
     c1, c2, cos = positives()
     pick = [4, 0, 2]
-    for a, b in ((c1, c2), (c2, c1)):
+    for a, b, sign in ((c1, c2, 1.0), (c2, c1, -1.0)):  # the cosine is order-relative
         pred_c1 = a[:, pick].clone().requires_grad_()
         pred_c2 = b[:, pick].clone().requires_grad_()
-        l_centre, l_quat = regression_loss(pred_c1, pred_c2, cos[:, pick], c1, c2, cos)
+        l_centre, l_quat = regression_loss(pred_c1, pred_c2, sign * cos[:, pick], c1, c2, cos)
         assert l_centre.item() == pytest.approx(0.0, abs=1e-12)
         assert l_quat.item() == pytest.approx(0.0, abs=1e-7)
         (l_centre + l_quat).backward()
@@ -97,6 +97,26 @@ def test_regression_hand_checked_angle_and_mask() -> None:
     assert l_quat.item() == pytest.approx(0.0, abs=1e-7)
     l_centre, _ = regression_loss(c1, c2, cos, pos_c1, pos_c2, pos_cos)
     assert l_centre.item() > 0.5
+
+
+def test_regression_finger_symmetric_and_ties_by_rotation() -> None:
+    d = torch.float64
+    # a near-horizontal pair: its canonical closing axis flips with a hair of height
+    c1 = torch.tensor([[[0.3, 0.0, 0.5]]], dtype=d)
+    c2 = torch.tensor([[[-0.3, 0.0, 0.5 + 1e-6]]], dtype=d)
+    flipped = torch.tensor([[[-0.3, 0.0, 0.5 - 1e-6]]], dtype=d)
+    zero = torch.zeros(1, 1, dtype=d)
+    _, l_quat = regression_loss(c1, flipped, zero, c1, c2, zero)
+    # the same grasp, fingers swapped (up to the authors' 0.001 perturbation of an axis-aligned X)
+    assert l_quat.item() == pytest.approx(0.0, abs=3e-3)
+    # two positives share the first contact (two pitches of one pair): the prediction is
+    # matched to the one nearest in rotation, not to the first listed
+    pos_c1, pos_c2 = c1.repeat(1, 2, 1), c2.repeat(1, 2, 1)
+    pos_cos = torch.tensor([[1.0, 0.0]], dtype=d)
+    _, l_quat = regression_loss(c1, c2, zero, pos_c1, pos_c2, pos_cos)
+    assert l_quat.item() == pytest.approx(0.0, abs=1e-7)
+    _, l_quat = regression_loss(c1, c2, torch.ones(1, 1, dtype=d), pos_c1, pos_c2, pos_cos)
+    assert l_quat.item() == pytest.approx(0.0, abs=1e-7)
 
 
 def test_quat_angle_matches_arccos() -> None:

@@ -41,16 +41,25 @@ def _normalize(v: Tensor) -> Tensor:
     return v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(NORM_EPS)
 
 
-def canonical_contacts_torch(c1: Tensor, c2: Tensor) -> tuple[Tensor, Tensor]:
-    """(..., 3) contacts -> the same pairs in `l2g.grasp.canonical_contacts` order."""
+def canonical_order_kept_torch(c1: Tensor, c2: Tensor) -> Tensor:
+    """(..., 3) contacts -> (...,) bool: the canonical order is (c1, c2), as
+    `l2g.grasp.canonical_order_kept`."""
     d = c1 - c2
     tol = TIE_TOL * torch.linalg.vector_norm(d, dim=-1)
     dx, dy, dz = d.unbind(-1)
-    keep = torch.where(dz.abs() > tol, dz > 0, torch.where(dx.abs() > tol, dx > 0, dy > 0)) | (
-        tol == 0
-    )
-    keep = keep[..., None]
+    keep = torch.where(dz.abs() > tol, dz > 0, torch.where(dx.abs() > tol, dx > 0, dy > 0))
+    return keep | (tol == 0)
+
+
+def canonical_contacts_torch(c1: Tensor, c2: Tensor) -> tuple[Tensor, Tensor]:
+    """(..., 3) contacts -> the same pairs in `l2g.grasp.canonical_contacts` order."""
+    keep = canonical_order_kept_torch(c1, c2)[..., None]
     return torch.where(keep, c1, c2), torch.where(keep, c2, c1)
+
+
+def ordered_to_canonical_cos_torch(c1: Tensor, c2: Tensor, cos: Tensor) -> Tensor:
+    """`l2g.grasp.ordered_to_canonical_cos` for (..., 3) contacts and (...,) cosines."""
+    return torch.where(canonical_order_kept_torch(c1, c2), cos, -cos)
 
 
 def grasp_frame_torch(c1: Tensor, c2: Tensor, cos: Tensor) -> Tensor:
@@ -104,3 +113,10 @@ def contacts_to_pose_torch(c1: Tensor, c2: Tensor, cos: Tensor) -> tuple[Tensor,
     centre = 0.5 * (c1 + c2)
     width = torch.linalg.vector_norm(c1 - c2, dim=-1)
     return centre, matrix_to_quat_wxyz_torch(grasp_frame_torch(c1, c2, cos)), width
+
+
+def finger_swap_torch(q: Tensor) -> Tensor:
+    """(..., 4) wxyz -> the same grasp with the fingers swapped, q (x) (0, 0, 0, 1): half a turn
+    about the gripper's Z, as `l2g.grasp.finger_swap` (sign not normalised)."""
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([-z, y, -x, w], dim=-1)

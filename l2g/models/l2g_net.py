@@ -36,6 +36,14 @@ class L2GConfig:
     k: cloud points each sampled point is softly projected onto (10, SampleNet's). t_init: the
     projection temperature's initial value (1.0), sigma = max(t^2, sigma_floor) with
     sigma_floor 0.01, both in squared normalised units. variant: "full" only so far.
+
+    neighbour_xyz: append each cloud point's normalised coordinates to its encoder features
+    before the regressor and classifier gather them (C + 3 channels). The authors' encoder
+    sees only coordinates relative to each ball's centre, so its features do not say where a
+    point is; their regressor, which outputs the absolute second contact, has to infer it from
+    context over ~98k steps. With a CPU budget of a few thousand steps that does not happen
+    (the centre loss stays at half the object's width), so the CPU profiles switch it on;
+    False is the authors' network (profiles/paper.yaml).
     """
 
     encoder: PointNet2Config = field(default_factory=PointNet2Config)
@@ -44,6 +52,7 @@ class L2GConfig:
     k: int = 10
     t_init: float = 1.0
     sigma_floor: float = 0.01
+    neighbour_xyz: bool = False
     variant: str = "full"
 
     def __post_init__(self) -> None:
@@ -140,32 +149,47 @@ class SoftProjection(nn.Module):
 def neighbourhood(contacts: Tensor, cloud: Tensor, point_features: Tensor, nn_: int) -> Tensor:
     """Features (B, M, nn, C) of the nn nearest cloud points (nearest first) to each contact.
 
-    contacts: (B, M, 3), cloud: (B, N, 3), point_features: (B, N, C). Only the encoder's
-    features, as the authors' code: they already encode position (the encoder sees
-    coordinates), and the regressor predicts the absolute second contact. The gather is
-    index-valued, so no gradient reaches the contacts through it; the regression loss reaches
-    them through the predicted first contact.
+    contacts: (B, M, 3), cloud: (B, N, 3), point_features: (B, N, C) (`L2GNet.point_features`).
+    The gather is index-valued, so no gradient reaches the contacts through it; the regression
+    loss reaches them through the predicted first contact.
     """
     return gather_points(point_features, knn(contacts, cloud, nn_))
 
 
+class NeighbourhoodAggregate(nn.Module):
+    """(B, M, nn, C) -> (B, M, C): a learned weighted sum over the nn neighbours and channels,
+    the function of the authors' Conv2d(C, C, kernel_size=(1, nn)) (one output per contact),
+    as a linear map of the flattened (nn * C) neighbourhood."""
+
+    def __init__(self, channels: int, nn_: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(nn_ * channels, channels)
+
+    def forward(self, feats: Tensor) -> Tensor:
+        return self.linear(feats.flatten(-2))
+
+
 class GraspRegressor(nn.Module):
     """Neighbourhood features (B, M, nn, C) -> second contacts (B, M, 3) (tanh, absolute, in
-    the normalised frame) and pitch cosines (B, M) (tanh).
+    the normalised frame) and pitch cosines (B, M) (tanh), relative to the order (first
+    contact, second contact) (`l2g.grasp.ordered_to_canonical_cos`: the dataset's canonical
+    cosine jumps sign where the closing axis crosses the horizontal, this one does not).
 
-    A learned weighted sum over the nn neighbours (Conv2d(C, C, kernel (1, nn))), C -> C,
+    A learned weighted sum over the nn neighbours (the authors' Conv2d(C, C, kernel (1, nn)),
+    computed as the equivalent linear map of the flattened neighbourhood, whose backward pass
+    is several times faster on the CPU), C -> C,
     then the heads C -> 256 -> 3 and C -> 256 -> 1, ReLU between.
     """
 
     def __init__(self, channels: int, nn_: int) -> None:
         super().__init__()
-        self.aggregate = nn.Conv2d(channels, channels, kernel_size=(1, nn_))
+        self.aggregate = NeighbourhoodAggregate(channels, nn_)
         self.trunk = nn.Sequential(nn.ReLU(), nn.Linear(channels, channels), nn.ReLU())
         self.c2_head = nn.Sequential(nn.Linear(channels, 256), nn.ReLU(), nn.Linear(256, 3))
         self.cos_head = nn.Sequential(nn.Linear(channels, 256), nn.ReLU(), nn.Linear(256, 1))
 
     def forward(self, feats: Tensor) -> tuple[Tensor, Tensor]:
-        h = self.aggregate(feats.permute(0, 3, 1, 2))[..., 0].transpose(1, 2)  # (B, M, C)
+        h = self.aggregate(feats)  # (B, M, C)
         h = self.trunk(h)
         return torch.tanh(self.c2_head(h)), torch.tanh(self.cos_head(h))[..., 0]
 
@@ -175,14 +199,14 @@ class GraspClassifier(nn.Module):
     and the grasps' second contacts (B, G, 3) and cosines (B, G).
 
     (c2 ++ cos) -> 64 -> C is added to every neighbour's features, aggregated over the nn
-    neighbours (Conv2d kernel (1, nn)), then C -> 512 -> 256 -> 1, ReLU between. Returns logits;
+    neighbours (`NeighbourhoodAggregate`), then C -> 512 -> 256 -> 1, ReLU between. Returns logits;
     `probabilities` applies the sigmoid (BCE is taken on the logits, for numerical stability).
     """
 
     def __init__(self, channels: int, nn_: int) -> None:
         super().__init__()
         self.embed = nn.Sequential(nn.Linear(4, 64), nn.ReLU(), nn.Linear(64, channels))
-        self.aggregate = nn.Conv2d(channels, channels, kernel_size=(1, nn_))
+        self.aggregate = NeighbourhoodAggregate(channels, nn_)
         self.head = nn.Sequential(
             nn.ReLU(),
             nn.Linear(channels, 512),
@@ -195,7 +219,7 @@ class GraspClassifier(nn.Module):
     def forward(self, feats: Tensor, c2: Tensor, cos: Tensor) -> Tensor:
         grasp = self.embed(torch.cat([c2, cos[..., None]], dim=-1))  # (B, G, C)
         h = feats + grasp[:, :, None, :]
-        h = self.aggregate(h.permute(0, 3, 1, 2))[..., 0].transpose(1, 2)  # (B, G, C)
+        h = self.aggregate(h)  # (B, G, C)
         return self.head(h)[..., 0]
 
     @staticmethod
@@ -210,12 +234,22 @@ class L2GNet(nn.Module):
     def __init__(self, cfg: L2GConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg = cfg or L2GConfig()
-        c = cfg.encoder.point_dim
+        c = cfg.encoder.point_dim + (3 if cfg.neighbour_xyz else 0)
         self.encoder = PointNet2MSG(cfg.encoder)
         self.sampler = ContactSampler(cfg.encoder.global_dim, cfg.m)
         self.projection = SoftProjection(cfg.k, cfg.t_init, cfg.sigma_floor)
         self.regressor = GraspRegressor(c, cfg.nn)
         self.classifier = GraspClassifier(c, cfg.nn)
+
+    def point_features(
+        self, cloud: Tensor, indices: PointNet2Indices | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """The per-point features the heads gather, (B, N, C) (C = point_dim, + 3 with
+        neighbour_xyz), and the global feature (B, global_dim)."""
+        feats, global_feature = self.encoder(cloud, indices)
+        if self.cfg.neighbour_xyz:
+            feats = torch.cat([feats, cloud], dim=-1)
+        return feats, global_feature
 
     def forward_train(
         self,
@@ -224,24 +258,29 @@ class L2GNet(nn.Module):
         gt_second: Tensor,
         gt_cos: Tensor,
         indices: PointNet2Indices | None = None,
+        gt_neighbours: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """One training pass; all points in the normalised frame.
 
         cloud: (B, N, 3); gt_first_contacts, gt_second: (B, G, 3) and gt_cos: (B, G) the
         classifier's ground-truth grasps (as the authors' code, the classifier is trained on
         annotated grasps with features gathered at the annotated first contact). `indices`
-        from `encoder.precompute(cloud)` may be passed. Returns:
+        from `encoder.precompute(cloud)` may be passed, and `gt_neighbours` (B, G, nn) long, the
+        nn nearest cloud points of each first contact, nearest first (they depend on the data
+        only, so a data loader can find them with a k-d tree). Returns:
         sampled (B, M, 3) before projection, projected (B, M, 3), sigma (scalar), pred_c2
         (B, M, 3) and pred_cos (B, M) regressed at the projected contacts, cls_logits (B, G).
         """
         _check_cloud(cloud, max(self.cfg.nn, self.cfg.k), "L2GConfig.nn and k")
-        point_features, global_feature = self.encoder(cloud, indices)
+        point_features, global_feature = self.point_features(cloud, indices)
         sampled = self.sampler(global_feature)
         projected, sigma = self.projection(sampled, cloud)
         pred_c2, pred_cos = self.regressor(
             neighbourhood(projected, cloud, point_features, self.cfg.nn)
         )
-        gt_feats = neighbourhood(gt_first_contacts, cloud, point_features, self.cfg.nn)
+        if gt_neighbours is None:
+            gt_neighbours = knn(gt_first_contacts, cloud, self.cfg.nn)
+        gt_feats = gather_points(point_features, gt_neighbours)
         return {
             "sampled": sampled,
             "projected": projected,
@@ -259,7 +298,7 @@ class L2GNet(nn.Module):
         indices (M_b,) long into the cloud of the hard-projected first contacts (unique), c1
         and c2 (M_b, 3), cos (M_b,) and scores (M_b,) in [0, 1]. No filtering or sorting."""
         _check_cloud(cloud, max(self.cfg.nn, self.cfg.k), "L2GConfig.nn and k")
-        point_features, global_feature = self.encoder(cloud, indices)
+        point_features, global_feature = self.point_features(cloud, indices)
         sampled = self.sampler(global_feature)
         out = []
         for b, idx in enumerate(SoftProjection.hard_project(sampled, cloud)):
