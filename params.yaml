@@ -36,3 +36,41 @@ annotate:
                         # opposite wall (rim pinches); identical on convex objects
   sim_mode: fast      # fast | faithful (the GPNet simulator's 1 mm closing steps)
   seed: 0
+model:                # l2g/models; the paper's sizes are in profiles/paper.yaml
+  points: 2048        # each view resampled to this many points (paper: the whole view, ~10^4)
+  encoder:            # PointNet++ MSG: SA npoints and MLP widths times these factors
+    npoint_factor: 0.5
+    width_factor: 0.5   # 64-d point / 576-d global features (paper, 1.0: 128 / 1152)
+  l2g:
+    m: 100            # sampled contacts; m / N = 500 / 10^4 as the paper
+    nn: 20            # neighbourhood size; nn / N = 100 / 10^4 as the paper
+    k: 10
+    t_init: 1.0
+    sigma_floor: 0.01
+    neighbour_xyz: true  # coordinates beside the gathered features (l2g_net.L2GConfig; paper: false)
+train:                # l2g/train.py
+  models: [l2g]
+  seeds: [0]
+  steps: 2000         # optimiser steps
+  batch_size: 8
+  lr: 1.0e-3          # the paper's 1e-4 for a run ~50x shorter (README: deviations)
+  weight_decay: 1.0e-4
+  lr_halve_every: 400 # a fifth of the run (paper: every 100 of 500 epochs)
+  t_lr: 0.004         # the temperature's own learning rate: sigma at its floor by ~15%
+  checkpoint_every: 250
+  log_every: 10
+  classifier_grasps: 1000
+  classifier_positive: 0.3
+  visible_radius: 0.0035
+  device: auto
+evaluate:             # l2g/evaluate.py
+  score_min: 0.5
+  max_width: 0.085
+  ks: [10, 30, 50, 100]
+  max_distance: 0.025
+  max_angle_deg: 30.0
+  sim_per_view: 0     # 0: every prediction simulated
+  sim_mode: fast
+  record_views_per_object: 1  # views of each test object in the Rerun recordings
+  warmup: 3
+  seed: 0

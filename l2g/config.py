@@ -116,11 +116,125 @@ class AnnotateConfig:
 
 
 @dataclass(frozen=True)
+class EncoderConfig:
+    """The PointNet++ MSG encoder's size against the paper's (REFERENCE.md): every SA layer's
+    npoint (1024, 256, 64, 16) times npoint_factor, every MLP width times width_factor. The
+    default profile halves both (64-d point and 576-d global features instead of 128 and 1152)
+    to train inside a CPU session; profiles/paper.yaml uses 1.0 and 1.0."""
+
+    npoint_factor: float = 0.5
+    width_factor: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not (0 < self.npoint_factor <= 1 and 0 < self.width_factor <= 1):
+            raise ConfigError("model.encoder.npoint_factor and width_factor must be in (0, 1]")
+
+
+@dataclass(frozen=True)
+class L2GModelConfig:
+    """L2G's sampler and heads (REFERENCE.md, "L2G details (code)").
+
+    The authors feed the whole back-projected view (~10^4 points; our 640 x 480 views have a
+    median of 10^4 object points too) with m = 500 contacts and nn = 100 neighbours. Profiles
+    that feed fewer points keep m / N and nn / N (0.05 and 0.01): 100 and 20 at N = 2048.
+    """
+
+    m: int = 100
+    nn: int = 20
+    k: int = 10  # cloud points each sampled point is softly projected onto (SampleNet)
+    t_init: float = 1.0
+    sigma_floor: float = 0.01  # squared normalised units
+    neighbour_xyz: bool = True  # coordinates beside the features the heads gather (deviation)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """What the networks see and how big they are."""
+
+    points: int = 2048  # fixed cloud size: each view is resampled to this many points
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    l2g: L2GModelConfig = field(default_factory=L2GModelConfig)
+
+    def __post_init__(self) -> None:
+        if self.points < 16:
+            raise ConfigError("model.points must be >= 16")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training loop for every model (l2g/train.py).
+
+    The paper trains 500 epochs of one random view per shape at batch 1 (~98k steps), lr 1e-4
+    halved every 100 epochs. Here the length is in optimiser steps (the CPU profiles use lr
+    1e-3 for their ~50x shorter runs: README, "Model deviations"), the lr is halved every
+    lr_halve_every steps (a fifth of the run, as 100 of 500 epochs), and the temperature t
+    has its own learning rate t_lr so that sigma reaches its floor inside the run as it does
+    by epoch 100 in the paper (REFERENCE.md).
+    """
+
+    models: tuple[str, ...] = ("l2g",)
+    seeds: tuple[int, ...] = (0,)
+    steps: int = 2000
+    batch_size: int = 8
+    lr: float = 1.0e-3
+    weight_decay: float = 1.0e-4
+    lr_halve_every: int = 400
+    t_lr: float = 0.004
+    checkpoint_every: int = 250
+    log_every: int = 10
+    classifier_grasps: int = 1000  # annotated grasps per cloud for the classifier
+    classifier_positive: float = 0.3  # their positive share
+    visible_radius: float = 0.0035  # m: a contact is visible within this of a cloud point
+    device: str = "auto"  # auto | cpu | cuda | cuda:N
+
+    def __post_init__(self) -> None:
+        known = ("l2g",)
+        unknown = sorted(set(self.models) - set(known))
+        if unknown:
+            raise ConfigError(f"train.models: unknown {unknown}; known {known}")
+        if min(self.steps, self.batch_size, self.checkpoint_every, self.log_every) < 1:
+            raise ConfigError("train.steps, batch_size, checkpoint_every, log_every must be >= 1")
+        if self.lr_halve_every < 1 or self.classifier_grasps < 1:
+            raise ConfigError("train.lr_halve_every and classifier_grasps must be >= 1")
+        if not 0.0 <= self.classifier_positive <= 1.0:
+            raise ConfigError("train.classifier_positive must be in [0, 1]")
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """Predictions on the test sets and their metrics (l2g/evaluate.py, REFERENCE.md).
+
+    The test sets are the synthetic set's test split and the whole external set."""
+
+    score_min: float = 0.5
+    max_width: float = 0.085  # m
+    ks: tuple[int, ...] = (10, 30, 50, 100)  # top-k% levels
+    max_distance: float = 0.025  # m, rule-based match: centre distance (strict <)
+    max_angle_deg: float = 30.0  # rule-based match: rotation angle (strict <)
+    sim_per_view: int = 0  # 0: simulate every prediction; else a rank-stratified subsample
+    sim_mode: Literal["fast", "faithful"] = "fast"
+    record_views_per_object: int = 1  # views of each object in the Rerun recording
+    warmup: int = 3  # untimed predictions before the timed ones
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.ks or min(self.ks) < 1 or max(self.ks) > 100:
+            raise ConfigError("evaluate.ks must be percentages in [1, 100]")
+        if self.sim_per_view < 0 or self.record_views_per_object < 1:
+            raise ConfigError(
+                "evaluate.sim_per_view must be >= 0, evaluate.record_views_per_object >= 1"
+            )
+
+
+@dataclass(frozen=True)
 class Config:
     profile: str = "default"  # each profile sets its own name; reports say which made them
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     annotate: AnnotateConfig = field(default_factory=AnnotateConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
 
 
 def stage_hash(*sections: Any) -> str:

@@ -113,3 +113,50 @@ def view_points(views: dict[str, np.ndarray], v: int) -> np.ndarray:
     """The points of view v of a views file: (P_v, 3) float32."""
     offsets = views["offsets"]
     return views["points"][offsets[v] : offsets[v + 1]]
+
+
+# ------------------------------------------------------------ clouds as the models see them
+
+CROP = (0.11, 0.11, 0.22)  # m: L2G keeps |x|, |y| <= 0.11 and z <= 0.22 (REFERENCE.md)
+TABLE_Z = 0.002  # m: points at or below this height are table
+
+
+def clean_cloud(points: np.ndarray) -> np.ndarray:
+    """L2G's input cleaning of a cloud (P, 3) in the table frame (metres): drop table points
+    (z <= 2 mm) and crop to |x|, |y| <= 0.11, z <= 0.22. Returns (Q, 3), Q <= P."""
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    keep = (z > TABLE_Z) & (np.abs(x) <= CROP[0]) & (np.abs(y) <= CROP[1]) & (z <= CROP[2])
+    return points[keep]
+
+
+def resample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """A fixed-size cloud (n, 3) from points: (P, 3): n distinct points drawn at random when
+    P >= n, else every point once plus n - P drawn again (duplicates change no PointNet++
+    max-pool). The order is random either way. P must be > 0."""
+    if len(points) == 0:
+        raise ValueError("resample: the cloud is empty")
+    if len(points) >= n:
+        idx = rng.choice(len(points), size=n, replace=False)
+    else:
+        idx = np.concatenate(
+            [np.arange(len(points)), rng.choice(len(points), size=n - len(points))]
+        )
+        rng.shuffle(idx)
+    return points[idx]
+
+
+def view_rng(seed: int, obj_id: str, view: int) -> np.random.Generator:
+    """The generator that resamples view `view` of object `obj_id`: the same cloud every time
+    for a seed, independent of which other views are read and in what order."""
+    from l2g.workers import object_rng
+
+    return object_rng(seed, f"{obj_id}/view{view}")
+
+
+def model_cloud(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """A view's raw points (P, 3), metres, table frame -> the model's input (n, 3) float32,
+    still in metres: cleaned, then resampled. Raises ValueError when nothing is left."""
+    cleaned = clean_cloud(np.asarray(points, dtype=np.float64))
+    if len(cleaned) == 0:
+        raise ValueError("no point left after removing the table and cropping to the workspace")
+    return resample(cleaned, n, rng).astype(np.float32)

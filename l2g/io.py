@@ -3,6 +3,7 @@ interrupted stage never leaves a half-written file behind."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -49,3 +50,18 @@ def write_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
     """np.savez_compressed through a temporary file (numpy appends .npz unless present)."""
     with atomic_path(path, suffix=".npz") as tmp:
         np.savez_compressed(tmp, **arrays)
+
+
+PACKAGE = Path(__file__).resolve().parent
+
+
+def source_hash(*names: str) -> str:
+    """A short hash of the package's source files `names` (files or folders, relative to
+    l2g/), to tag outputs with the code that made them."""
+    digest = hashlib.sha256()
+    for name in names:
+        path = PACKAGE / name
+        for file in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
+            digest.update(file.relative_to(PACKAGE).as_posix().encode())
+            digest.update(file.read_bytes())
+    return digest.hexdigest()[:12]

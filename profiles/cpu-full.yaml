@@ -11,3 +11,8 @@ objects:
     drops: 24
 annotate:
   candidates: 3000
+train:
+  seeds: [0, 1, 2]
+  steps: 4000
+  lr_halve_every: 800
+  t_lr: 0.0015

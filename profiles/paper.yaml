@@ -15,3 +15,21 @@ render:
   views: 10
 annotate:
   candidates: 100000
+model:                # the authors' network on the whole view, batch 1, ~98k steps
+  points: 10000
+  encoder:
+    npoint_factor: 1.0
+    width_factor: 1.0
+  l2g:
+    m: 500
+    nn: 100
+    neighbour_xyz: false  # the authors' heads see encoder features only
+train:
+  seeds: [0, 1, 2]
+  steps: 98000
+  lr: 1.0e-4         # the authors'
+  batch_size: 1
+  lr_halve_every: 19600
+  t_lr: 1.0e-4
+  checkpoint_every: 2000
+  log_every: 50

@@ -16,3 +16,22 @@ render:
   height: 120
 annotate:
   candidates: 90
+model:
+  points: 512
+  encoder:
+    npoint_factor: 0.25
+    width_factor: 0.25
+  l2g:
+    m: 24
+    nn: 8
+train:
+  steps: 12
+  batch_size: 2
+  lr_halve_every: 6
+  t_lr: 0.05
+  checkpoint_every: 5
+  log_every: 2
+  classifier_grasps: 64
+evaluate:
+  warmup: 1
+  score_min: 0.0      # a few steps of training score every grasp below 0.5; keep them all

@@ -1,0 +1,168 @@
+"""MLflow tracking in one place (DESIGN.md, "Tracking").
+
+The store is `sqlite:///<repo root>/mlflow.db` with artifacts under `<repo root>/mlartifacts/`,
+both absolute, found from the repository root, so that runs made by `dvc exp run` in DVC's
+temporary copies (.dvc/tmp/exps/...) land in the repository's own store. MLFLOW_TRACKING_URI
+points it anywhere else (a server, for parallel queues: SQLite serialises writers).
+
+Runs are written through `MlflowClient` with explicit run ids, never through the global
+"active run", so a training run interrupted and resumed continues the same MLflow run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+EXPERIMENTS = ("main", "ablation", "robustness", "fractions", "timing")  # one per study
+_EXPS_MARKER = os.sep + os.path.join(".dvc", "tmp", "exps") + os.sep
+
+
+def repo_root(start: str | Path | None = None) -> Path:
+    """The repository root: the nearest folder above `start` (default: the cwd) holding
+    dvc.yaml or .git; inside a DVC temporary experiment copy, the repository it was copied
+    from."""
+    here = Path(start or Path.cwd()).resolve()
+    text = str(here)
+    if _EXPS_MARKER in text + os.sep:
+        return Path((text + os.sep).split(_EXPS_MARKER)[0])
+    for folder in (here, *here.parents):
+        if (folder / "dvc.yaml").exists() or (folder / ".git").exists():
+            return folder
+    return here
+
+
+def tracking_uri(root: str | Path | None = None) -> str:
+    """$MLFLOW_TRACKING_URI, else the project's SQLite store under the repository root."""
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    if env:
+        return env
+    return f"sqlite:///{repo_root(root) / 'mlflow.db'}"
+
+
+def artifact_root(root: str | Path | None = None) -> Path:
+    return repo_root(root) / "mlartifacts"
+
+
+def git_commit(cwd: str | Path | None = None) -> str:
+    """The short commit of the repository at cwd, "+changes" when tracked files outside the
+    pipeline's outputs (reports/, dvc.lock) differ from it; "unknown" outside git."""
+    cwd = Path(cwd or Path.cwd())
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!reports"]
+            + [":!dvc.lock"],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+changes" if dirty else "")
+
+
+def params_hash(params: Mapping[str, Any]) -> str:
+    """A short stable hash of a params mapping."""
+    blob = json.dumps(params, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def flatten(params: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """{"train": {"lr": 1e-4}} -> {"train.lr": "0.0001"}, lists as JSON."""
+    out: dict[str, str] = {}
+    for key, value in params.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(flatten(value, f"{name}."))
+        else:
+            out[name] = json.dumps(value) if isinstance(value, (list, tuple)) else str(value)
+    return out
+
+
+class Tracker:
+    """One MLflow store: experiments by study name, runs by id."""
+
+    def __init__(self, uri: str | None = None, root: str | Path | None = None) -> None:
+        os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+        from mlflow.tracking import MlflowClient
+
+        self.root = repo_root(root)
+        self.uri = uri or tracking_uri(self.root)
+        self.client = MlflowClient(tracking_uri=self.uri)
+
+    def experiment_id(self, study: str) -> str:
+        """The id of the study's experiment, created with its artifacts under mlartifacts/."""
+        if study not in EXPERIMENTS:
+            raise ValueError(f"unknown study {study!r}; expected one of {EXPERIMENTS}")
+        found = self.client.get_experiment_by_name(study)
+        if found is not None:
+            return found.experiment_id
+        location = (artifact_root(self.root) / study).as_uri()
+        return self.client.create_experiment(study, artifact_location=location)
+
+    def start(
+        self,
+        study: str,
+        run_name: str,
+        tags: Mapping[str, Any],
+        params: Mapping[str, Any] | None = None,
+        run_id: str | None = None,
+    ) -> str:
+        """A new run (or the existing `run_id`, reopened) with tags and flattened params;
+        returns its id. Tags always include git_commit and dvc_exp_name."""
+        from mlflow.entities import Param, RunTag
+
+        all_tags = {
+            "git_commit": git_commit(self.root),
+            "dvc_exp_name": os.environ.get("DVC_EXP_NAME", ""),
+            **{k: str(v) for k, v in tags.items()},
+        }
+        if run_id is not None:
+            try:
+                self.client.update_run(run_id, status="RUNNING")
+                return run_id
+            except Exception:  # a run from another store: start a fresh one
+                pass
+        run = self.client.create_run(self.experiment_id(study), run_name=run_name, tags=all_tags)
+        run_id = run.info.run_id
+        if params:
+            flat = [Param(k, v[:6000]) for k, v in flatten(params).items()]
+            for i in range(0, len(flat), 100):
+                self.client.log_batch(run_id, params=flat[i : i + 100])
+        self.client.log_batch(run_id, tags=[RunTag("mlflow.runName", run_name)])
+        return run_id
+
+    def log_metrics(self, run_id: str, values: Mapping[str, float], step: int = 0) -> None:
+        """Finite values only; names may contain letters, digits, _ - . / and spaces."""
+        import math
+        import time
+
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        metrics = [
+            Metric(k, float(v), now, step)
+            for k, v in values.items()
+            if v is not None and math.isfinite(float(v))
+        ]
+        for i in range(0, len(metrics), 500):
+            self.client.log_batch(run_id, metrics=metrics[i : i + 500])
+
+    def log_artifact(self, run_id: str, path: str | Path, folder: str | None = None) -> None:
+        self.client.log_artifact(run_id, str(path), folder)
+
+    def finish(self, run_id: str, status: str = "FINISHED") -> None:
+        self.client.set_terminated(run_id, status=status)

@@ -1,0 +1,605 @@
+"""One training loop for the models (so far L2G): examples, batches, checkpoints, resume, MLflow.
+
+Examples. Each training example is one rendered view of a training object (REFERENCE.md,
+"L2G details (code)"): the view's points cleaned (table removed, cropped) and resampled to a
+fixed size N (`l2g.dataset.model_cloud`, the same cloud for a view every time), then the
+ground truth from the object's annotated candidates:
+- a contact is visible when a cloud point lies within `train.visible_radius` (3.5 mm);
+- regression targets: the positive grasps in each contact order whose first contact is
+  visible (both orders when both are), with the pitch cosine relative to that order
+  (`l2g.grasp.ordered_to_canonical_cos`; the network predicts it so, see l2g_net);
+- sampling targets: the cloud points within 3.5 mm of a visible contact of a positive grasp;
+- classifier grasps: every candidate in each order with a visible first contact, labelled by
+  the simulator; each step draws `classifier_grasps` of them (1000) with a
+  `classifier_positive` share (30%) positive, with replacement where a view has too few.
+A view without a visible positive contact has nothing to learn from and is left out (counted
+in the training report). Everything is normalised to the authors' frame before the network.
+
+Schedule. One "epoch" is one random view of every training object, in random order; batches
+run across epoch boundaries. The permutation of epoch e, the views it picks and the
+classifier draws of step s come from generators seeded by (seed, e) and (seed, s), so a run
+resumed from a checkpoint continues exactly as if never stopped. Adam (lr 1e-4, weight decay
+1e-4) with the lr halved every `lr_halve_every` steps; the projection temperature t has its
+own learning rate `t_lr` (constant), so that sigma reaches its floor inside a short CPU run.
+
+Checkpoints. Every `checkpoint_every` steps and at the end, written atomically to
+<run_dir>/checkpoint.pt: weights, optimiser, step, history, the model config and the hash of
+everything that shapes the run. A run finding a checkpoint with the same hash resumes from it;
+a different hash starts over. Loaded with torch.load(weights_only=True).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import Tensor
+
+from l2g.config import Config, ModelConfig, TrainConfig, config_from_dict
+from l2g.dataset import DataSet, model_cloud, read_npz, view_points, view_rng
+from l2g.grasp import ordered_to_canonical_cos
+from l2g.io import atomic_path, source_hash
+from l2g.losses import l2g_loss
+from l2g.models.geometry import NORMALISE
+from l2g.models.l2g_net import L2GConfig, L2GNet
+from l2g.models.pointnet2 import PointNet2Config, PointNet2Indices
+from l2g.render import visible_contacts
+
+CHECKPOINT_FORMAT = "l2g-exp-checkpoint"
+CHECKPOINT_VERSION = 1
+TRAIN_CODE = ("train.py", "losses.py", "dataset.py", "models", "render.py")
+_SCALE = np.asarray(NORMALISE, dtype=np.float32)
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: unreadable, another model, an incompatible config."""
+
+
+# ---------------------------------------------------------------------------- examples
+
+
+@dataclass
+class ViewExample:
+    """One training view, normalised frame. cloud (N, 3); targets (T, 3); pos_c1, pos_c2
+    (P, 3), pos_cos (P,); cls_c1, cls_c2 (Q, 3), cls_cos (Q,), cls_label (Q,) bool."""
+
+    obj_id: str
+    view: int
+    cloud: np.ndarray
+    targets: np.ndarray
+    pos_c1: np.ndarray
+    pos_c2: np.ndarray
+    pos_cos: np.ndarray
+    cls_c1: np.ndarray
+    cls_c2: np.ndarray
+    cls_cos: np.ndarray
+    cls_label: np.ndarray
+    indices: PointNet2Indices | None = None
+    tree: cKDTree | None = None
+
+
+def view_example(
+    obj_id: str,
+    view: int,
+    points: np.ndarray,
+    grasps: dict[str, np.ndarray],
+    n_points: int,
+    seed: int,
+    radius: float,
+) -> ViewExample | None:
+    """The example of one view (module docstring), or None when no positive contact is
+    visible. points: the view's raw points (P, 3), metres; grasps: the object's annotation."""
+    cloud = model_cloud(points, n_points, view_rng(seed, obj_id, view))
+    contacts = grasps["contacts"].astype(np.float32)
+    visible = visible_contacts(cloud, contacts, radius)  # (G, 2)
+    first = np.concatenate([np.flatnonzero(visible[:, 0]), np.flatnonzero(visible[:, 1])])
+    order = np.concatenate([np.zeros(visible[:, 0].sum(), int), np.ones(visible[:, 1].sum(), int)])
+    c1, c2 = contacts[first, order], contacts[first, 1 - order]
+    # the network's pitch is relative to the order (c1, c2): l2g.grasp.ordered_to_canonical_cos
+    cos = ordered_to_canonical_cos(np.stack([c1, c2], axis=1), grasps["cos"][first])
+    cos = cos.astype(np.float32)
+    label = grasps["success"][first].astype(bool)
+    if not label.any():
+        return None
+    near = cKDTree(c1[label]).query(cloud, k=1, distance_upper_bound=radius)[0]
+    targets = cloud[near <= radius]
+    if len(targets) == 0:
+        return None
+    return ViewExample(
+        obj_id=obj_id,
+        view=view,
+        cloud=cloud / _SCALE,
+        targets=targets / _SCALE,
+        pos_c1=c1[label] / _SCALE,
+        pos_c2=c2[label] / _SCALE,
+        pos_cos=cos[label],
+        cls_c1=c1 / _SCALE,
+        cls_c2=c2 / _SCALE,
+        cls_cos=cos,
+        cls_label=label,
+    )
+
+
+def load_examples(
+    root: Path, split: str, n_points: int, seed: int, radius: float
+) -> tuple[list[list[ViewExample]], int]:
+    """Per object of `split` of the set at root, the examples of its views (objects without
+    any usable view are left out); and the number of views left out."""
+    ds = DataSet(Path(root))
+    per_object, dropped = [], 0
+    for obj in ds.objects(split):
+        views = read_npz(ds.views(obj["id"]), ("points", "offsets"))
+        grasps = read_npz(ds.grasps(obj["id"]), ("contacts", "cos", "success"))
+        examples = []
+        for v in range(len(views["offsets"]) - 1):
+            ex = view_example(obj["id"], v, view_points(views, v), grasps, n_points, seed, radius)
+            if ex is None:
+                dropped += 1
+            else:
+                examples.append(ex)
+        if examples:
+            per_object.append(examples)
+    return per_object, dropped
+
+
+def epoch_order(n_objects: int, seed: int, epoch: int) -> tuple[np.ndarray, np.random.Generator]:
+    """The object permutation of an epoch and the generator that picks each object's view."""
+    rng = np.random.default_rng([seed, epoch, 0x5EED])
+    return rng.permutation(n_objects), rng
+
+
+def batch_schedule(
+    objects: Sequence[Sequence[ViewExample]], batch_size: int, seed: int, start_step: int
+) -> Iterator[list[ViewExample]]:
+    """The batches from step `start_step` on: one random view per object per epoch, epochs
+    concatenated; the same batches for a step whatever step the iteration started at."""
+    n = len(objects)
+    position = start_step * batch_size
+    epoch, offset = divmod(position, n)
+    pending: list[ViewExample] = []
+    while True:
+        perm, rng = epoch_order(n, seed, epoch)
+        picks = [objects[i][int(rng.integers(len(objects[i])))] for i in perm]
+        pending.extend(picks[offset:])
+        offset = 0
+        epoch += 1
+        while len(pending) >= batch_size:
+            yield pending[:batch_size]
+            pending = pending[batch_size:]
+
+
+def _draw(pool: np.ndarray, size: int, rng: np.random.Generator) -> np.ndarray:
+    if size == 0 or len(pool) == 0:
+        return pool[:0]
+    return rng.choice(pool, size=size, replace=len(pool) < size)
+
+
+def classifier_draw(
+    ex: ViewExample, grasps: int, positive: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Indices (grasps,) into ex.cls_*: round(positive * grasps) positives, the rest negative;
+    a view with no negative (or no positive) fills up from the other class."""
+    pos, neg = np.flatnonzero(ex.cls_label), np.flatnonzero(~ex.cls_label)
+    n_pos = round(positive * grasps) if len(neg) else grasps
+    n_pos = n_pos if len(pos) else 0
+    idx = np.concatenate([_draw(pos, n_pos, rng), _draw(neg, grasps - n_pos, rng)])
+    return rng.permutation(idx)
+
+
+def _pad(arrays: Sequence[np.ndarray], width: int) -> tuple[np.ndarray, np.ndarray]:
+    size = max(len(a) for a in arrays)
+    out = np.zeros((len(arrays), size, width), dtype=np.float32)
+    mask = np.zeros((len(arrays), size), dtype=bool)
+    for b, a in enumerate(arrays):
+        out[b, : len(a)] = a.reshape(len(a), width)
+        mask[b, : len(a)] = True
+    return out, mask
+
+
+def _neighbours(ex: ViewExample, draw: np.ndarray, nn_: int) -> np.ndarray:
+    """(G, nn) int64: the nn nearest cloud points of the drawn grasps' first contacts."""
+    if ex.tree is None:
+        ex.tree = cKDTree(ex.cloud)
+    _, idx = ex.tree.query(ex.cls_c1[draw], k=nn_)
+    return np.asarray(idx, dtype=np.int64).reshape(len(draw), nn_)
+
+
+def collate(
+    batch: Sequence[ViewExample],
+    cfg: TrainConfig,
+    rng: np.random.Generator,
+    device: torch.device,
+    nn_: int,
+) -> dict[str, Any]:
+    """Tensors on `device` for `L2GNet.forward_train` and `l2g_loss`; nn_: the network's
+    neighbourhood size."""
+    draws = [
+        classifier_draw(ex, cfg.classifier_grasps, cfg.classifier_positive, rng) for ex in batch
+    ]
+    targets, target_mask = _pad([ex.targets for ex in batch], 3)
+    pos_c1, pos_mask = _pad([ex.pos_c1 for ex in batch], 3)
+    pos_c2, _ = _pad([ex.pos_c2 for ex in batch], 3)
+    pos_cos, _ = _pad([ex.pos_cos for ex in batch], 1)
+
+    def t(x: np.ndarray) -> Tensor:
+        return torch.from_numpy(np.ascontiguousarray(x)).to(device)
+
+    return {
+        "cloud": t(np.stack([ex.cloud for ex in batch])),
+        "sample_targets": t(targets),
+        "sample_mask": t(target_mask),
+        "pos_c1": t(pos_c1),
+        "pos_c2": t(pos_c2),
+        "pos_cos": t(pos_cos[..., 0]),
+        "pos_mask": t(pos_mask),
+        "cls_c1": t(np.stack([ex.cls_c1[d] for ex, d in zip(batch, draws, strict=True)])),
+        "cls_neighbours": t(
+            np.stack([_neighbours(ex, d, nn_) for ex, d in zip(batch, draws, strict=True)])
+        ),
+        "cls_c2": t(np.stack([ex.cls_c2[d] for ex, d in zip(batch, draws, strict=True)])),
+        "cls_cos": t(np.stack([ex.cls_cos[d] for ex, d in zip(batch, draws, strict=True)])),
+        "cls_labels": t(np.stack([ex.cls_label[d] for ex, d in zip(batch, draws, strict=True)])),
+        "indices": stack_indices([ex.indices for ex in batch]).to(device)
+        if all(ex.indices is not None for ex in batch)
+        else None,
+    }
+
+
+def stack_indices(parts: Sequence[PointNet2Indices | None]) -> PointNet2Indices:
+    """Per-cloud indices (batch 1 each) -> one batch."""
+    return PointNet2Indices(
+        centres=tuple(torch.cat(t) for t in zip(*(p.centres for p in parts), strict=True)),
+        groups=tuple(
+            tuple(torch.cat(s) for s in zip(*scales, strict=True))
+            for scales in zip(*(p.groups for p in parts), strict=True)
+        ),
+        nn_idx=tuple(torch.cat(t) for t in zip(*(p.nn_idx for p in parts), strict=True)),
+        nn_weight=tuple(torch.cat(t) for t in zip(*(p.nn_weight for p in parts), strict=True)),
+    )
+
+
+def precompute_indices(net: L2GNet, examples: Sequence[ViewExample]) -> None:
+    """The encoder's sampling and grouping indices of every example's fixed cloud, on the CPU,
+    computed once (they depend on the cloud only; REFERENCE.md, the encoder)."""
+    for ex in examples:
+        if ex.indices is None:
+            ex.indices = net.encoder.precompute(torch.from_numpy(ex.cloud)[None])
+
+
+# ------------------------------------------------------------------------------ models
+
+
+def l2g_config(model: ModelConfig) -> L2GConfig:
+    """The network of a profile's model section."""
+    enc = PointNet2Config().scaled(model.encoder.npoint_factor, model.encoder.width_factor)
+    m = model.l2g
+    return L2GConfig(
+        encoder=enc,
+        m=m.m,
+        nn=m.nn,
+        k=m.k,
+        t_init=m.t_init,
+        sigma_floor=m.sigma_floor,
+        neighbour_xyz=m.neighbour_xyz,
+    )
+
+
+def build_model(name: str, model: ModelConfig) -> L2GNet:
+    if name != "l2g":
+        raise ValueError(f"unknown model {name!r}; known: l2g")
+    return L2GNet(l2g_config(model))
+
+
+def resolve_device(spec: str) -> torch.device:
+    """ "auto": CUDA when present, else the CPU; or an explicit torch device string."""
+    if spec == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(spec)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"train.device is {spec!r} but no CUDA device is available")
+    return device
+
+
+def run_hash(name: str, seed: int, cfg: Config) -> str:
+    """What shapes a training run: model, seed, model and train sections, the data and the
+    training code (a resumed run must be the run the current code would make)."""
+    from l2g.tracking import params_hash
+
+    train = dataclasses.asdict(cfg.train)
+    for key in ("models", "seeds", "device", "log_every", "checkpoint_every"):
+        train.pop(key)
+    return params_hash(
+        {
+            "name": name,
+            "seed": seed,
+            "code": source_hash(*TRAIN_CODE),
+            "model": dataclasses.asdict(cfg.model),
+            "train": train,
+            "data": [dataclasses.asdict(cfg.objects.synthetic), dataclasses.asdict(cfg.render)]
+            + [dataclasses.asdict(cfg.annotate)],
+        }
+    )
+
+
+def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    """Write a checkpoint atomically (temp file in the same folder, then rename)."""
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def load_checkpoint(path: str | Path, model: str | None = "l2g") -> dict[str, Any]:
+    """A checkpoint's payload, with torch.load(weights_only=True). Refuses a file that is not
+    an l2g-exp checkpoint, is of another version or, when `model` is given, another model."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:
+        raise CheckpointError(f"{path}: not a readable torch checkpoint ({err})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not an l2g-exp checkpoint")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint version {payload.get('version')}, this code reads "
+            f"version {CHECKPOINT_VERSION}; retrain with `dvc repro`"
+        )
+    if model is not None and payload.get("model") != model:
+        raise CheckpointError(
+            f"{path}: a checkpoint of model {payload.get('model')!r}, not {model!r}"
+        )
+    return payload
+
+
+def model_from_checkpoint(
+    path: str | Path, model: str = "l2g", device: torch.device | str = "cpu"
+) -> tuple[L2GNet, ModelConfig, dict[str, Any]]:
+    """The trained network (eval mode, on device), its model config and the payload."""
+    payload = load_checkpoint(path, model)
+    try:
+        model_cfg = config_from_dict(
+            {**dataclasses.asdict(Config()), "model": payload["model_config"]}, str(path)
+        ).model
+    except (KeyError, ValueError) as err:
+        raise CheckpointError(f"{path}: incompatible model config ({err})") from None
+    net = build_model(model, model_cfg)
+    try:
+        net.load_state_dict(payload["state_dict"])
+    except RuntimeError as err:
+        raise CheckpointError(
+            f"{path}: the weights do not fit this code's {model} network ({err})"
+        ) from None
+    return net.to(device).eval(), model_cfg, payload
+
+
+# --------------------------------------------------------------------------- the loop
+
+
+def _classifier_stats(logits: Tensor, labels: Tensor) -> dict[str, float]:
+    pred = logits > 0
+    labels = labels.bool()
+    positives = labels.sum().item()
+    return {
+        "cls_acc": (pred == labels).float().mean().item(),
+        "cls_recall": (pred & labels).sum().item() / positives if positives else float("nan"),
+    }
+
+
+def _step_metrics(net: L2GNet, batch: dict[str, Any]) -> tuple[Tensor, dict[str, float]]:
+    out = net.forward_train(
+        batch["cloud"],
+        batch["cls_c1"],
+        batch["cls_c2"],
+        batch["cls_cos"],
+        batch["indices"],
+        batch["cls_neighbours"],
+    )
+    loss, parts = l2g_loss(out, batch)
+    values = {"loss": loss.item(), **{k: v.item() for k, v in parts.items()}}
+    values.update(_classifier_stats(out["cls_logits"].detach(), batch["cls_labels"]))
+    values["t"] = net.projection.t.item()
+    return loss, values
+
+
+@torch.no_grad()
+def validate(
+    net: L2GNet, objects: Sequence[Sequence[ViewExample]], cfg: TrainConfig, device: torch.device
+) -> dict[str, float]:
+    """Mean losses and classifier statistics over every validation view (fixed draws)."""
+    examples = [ex for views in objects for ex in views]
+    if not examples:
+        return {}
+    net.eval()
+    rng = np.random.default_rng(0)
+    sums: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    for i in range(0, len(examples), cfg.batch_size):
+        chunk = examples[i : i + cfg.batch_size]
+        _, values = _step_metrics(net, collate(chunk, cfg, rng, device, net.cfg.nn))
+        for k, v in values.items():
+            if np.isfinite(v):
+                sums[k] = sums.get(k, 0.0) + v * len(chunk)
+                counts[k] = counts.get(k, 0) + len(chunk)
+    net.train()
+    return {f"val_{k}": sums[k] / counts[k] for k in sums if k != "t"}
+
+
+@dataclass
+class TrainResult:
+    checkpoint: Path
+    report: dict[str, Any]
+    history: list[dict[str, float]]
+    run_id: str | None
+
+
+def train(
+    cfg: Config,
+    name: str,
+    seed: int,
+    data_root: Path,
+    run_dir: Path,
+    tracker: Any | None = None,
+    tags: dict[str, str] | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train model `name` with `seed` on the synthetic set's train split (validation on its
+    val split), resuming from run_dir/checkpoint.pt when it belongs to the same run."""
+    from tqdm import tqdm
+
+    tc = cfg.train
+    device = resolve_device(tc.device)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = run_dir / "checkpoint.pt"
+    key = run_hash(name, seed, cfg)
+    root = Path(data_root) / "synthetic"
+    radius = tc.visible_radius
+
+    torch.manual_seed(seed)
+    net = build_model(name, cfg.model)
+    t_params = [net.projection.t]
+    others = [p for n, p in net.named_parameters() if n != "projection.t"]
+    optimiser = torch.optim.Adam(
+        [{"params": others, "lr": tc.lr}, {"params": t_params, "lr": tc.t_lr}],
+        weight_decay=tc.weight_decay,
+    )
+    start, history, run_id, seconds = 0, [], None, 0.0
+    if ckpt_path.exists():
+        try:
+            payload = load_checkpoint(ckpt_path, name)
+        except CheckpointError:
+            payload = None
+        if payload is not None and payload.get("run_hash") == key:
+            net.load_state_dict(payload["state_dict"])
+            optimiser.load_state_dict(payload["optimiser"])
+            start, history = payload["step"], payload["history"]
+            run_id, seconds = payload.get("mlflow_run_id"), payload.get("seconds", 0.0)
+    net.to(device)
+
+    train_objs, dropped = load_examples(root, "train", cfg.model.points, seed, radius)
+    val_objs, val_dropped = load_examples(root, "val", cfg.model.points, seed, radius)
+    if not train_objs:
+        raise ValueError(f"{root}: no training view has a visible positive grasp")
+    precompute_indices(net, [ex for views in train_objs + val_objs for ex in views])
+
+    if tracker is not None:
+        run_id = tracker.start(
+            "main",
+            f"train-{name}-{seed}",
+            {
+                "stage": "train",
+                "study": "main",
+                "model": name,
+                "encoder": "pointnet2",
+                "variant": "full",
+                "seed": seed,
+                "fraction": 1.0,
+                "params_hash": key,
+                "profile": cfg.profile,
+                **(tags or {}),
+            },
+            {"model": dataclasses.asdict(cfg.model), "train": dataclasses.asdict(tc)},
+            run_id=run_id,
+        )
+
+    def checkpoint(step: int) -> None:
+        save_checkpoint(
+            ckpt_path,
+            {
+                "format": CHECKPOINT_FORMAT,
+                "version": CHECKPOINT_VERSION,
+                "model": name,
+                "model_config": json.loads(json.dumps(dataclasses.asdict(cfg.model))),
+                "run_hash": key,
+                "seed": seed,
+                "step": step,
+                "state_dict": net.state_dict(),
+                "optimiser": optimiser.state_dict(),
+                "history": history,
+                "mlflow_run_id": run_id,
+                "seconds": seconds,
+            },
+        )
+
+    net.train()
+    batches = batch_schedule(train_objs, tc.batch_size, seed, start)
+    window: dict[str, list[float]] = {}
+    bar = tqdm(total=tc.steps, initial=start, disable=not progress, desc=f"train {name}")
+    for step in range(start, tc.steps):
+        tick = time.perf_counter()
+        optimiser.param_groups[0]["lr"] = tc.lr * 0.5 ** (step // tc.lr_halve_every)
+        rng = np.random.default_rng([seed, step, 0xC1A55])
+        batch = collate(next(batches), tc, rng, device, net.cfg.nn)
+        loss, values = _step_metrics(net, batch)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        seconds += time.perf_counter() - tick
+        for k, v in values.items():
+            window.setdefault(k, []).append(v)
+        done = step + 1
+        if done % tc.log_every == 0 or done == tc.steps:
+            row = {k: float(np.nanmean(v)) for k, v in window.items() if np.isfinite(v).any()}
+            row["sigma"] = float(net.projection.sigma().item())
+            row["lr"] = optimiser.param_groups[0]["lr"]
+            row["step"] = done
+            window = {}
+            if done % tc.checkpoint_every == 0 or done == tc.steps:
+                row.update(validate(net, val_objs, tc, device))
+            history.append(row)
+            if tracker is not None:
+                tracker.log_metrics(run_id, {k: v for k, v in row.items() if k != "step"}, done)
+            bar.set_postfix(loss=f"{row['loss']:.3f}", sigma=f"{row['sigma']:.3f}")
+        if done % tc.checkpoint_every == 0 or done == tc.steps:
+            checkpoint(done)
+        bar.update(1)
+    bar.close()
+
+    report = training_report(name, seed, cfg, history, seconds, train_objs, dropped, val_dropped)
+    report["device"] = str(device)
+    if tracker is not None:
+        tracker.log_artifact(run_id, ckpt_path, "checkpoint")
+        tracker.finish(run_id)
+    return TrainResult(ckpt_path, report, history, run_id)
+
+
+def training_report(
+    name: str,
+    seed: int,
+    cfg: Config,
+    history: list[dict[str, float]],
+    seconds: float,
+    train_objs: Sequence[Sequence[ViewExample]],
+    dropped: int,
+    val_dropped: int,
+) -> dict[str, Any]:
+    """The training metrics file: final losses, validation, sigma over training, timing."""
+    last = history[-1] if history else {}
+    floor = cfg.model.l2g.sigma_floor
+    at_floor = next((r["step"] for r in history if r["sigma"] <= floor * (1 + 1e-6)), None)
+    val = [r for r in history if "val_loss" in r]
+    return {
+        "model": name,
+        "seed": seed,
+        "profile": cfg.profile,
+        "steps": cfg.train.steps,
+        "batch_size": cfg.train.batch_size,
+        "points": cfg.model.points,
+        "train_objects": len(train_objs),
+        "train_views": sum(len(v) for v in train_objs),
+        "views_left_out": {"train": dropped, "val": val_dropped},
+        "seconds": round(seconds, 1),
+        "seconds_per_step": round(seconds / max(1, cfg.train.steps), 4),
+        "final": {k: v for k, v in last.items() if k != "step" and not k.startswith("val_")},
+        "val": {k: v for k, v in (val[-1] if val else {}).items() if k.startswith("val_")},
+        "val_loss": [[r["step"], r["val_loss"]] for r in val],
+        "sigma": [[r["step"], r["sigma"]] for r in history],
+        "sigma_floor_step": at_floor,
+    }

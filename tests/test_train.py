@@ -1,0 +1,231 @@
+"""Training examples, the batch schedule, a tiny overfit, checkpoints and resume."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import l2g.train as T
+from l2g.config import (
+    Config,
+    EncoderConfig,
+    L2GModelConfig,
+    ModelConfig,
+    TrainConfig,
+)
+from l2g.dataset import DataSet
+from l2g.io import write_npz
+from l2g.render import visible_contacts
+
+TINY_MODEL = ModelConfig(
+    points=256,
+    encoder=EncoderConfig(npoint_factor=0.125, width_factor=0.25),
+    l2g=L2GModelConfig(m=16, nn=8),
+)
+TINY_TRAIN = TrainConfig(
+    steps=6,
+    batch_size=2,
+    lr_halve_every=3,
+    t_lr=0.05,
+    checkpoint_every=2,
+    log_every=1,
+    classifier_grasps=32,
+    device="cpu",
+)
+
+
+def box_view(rng: np.random.Generator, n: int = 3000) -> np.ndarray:
+    """Points on the visible faces (+x, -x, +y, top) of a 6 x 4 x 10 cm box on the table."""
+    face = rng.integers(0, 4, n)
+    u, v = rng.uniform(-1, 1, n), rng.uniform(0, 1, n)
+    pts = np.zeros((n, 3))
+    pts[face == 0] = np.c_[np.full(n, 0.03), 0.02 * u, 0.1 * v][face == 0]
+    pts[face == 1] = np.c_[np.full(n, -0.03), 0.02 * u, 0.1 * v][face == 1]
+    pts[face == 2] = np.c_[0.03 * u, np.full(n, 0.02), 0.1 * v][face == 2]
+    pts[face == 3] = np.c_[0.03 * u, 0.02 * (2 * v - 1), np.full(n, 0.1)][face == 3]
+    return pts
+
+
+def box_grasps(rng: np.random.Generator, n: int = 40) -> dict[str, np.ndarray]:
+    """Pairs across x at random heights; the lower half succeed."""
+    z = rng.uniform(0.01, 0.09, n)
+    y = rng.uniform(-0.015, 0.015, n)
+    contacts = np.stack([np.c_[np.full(n, 0.03), y, z], np.c_[np.full(n, -0.03), y, z]], axis=1)
+    return {"contacts": contacts, "cos": rng.uniform(-1, 1, n), "success": z < 0.05}
+
+
+def test_view_example_targets_positives_and_classifier_pool():
+    rng = np.random.default_rng(0)
+    grasps = box_grasps(rng)
+    ex = T.view_example("box", 0, box_view(rng), grasps, 512, seed=0, radius=0.0035)
+    scale = np.array([0.11, 0.11, 0.22])
+    assert ex.cloud.shape == (512, 3) and ex.cloud.dtype == np.float32
+    # a grasp appears once per contact order whose first contact is visible
+    visible = visible_contacts(ex.cloud * scale, grasps["contacts"], 0.0035)
+    assert 0 < visible.sum() < visible.size  # some contacts are hidden by the sparse cloud
+    assert len(ex.pos_c1) == visible[grasps["success"]].sum()
+    assert len(ex.cls_c1) == visible.sum()
+    assert ex.cls_label.sum() == len(ex.pos_c1)
+    assert np.allclose(np.linalg.norm((ex.pos_c1 - ex.pos_c2) * scale, axis=1), 0.06, atol=1e-6)
+    pos_m = ex.pos_c1 * scale
+    assert (pos_m[:, 2] < 0.05 + 1e-6).all()  # only the successful (low) grasps
+    # the targets are cloud points within 3.5 mm of a positive contact
+    targets_m = ex.targets * scale
+    d = np.linalg.norm(targets_m[:, None] - pos_m[None], axis=-1).min(1)
+    assert len(targets_m) > 0 and (d <= 0.0035 + 1e-6).all()
+
+
+def test_view_without_visible_positive_is_left_out():
+    rng = np.random.default_rng(1)
+    grasps = box_grasps(rng)
+    grasps["contacts"][:, :, 0] *= 3  # contacts 9 cm out: nowhere near the cloud
+    assert T.view_example("box", 0, box_view(rng), grasps, 256, 0, 0.0035) is None
+    grasps = box_grasps(rng)
+    grasps["success"][:] = False
+    assert T.view_example("box", 0, box_view(rng), grasps, 256, 0, 0.0035) is None
+
+
+def test_classifier_draw_share():
+    rng = np.random.default_rng(0)
+    ex = T.view_example("box", 0, box_view(rng), box_grasps(rng), 256, 0, 0.0035)
+    idx = T.classifier_draw(ex, 1000, 0.3, np.random.default_rng(0))
+    assert len(idx) == 1000 and ex.cls_label[idx].sum() == 300
+    ex.cls_label[:] = True  # no negatives: all drawn from the positives
+    assert T.classifier_draw(ex, 50, 0.3, np.random.default_rng(0)).size == 50
+
+
+def test_batch_schedule_is_a_function_of_the_step():
+    objects = [[f"o{i}v{v}" for v in range(3)] for i in range(5)]
+    full = T.batch_schedule(objects, 3, seed=0, start_step=0)
+    first = [next(full) for _ in range(7)]
+    resumed = T.batch_schedule(objects, 3, seed=0, start_step=4)
+    assert [next(resumed) for _ in range(3)] == first[4:]
+    # each epoch visits every object once
+    flat = [x for b in first for x in b][:5]
+    assert sorted(x.split("v")[0] for x in flat) == [f"o{i}" for i in range(5)]
+
+
+def test_tiny_model_overfits_one_object():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    ex = T.view_example("box", 0, box_view(rng), box_grasps(rng), 256, 0, 0.0035)
+    net = T.build_model("l2g", TINY_MODEL)
+    T.precompute_indices(net, [ex])
+    opt = torch.optim.Adam(net.parameters(), lr=2e-3)
+    cfg = dataclasses.replace(TINY_TRAIN, classifier_grasps=32)
+
+    def gap(sampled: torch.Tensor) -> float:
+        """Mean distance (normalised units) of the sampled points to the nearest target."""
+        t = torch.from_numpy(ex.targets)
+        return torch.cdist(sampled[0], t).min(-1).values.mean().item()
+
+    first = last = None
+    for step in range(120):
+        batch = T.collate([ex, ex], cfg, np.random.default_rng(step), torch.device("cpu"), 8)
+        out = net.forward_train(
+            batch["cloud"], batch["cls_c1"], batch["cls_c2"], batch["cls_cos"],
+            batch["indices"], batch["cls_neighbours"],
+        )  # fmt: skip
+        loss, parts = T.l2g_loss(out, batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        values = {k: v.item() for k, v in parts.items()} | {"gap": gap(out["sampled"].detach())}
+        first = first or values
+        last = values
+    assert last["cc"] < 0.3 * first["cc"]
+    assert last["gap"] < 0.5 * first["gap"]
+    assert last["centre"] < 0.5 * first["centre"] and last["bce"] < 0.2 * first["bce"]
+
+
+@pytest.fixture()
+def tiny_data(tmp_path: Path) -> Path:
+    """data/synthetic with 3 train boxes and 1 val box, 2 views each."""
+    ds = DataSet(tmp_path / "data" / "synthetic")
+    objects = []
+    for i, split in enumerate(["train", "train", "train", "val"]):
+        rng = np.random.default_rng(i)
+        obj_id = f"box-{i}"
+        views = [box_view(rng, 2000), box_view(rng, 2500)]
+        write_npz(
+            ds.views(obj_id),
+            points=np.concatenate(views).astype(np.float32),
+            offsets=np.array([0, 2000, 4500]),
+        )
+        write_npz(ds.grasps(obj_id), **box_grasps(rng))
+        objects.append({"id": obj_id, "category": "cuboid", "split": split})
+    ds.write_manifest({"objects": objects, "skipped": []})
+    return tmp_path / "data"
+
+
+def tiny_config(**train) -> Config:
+    return Config(model=TINY_MODEL, train=dataclasses.replace(TINY_TRAIN, **train))
+
+
+def test_training_is_deterministic_and_resumes_exactly(tiny_data: Path, tmp_path, monkeypatch):
+    cfg = tiny_config()
+    a = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "a", progress=False)
+    b = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "b", progress=False)
+    wa = T.load_checkpoint(a.checkpoint)["state_dict"]
+    wb = T.load_checkpoint(b.checkpoint)["state_dict"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    assert [r["step"] for r in a.history] == list(range(1, 7))
+    assert "val_loss" in a.history[1] and "sigma" in a.history[0]
+
+    save = T.save_checkpoint
+
+    def save_then_stop(path, payload):
+        save(path, payload)
+        if payload["step"] == 4:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(T, "save_checkpoint", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        T.train(cfg, "l2g", 0, tiny_data, tmp_path / "c", progress=False)
+    assert T.load_checkpoint(tmp_path / "c" / "checkpoint.pt")["step"] == 4
+    monkeypatch.setattr(T, "save_checkpoint", save)
+    c = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "c", progress=False)
+    wc = T.load_checkpoint(c.checkpoint)["state_dict"]
+    assert all(torch.equal(wa[k], wc[k]) for k in wa)
+    assert c.history == a.history[:4] + c.history[4:] and len(c.history) == 6
+    assert [r["loss"] for r in c.history] == pytest.approx([r["loss"] for r in a.history])
+
+    other = T.train(tiny_config(lr=2e-4), "l2g", 0, tiny_data, tmp_path / "c", progress=False)
+    assert other.history[0]["step"] == 1  # another config: started over, not resumed
+    assert a.report["train_views"] == 6 and a.report["sigma"][0][0] == 1
+
+
+def test_checkpoint_round_trip_and_refusals(tiny_data: Path, tmp_path: Path):
+    result = T.train(tiny_config(steps=2), "l2g", 0, tiny_data, tmp_path / "run", progress=False)
+    net, model_cfg, payload = T.model_from_checkpoint(result.checkpoint)
+    assert model_cfg == TINY_MODEL and payload["step"] == 2
+    torch.manual_seed(0)
+    cloud = torch.rand(1, 256, 3)
+    again, _, _ = T.model_from_checkpoint(result.checkpoint)
+    a, b = net.predict(cloud)[0], again.predict(cloud)[0]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+    with pytest.raises(T.CheckpointError, match="model 'l2g', not 'gpnet'"):
+        T.load_checkpoint(result.checkpoint, "gpnet")
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint")
+    with pytest.raises(T.CheckpointError, match="garbage.pt: not a readable"):
+        T.load_checkpoint(garbage)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"state_dict": {}}, foreign)
+    with pytest.raises(T.CheckpointError, match="not an l2g-exp checkpoint"):
+        T.load_checkpoint(foreign)
+    payload = T.load_checkpoint(result.checkpoint)
+    payload["model_config"]["l2g"]["nn"] = 12  # weights trained with nn = 8
+    wrong = tmp_path / "wrong.pt"
+    torch.save(payload, wrong)
+    with pytest.raises(T.CheckpointError, match="do not fit"):
+        T.model_from_checkpoint(wrong)
+    payload["model_config"]["l2g"]["unknown"] = 1
+    torch.save(payload, wrong)
+    with pytest.raises(T.CheckpointError, match="incompatible model config"):
+        T.model_from_checkpoint(wrong)
