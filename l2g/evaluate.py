@@ -1,0 +1,332 @@
+"""Predictions on the test views and their metrics (REFERENCE.md, "Rule-based metrics").
+
+Per test view: the model predicts from the raw view (`Predictor`: cleaning, resampling,
+normalising, the network with its sampling and grouping, the filters score >= 0.5, width <
+85 mm, centre above the table, sorting by score; timed as a whole, nothing cached), then
+
+- rule-based success@k: the share of the top-k% predictions that lie within 25 mm (centre
+  distance) and 30 degrees (rotation angle) of one and the same positive annotated grasp of
+  the object, both tests strict; with the finger orders taken as one grasp (default) and in
+  the authors' strict variant;
+- coverage@k: the share of the object's positive annotated grasps matched by a top-k%
+  prediction under the same tests;
+- simulation-based success@k: the share of the top-k% predictions that succeed in the data
+  stage's simulator (every prediction simulated, or a rank-stratified subsample of
+  `sim_per_view` per view, then reported as an estimate);
+- the random-candidate baseline: the success rate of the annotated candidates whose two
+  contacts are visible in the view (a point of the cleaned view within 3.5 mm of each).
+
+Top-k% of n ranked predictions is max(1, int(k n)) for every metric. Each test view holds one
+object, so the authors' "mean over shapes within a view, then over views" is the mean over
+views; views without predictions are left out (the authors' way) and, separately, counted as
+zero, with their number.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from l2g.config import EvaluateConfig, ModelConfig
+from l2g.dataset import DataSet, clean_cloud, model_cloud, read_npz, view_points, view_rng
+from l2g.grasp import (
+    centre_distance,
+    contacts_to_pose,
+    ordered_to_canonical_cos,
+    rotation_angle,
+    top_count,
+)
+from l2g.models.geometry import NORMALISE
+from l2g.render import visible_contacts
+from l2g.sim import SUCCESS
+
+_SCALE = np.asarray(NORMALISE, dtype=np.float64)
+METRICS = ("sim_success", "rule_success", "rule_success_strict", "coverage", "coverage_strict")
+
+
+@dataclass
+class Prediction:
+    """Grasps of one cloud sorted by score, descending: centres (G, 3), quaternions_wxyz
+    (G, 4), widths (G,), scores (G,), contacts (G, 2, 3), cos (G,); metres, table frame.
+    cloud: the (N, 3) points the model saw; seconds: raw cloud to grasps."""
+
+    centres: np.ndarray
+    quaternions_wxyz: np.ndarray
+    widths: np.ndarray
+    scores: np.ndarray
+    contacts: np.ndarray
+    cos: np.ndarray
+    cloud: np.ndarray
+    seconds: float
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The prediction file's arrays (DESIGN.md, "Contracts")."""
+        return {
+            "centres": self.centres,
+            "quaternions_wxyz": self.quaternions_wxyz,
+            "widths": self.widths,
+            "scores": self.scores,
+            "contacts": self.contacts,
+            "cos": self.cos,
+        }
+
+
+class Predictor:
+    """A trained L2G network as a grasp planner: raw cloud (P, 3) in the table frame, metres,
+    -> `Prediction`. The filters are REFERENCE.md's (score, width, height of the centre)."""
+
+    def __init__(
+        self,
+        net: torch.nn.Module,
+        model: ModelConfig,
+        score_min: float = 0.5,
+        max_width: float = 0.085,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        self.net = net.eval().to(device)
+        self.points = model.points
+        self.score_min, self.max_width = score_min, max_width
+        self.device = torch.device(device)
+
+    @torch.no_grad()
+    def __call__(self, points: np.ndarray, rng: np.random.Generator) -> Prediction:
+        start = time.perf_counter()
+        cloud = model_cloud(points, self.points, rng)
+        x = torch.from_numpy((cloud / _SCALE).astype(np.float32))[None].to(self.device)
+        out = self.net.predict(x)[0]
+        c1 = out["c1"].double().cpu().numpy() * _SCALE
+        c2 = out["c2"].double().cpu().numpy() * _SCALE
+        scores = out["scores"].double().cpu().numpy()
+        contacts = np.stack([c1, c2], axis=1)
+        cos = ordered_to_canonical_cos(contacts, out["cos"].double().cpu().numpy())
+        centres, quats, widths = contacts_to_pose(contacts, cos)
+        keep = (scores >= self.score_min) & (widths < self.max_width) & (centres[:, 2] > 0)
+        order = np.flatnonzero(keep)[np.argsort(-scores[keep], kind="stable")]
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        seconds = time.perf_counter() - start
+        return Prediction(
+            centres=centres[order],
+            quaternions_wxyz=quats[order],
+            widths=widths[order],
+            scores=scores[order],
+            contacts=contacts[order],
+            cos=cos[order],
+            cloud=cloud,
+            seconds=seconds,
+        )
+
+
+# -------------------------------------------------------------------------- metrics
+
+
+def match_matrix(
+    centres: np.ndarray,
+    quats: np.ndarray,
+    pos_centres: np.ndarray,
+    pos_quats: np.ndarray,
+    max_distance: float,
+    max_angle_rad: float,
+    symmetric: bool,
+) -> np.ndarray:
+    """(G, P) bool: prediction g lies within max_distance (m) and max_angle_rad of positive p,
+    both strict. Predictions centres (G, 3), quats (G, 4); positives (P, 3), (P, 4)."""
+    if len(centres) == 0 or len(pos_centres) == 0:
+        return np.zeros((len(centres), len(pos_centres)), dtype=bool)
+    near = centre_distance(centres[:, None], pos_centres[None]) < max_distance
+    angle = np.full(near.shape, np.inf)
+    g, p = np.nonzero(near)
+    angle[g, p] = rotation_angle(quats[g], pos_quats[p], symmetric=symmetric)
+    return near & (angle < max_angle_rad)
+
+
+def rule_metrics(match: np.ndarray, ks: Sequence[int]) -> tuple[dict[str, float], dict[str, float]]:
+    """From match (G, P) of score-sorted predictions: success@k (share of the top-k% matching
+    some positive) and coverage@k (share of positives matched by a top-k% prediction), per k.
+    NaN where there is no prediction (success) or no positive (coverage)."""
+    g, p = match.shape
+    success, coverage = {}, {}
+    for k in ks:
+        top = match[: top_count(g, k)]
+        success[str(k)] = float(top.any(axis=1).mean()) if g else float("nan")
+        coverage[str(k)] = float(top.any(axis=0).mean()) if p and g else (0.0 if p else np.nan)
+    return success, coverage
+
+
+def sim_subsample(n: int, cap: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of the ranked predictions to simulate: all of them when cap is 0 or n <= cap,
+    else one drawn at random from each of `cap` equal rank strata (an unbiased estimate of
+    success@k for every k, the top ranks included)."""
+    if cap == 0 or n <= cap:
+        return np.arange(n)
+    return np.array([rng.choice(s) for s in np.array_split(np.arange(n), cap)])
+
+
+def sim_metrics(outcome: np.ndarray, ks: Sequence[int]) -> dict[str, float]:
+    """success@k from outcome (G,) of score-sorted predictions; -1 marks one not simulated
+    (left out of the share). NaN without predictions."""
+    out = {}
+    for k in ks:
+        top = outcome[: top_count(len(outcome), k)]
+        top = top[top >= 0]
+        out[str(k)] = float((top == SUCCESS).mean()) if len(top) else float("nan")
+    return out
+
+
+def random_candidate_rate(
+    cleaned_view: np.ndarray, grasps: Mapping[str, np.ndarray], radius: float
+) -> float:
+    """Success rate of the annotated candidates with both contacts visible in the view; NaN
+    when none is."""
+    visible = visible_contacts(cleaned_view, grasps["contacts"], radius).all(axis=1)
+    return float(grasps["success"][visible].mean()) if visible.any() else float("nan")
+
+
+def aggregate(rows: Sequence[Mapping[str, Any]], ks: Sequence[int]) -> dict[str, Any]:
+    """Means over views of the per-view metrics: left out where a view has no prediction
+    (the authors' way) and with such views counted as zero."""
+    with_grasps = [r for r in rows if r["grasps"] > 0]
+    out: dict[str, Any] = {"views": len(rows), "views_without_grasps": len(rows) - len(with_grasps)}
+    zero: dict[str, Any] = {}
+    for name in METRICS:
+        out[name], zero[name] = {}, {}
+        for k in ks:
+            vals = np.array([r[name][str(k)] for r in with_grasps], dtype=float)
+            vals = vals[np.isfinite(vals)]
+            out[name][str(k)] = float(vals.mean()) if len(vals) else None
+            total = float(vals.sum()) if len(vals) else 0.0
+            zero[name][str(k)] = total / len(rows) if rows else None
+    out["counted_as_zero"] = zero
+    rates = np.array([r["random_candidate"] for r in rows], dtype=float)
+    rates = rates[np.isfinite(rates)]
+    out["random_candidate"] = {
+        "success": float(rates.mean()) if len(rates) else None,
+        "views": int(len(rates)),
+    }
+    ms = np.array([r["inference_ms"] for r in rows], dtype=float)
+    out["inference_ms"] = (
+        {"min": float(ms.min()), "median": float(np.median(ms)), "max": float(ms.max())}
+        if len(ms)
+        else None
+    )
+    counts = np.array([r["grasps"] for r in rows])
+    out["grasps_per_view"] = {
+        "mean": float(counts.mean()) if len(counts) else 0.0,
+        "median": float(np.median(counts)) if len(counts) else 0.0,
+    }
+    return out
+
+
+# ------------------------------------------------------------------------- test sets
+
+
+def test_objects(data_root: Path, test_set: str, split: str = "test") -> tuple[DataSet, list[dict]]:
+    """The objects a test set evaluates: the synthetic set's test split, every object of the
+    external set (all in its test split); split="val" gives the validation objects, for
+    looking into a model without touching the test objects."""
+    ds = DataSet(Path(data_root) / test_set)
+    return ds, ds.objects(split)
+
+
+def predict_set(
+    predictor: Predictor, ds: DataSet, objects: Sequence[dict], seed: int, warmup: int
+) -> list[tuple[dict, int, Prediction, np.ndarray]]:
+    """Predictions for every view of every object: (object, view, prediction, cleaned view).
+    `warmup` untimed predictions on the first view come first."""
+    out = []
+    for i, obj in enumerate(objects):
+        views = read_npz(ds.views(obj["id"]), ("points", "offsets"))
+        for v in range(len(views["offsets"]) - 1):
+            raw = view_points(views, v)
+            if i == 0 and v == 0:
+                for _ in range(warmup):
+                    predictor(raw, view_rng(seed, obj["id"], v))
+            pred = predictor(raw, view_rng(seed, obj["id"], v))
+            out.append((obj, v, pred, clean_cloud(raw.astype(np.float64))))
+    return out
+
+
+def evaluate_set(
+    predictor: Predictor,
+    data_root: Path,
+    test_set: str,
+    cfg: EvaluateConfig,
+    radius: float,
+    workers: int = 1,
+    progress: bool = False,
+    split: str = "test",
+) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[str, Any]]]:
+    """Predict, simulate and score one test set (or its `split`). Returns (summary, per-view
+    rows, per-view records with the arrays for prediction files and recordings)."""
+    from l2g.sim.parallel import simulate_objects
+
+    ds, objects = test_objects(data_root, test_set, split)
+    if not objects:
+        raise ValueError(f"{ds.root}: no test objects")
+    predictions = predict_set(predictor, ds, objects, cfg.seed, cfg.warmup)
+    jobs, picks = [], []
+    for obj, v, pred, _ in predictions:
+        pick = sim_subsample(
+            len(pred.scores), cfg.sim_per_view, view_rng(cfg.seed + 1, obj["id"], v)
+        )
+        picks.append(pick)
+        jobs.append((ds.urdf(obj["id"]), pred.centres[pick], pred.quaternions_wxyz[pick]))
+    results = simulate_objects(jobs, workers=workers, mode=cfg.sim_mode, progress=progress)
+    grasps_cache: dict[str, dict[str, np.ndarray]] = {}
+    rows, records = [], []
+    max_angle = np.deg2rad(cfg.max_angle_deg)
+    for (obj, v, pred, cleaned), pick, sim in zip(predictions, picks, results, strict=True):
+        if obj["id"] not in grasps_cache:
+            grasps_cache[obj["id"]] = read_npz(
+                ds.grasps(obj["id"]), ("contacts", "centres", "quats_wxyz", "success")
+            )
+        grasps = grasps_cache[obj["id"]]
+        outcome = np.full(len(pred.scores), -1, dtype=np.int8)
+        outcome[pick] = sim
+        pos = grasps["success"]
+        row: dict[str, Any] = {
+            "object": obj["id"],
+            "category": obj["category"],
+            "view": v,
+            "grasps": int(len(pred.scores)),
+            "simulated": int(len(pick)),
+            "inference_ms": 1000.0 * pred.seconds,
+            "random_candidate": random_candidate_rate(cleaned, grasps, radius),
+            "sim_success": sim_metrics(outcome, cfg.ks),
+        }
+        for symmetric, suffix in ((True, ""), (False, "_strict")):
+            match = match_matrix(
+                pred.centres,
+                pred.quaternions_wxyz,
+                grasps["centres"][pos],
+                grasps["quats_wxyz"][pos],
+                cfg.max_distance,
+                max_angle,
+                symmetric,
+            )
+            success, coverage = rule_metrics(match, cfg.ks)
+            row["rule_success" + suffix], row["coverage" + suffix] = success, coverage
+        rows.append(row)
+        records.append(
+            {
+                "name": f"{obj['id']}/view_{v}",
+                "object": obj["id"],
+                "view": v,
+                "points": pred.cloud,
+                **pred.arrays(),
+                "sim_outcome": outcome,
+            }
+        )
+    summary = aggregate(rows, cfg.ks)
+    summary["test_set"] = f"synthetic-{split}" if test_set == "synthetic" else test_set
+    summary["simulated"] = int(sum(r["simulated"] for r in rows))
+    summary["sim_estimated"] = bool(
+        sum(r["simulated"] for r in rows) < sum(r["grasps"] for r in rows)
+    )
+    return summary, rows, records

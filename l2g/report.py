@@ -1,0 +1,274 @@
+"""The paper's tables from the metrics files (reports/metrics/*.json, DESIGN.md "Contracts").
+
+reports/tables.csv holds one row per (table, test_set, model, metric, k) with the mean, the
+standard deviation over seeds and the number of seeds; reports/tables.md renders the same
+numbers as percentages, shaped like the paper's Table I (procedural test set) and Table II
+(external unseen set): simulation success@k, rule-based success@k and coverage@k.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from l2g.io import write_text
+
+MODEL_NAMES = {"l2g": "L2G"}
+RANDOM = "random candidates"
+TABLES = (
+    ("Table I", "synthetic-test", "procedural test set (ShapeNetSem-8-like, held-out objects)"),
+    ("Table II", "external", "external unseen set (pybullet_data meshes in resting poses)"),
+)
+BLOCKS = (
+    ("sim_success", "simulation success@k"),
+    ("rule_success", "rule-based success@k"),
+    ("coverage", "coverage@k"),
+)
+
+
+def read_metrics(folder: Path) -> list[dict[str, Any]]:
+    """Every metrics JSON in folder, sorted by file name; a broken file is an error naming it."""
+    out = []
+    for path in sorted(Path(folder).glob("*.json")):
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path}: not valid JSON ({err})") from None
+        if "test_set" not in data or "model" not in data:
+            raise ValueError(f"{path}: not a metrics file (no test_set / model)")
+        data["_file"] = path.name
+        out.append(data)
+    return out
+
+
+def _stat(values: Sequence[float | None]) -> tuple[float | None, float | None, int]:
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return None, None, 0
+    return float(np.mean(vals)), float(np.std(vals)) if len(vals) > 1 else 0.0, len(vals)
+
+
+def table_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The long-format rows of tables.csv, including the random-candidate baseline."""
+    groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for m in metrics:
+        groups[(m["test_set"], m["model"])].append(m)
+    rows = []
+    for table, test_set, _ in TABLES:
+        baseline: list[float | None] = []
+        for (ts, model), runs in sorted(groups.items()):
+            if ts != test_set:
+                continue
+            ks = sorted({k for r in runs for k in r["sim_success"]}, key=int)
+            for variant, source in (("", None), ("_zero", "counted_as_zero")):
+                for metric in ("sim_success", "rule_success", "coverage") + (
+                    "rule_success_strict",
+                    "coverage_strict",
+                ):
+                    for k in ks:
+                        vals = [(r[source] if source else r).get(metric, {}).get(k) for r in runs]
+                        mean, std, n = _stat(vals)
+                        rows.append(
+                            {
+                                "table": table,
+                                "test_set": test_set,
+                                "model": model,
+                                "metric": metric + variant,
+                                "k": int(k),
+                                "mean": mean,
+                                "std": std,
+                                "seeds": n,
+                            }
+                        )
+            for metric in ("min", "median", "max"):
+                mean, std, n = _stat([(r.get("inference_ms") or {}).get(metric) for r in runs])
+                rows.append(
+                    {
+                        "table": table,
+                        "test_set": test_set,
+                        "model": model,
+                        "metric": f"inference_ms_{metric}",
+                        "k": "",
+                        "mean": mean,
+                        "std": std,
+                        "seeds": n,
+                    }
+                )
+            baseline += [r["random_candidate"]["success"] for r in runs[:1]]
+        if baseline:
+            mean, _, _ = _stat(baseline)
+            rows.append(
+                {
+                    "table": table,
+                    "test_set": test_set,
+                    "model": RANDOM,
+                    "metric": "sim_success",
+                    "k": "",
+                    "mean": mean,
+                    "std": 0.0,
+                    "seeds": 1,
+                }
+            )
+    return rows
+
+
+def _pct(mean: float | None, std: float | None, seeds: int) -> str:
+    if mean is None:
+        return "-"
+    text = f"{100 * mean:.1f}"
+    return f"{text} ± {100 * std:.1f}" if seeds > 1 else text
+
+
+def render_markdown(
+    rows: Sequence[dict[str, Any]],
+    metrics: Sequence[dict[str, Any]],
+    training: Sequence[dict[str, Any]],
+    profile: str,
+    commit: str,
+) -> str:
+    """reports/tables.md from the long-format rows."""
+    index = {(r["table"], r["model"], r["metric"], str(r["k"])): r for r in rows}
+    lines = [
+        "# Results",
+        "",
+        f"Profile `{profile}`, commit `{commit}`. Written by the `report` stage from "
+        "reports/metrics/*.json; the same numbers are in reports/tables.csv. Percentages; "
+        "mean ± std over seeds where there are several. Top-k% of n ranked grasps is "
+        "max(1, int(k n)). Rule-based metrics take the two finger orders as one grasp; the "
+        "authors' strict variant and the averages with grasp-less views counted as zero "
+        "follow each table. The random-candidate row is the success rate of the annotated "
+        "candidates with both contacts visible in the view, at every k.",
+        "",
+    ]
+    for table, test_set, title in TABLES:
+        models = sorted({r["model"] for r in rows if r["table"] == table and r["model"] != RANDOM})
+        if not models:
+            continue
+        ks = sorted({int(r["k"]) for r in rows if r["table"] == table and r["k"] != ""})
+        runs = [m for m in metrics if m["test_set"] == test_set]
+        views = runs[0]["views"] if runs else 0
+        lines += [f"## {table}: {title}", "", f"{views} test views, all views."]
+        for suffix, caption in (
+            ("", ""),
+            ("_strict", "Authors' strict rule variant (finger orders distinct)."),
+            ("_zero", "Views without grasps counted as zero."),
+        ):
+            header = ["model"]
+            for _, name in BLOCKS:
+                header += [f"{name.split('@')[0]} @{k}" for k in ks]
+            lines += ["", caption] if caption else [""]
+            lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+            for model in models:
+                cells = [MODEL_NAMES.get(model, model)]
+                for metric, _ in BLOCKS:
+                    name = metric
+                    if suffix == "_strict":
+                        name = metric if metric == "sim_success" else f"{metric}_strict"
+                    elif suffix == "_zero":
+                        name = f"{metric}_zero"
+                    for k in ks:
+                        r = index.get((table, model, name, str(k)))
+                        cells.append(_pct(r["mean"], r["std"], r["seeds"]) if r else "-")
+                lines.append("| " + " | ".join(cells) + " |")
+            base = index.get((table, RANDOM, "sim_success", ""))
+            if base and suffix == "":
+                cells = [RANDOM] + [_pct(base["mean"], 0.0, 1)] * len(ks)
+                cells += ["-"] * (2 * len(ks))
+                lines.append("| " + " | ".join(cells) + " |")
+        without = [
+            f"{MODEL_NAMES.get(m['model'], m['model'])} s{m['seed']}: {m['views_without_grasps']}"
+            for m in runs
+        ]
+        lines += ["", "Views without grasps: " + ", ".join(without) + ".", ""]
+    lines += timing_lines(rows)
+    lines += training_lines(training)
+    return "\n".join(lines) + "\n"
+
+
+def timing_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """Inference time per shape (raw cloud to grasps) per model and test set."""
+    index = {(r["table"], r["model"], r["metric"]): r for r in rows}
+    models = sorted({r["model"] for r in rows if r["metric"].startswith("inference_ms")})
+    if not models:
+        return []
+    lines = [
+        "## Inference time per shape",
+        "",
+        "Milliseconds from the raw view to the filtered, sorted grasps (cleaning, resampling, "
+        "sampling and grouping included, nothing cached), one process, after warm-up.",
+        "",
+        "| model | test set | min | median | max |",
+        "|---|---|---|---|---|",
+    ]
+    for table, test_set, _ in TABLES:
+        for model in models:
+            vals = [
+                index.get((table, model, f"inference_ms_{s}")) for s in ("min", "median", "max")
+            ]
+            if all(v and v["mean"] is not None for v in vals):
+                cells = [f"{v['mean']:.1f}" for v in vals]
+                lines.append(
+                    f"| {MODEL_NAMES.get(model, model)} | {test_set} | " + " | ".join(cells) + " |"
+                )
+    return lines + [""]
+
+
+def training_lines(training: Sequence[dict[str, Any]]) -> list[str]:
+    if not training:
+        return []
+    lines = [
+        "## Training",
+        "",
+        "| run | steps | batch | points | seconds | s/step | sigma at floor from step | "
+        "final loss | val loss | val classifier acc / recall |",
+        "|---" * 10 + "|",
+    ]
+    nan = float("nan")
+    for t in training:
+        val = t.get("val", {})
+        cells = [
+            f"{t['model']}-{t['seed']}",
+            str(t["steps"]),
+            str(t["batch_size"]),
+            str(t["points"]),
+            f"{t['seconds']:.0f}",
+            f"{t['seconds_per_step']:.3f}",
+            str(t.get("sigma_floor_step") or "-"),
+            f"{t['final'].get('loss', nan):.3f}",
+            f"{val.get('val_loss', nan):.3f}",
+            f"{100 * val.get('val_cls_acc', nan):.1f}% / "
+            f"{100 * val.get('val_cls_recall', nan):.1f}%",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def write_tables(
+    metrics_dir: Path, training_dir: Path, out_dir: Path, profile: str, commit: str
+) -> list[dict[str, Any]]:
+    """Write out_dir/tables.csv and tables.md; returns the CSV rows."""
+    metrics = read_metrics(metrics_dir)
+    training = [json.loads(p.read_text()) for p in sorted(Path(training_dir).glob("*.json"))]
+    rows = table_rows(metrics)
+    buf = io.StringIO()
+    fields = ["table", "test_set", "model", "metric", "k", "mean", "std", "seeds"]
+    writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({**r, "mean": _num(r["mean"]), "std": _num(r["std"])})
+    write_text(Path(out_dir) / "tables.csv", buf.getvalue())
+    write_text(
+        Path(out_dir) / "tables.md", render_markdown(rows, metrics, training, profile, commit)
+    )
+    return rows
+
+
+def _num(x: float | None) -> str:
+    return "" if x is None else f"{x:.6f}"

@@ -1,0 +1,175 @@
+"""Metrics on hand-built cases (REFERENCE.md, "Rule-based metrics") and the predictor's filters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from l2g.config import ModelConfig
+from l2g.evaluate import (
+    Predictor,
+    aggregate,
+    match_matrix,
+    rule_metrics,
+    sim_metrics,
+    sim_subsample,
+)
+from l2g.grasp import contacts_to_pose, finger_swap, quat_wxyz_to_matrix, top_count
+
+DIST, ANGLE = 0.025, np.deg2rad(30.0)
+
+
+def rot_z(deg: float) -> np.ndarray:
+    """(4,) wxyz: a rotation about the world z axis."""
+    h = np.deg2rad(deg) / 2
+    return np.array([np.cos(h), 0.0, 0.0, np.sin(h)])
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
+
+
+POSITIVE_C = np.array([[0.0, 0.0, 0.05]])
+POSITIVE_Q = np.array([[1.0, 0.0, 0.0, 0.0]])
+
+
+def matches(centre, quat, symmetric=True) -> bool:
+    m = match_matrix(
+        np.asarray([centre]), np.asarray([quat]), POSITIVE_C, POSITIVE_Q, DIST, ANGLE, symmetric
+    )
+    return bool(m[0, 0])
+
+
+def test_prediction_20mm_20deg_counts_30mm_does_not():
+    assert matches([0.02, 0.0, 0.05], rot_z(20))
+    assert not matches([0.03, 0.0, 0.05], rot_z(0))
+    assert not matches([0.0, 0.0, 0.05], rot_z(31))  # angle alone fails
+    assert not matches([0.025, 0.0, 0.05], rot_z(0))  # strict: exactly 25 mm is out
+
+
+def test_finger_swapped_prediction_counts_only_in_symmetric_variant():
+    swapped = finger_swap(POSITIVE_Q)[0]
+    assert matches([0.0, 0.0, 0.05], swapped, symmetric=True)
+    assert not matches([0.0, 0.0, 0.05], swapped, symmetric=False)
+    assert matches([0.0, 0.0, 0.05], -POSITIVE_Q[0], symmetric=False)  # q and -q: one rotation
+
+
+def test_one_and_the_same_positive_must_pass_both_tests():
+    pos_c = np.array([[0.0, 0.0, 0.05], [0.1, 0.0, 0.05]])
+    pos_q = np.array([rot_z(90), rot_z(0)])
+    # near the first positive in distance, near the second in angle: no match
+    m = match_matrix(
+        np.array([[0.0, 0.0, 0.05]]), np.array([rot_z(0)]), pos_c, pos_q, DIST, ANGLE, True
+    )
+    assert not m.any()
+
+
+def test_rule_success_and_coverage_by_hand():
+    # 10 ranked predictions; the 1st and the 6th match positive 0, none matches positive 1 or 2
+    match = np.zeros((10, 3), dtype=bool)
+    match[0, 0] = match[5, 0] = True
+    success, coverage = rule_metrics(match, (10, 30, 50, 100))
+    assert success == {"10": 1.0, "30": pytest.approx(1 / 3), "50": 0.2, "100": 0.2}
+    assert coverage == {"10": pytest.approx(1 / 3)} | {
+        k: pytest.approx(1 / 3) for k in ("30", "50", "100")
+    }
+    match[9, 2] = True  # the last prediction covers positive 2 only at k = 100
+    _, coverage = rule_metrics(match, (50, 100))
+    assert coverage == {"50": pytest.approx(1 / 3), "100": pytest.approx(2 / 3)}
+
+
+def test_top_count_rounding():
+    assert top_count(0, 10) == 0
+    assert top_count(5, 10) == 1  # max(1, int(0.5))
+    assert top_count(100, 30) == 30
+    assert top_count(7, 50) == 3
+
+
+def test_sim_metrics_skip_unsimulated_and_subsample_strata():
+    outcome = np.array([0, 0, 1, -1, 2, 0, -1, 3, 0, 5], dtype=np.int8)
+    out = sim_metrics(outcome, (10, 50, 100))
+    assert out["10"] == 1.0
+    assert out["50"] == pytest.approx(2 / 4)  # top 5: 0 0 1 (-1) 2
+    assert out["100"] == pytest.approx(4 / 8)
+    assert np.isnan(sim_metrics(np.zeros(0, np.int8), (10,))["10"])
+    rng = np.random.default_rng(0)
+    assert np.array_equal(sim_subsample(5, 0, rng), np.arange(5))
+    picks = sim_subsample(100, 10, rng)
+    assert len(picks) == 10 and np.array_equal(picks // 10, np.arange(10))  # one per stratum
+
+
+def _row(grasps: int, value: float) -> dict:
+    metric = {"10": value}
+    row = {"grasps": grasps, "random_candidate": 0.25, "inference_ms": 5.0}
+    for name in (
+        "sim_success",
+        "rule_success",
+        "rule_success_strict",
+        "coverage",
+        "coverage_strict",
+    ):
+        row[name] = metric
+    return row
+
+
+def test_views_without_grasps_left_out_and_counted_as_zero():
+    rows = [_row(4, 1.0), _row(2, 0.5), _row(0, float("nan"))]
+    out = aggregate(rows, (10,))
+    assert out["views"] == 3 and out["views_without_grasps"] == 1
+    assert out["sim_success"]["10"] == pytest.approx(0.75)
+    assert out["counted_as_zero"]["sim_success"]["10"] == pytest.approx(0.5)
+    assert out["random_candidate"] == {"success": 0.25, "views": 3}
+
+
+class FixedNet(torch.nn.Module):
+    """Returns fixed grasps (normalised frame) whatever the cloud."""
+
+    def __init__(self, c1, c2, cos, scores):
+        super().__init__()
+        self.out = {
+            "c1": torch.tensor(c1, dtype=torch.float32),
+            "c2": torch.tensor(c2, dtype=torch.float32),
+            "cos": torch.tensor(cos, dtype=torch.float32),
+            "scores": torch.tensor(scores, dtype=torch.float32),
+        }
+
+    def predict(self, cloud):
+        return [self.out]
+
+
+def test_predictor_filters_and_sorts():
+    s = np.array([0.11, 0.11, 0.22])
+    c1 = np.array([[0.02, 0, 0.05], [0.05, 0, 0.05], [0.02, 0, 0.05], [0.01, 0, 0.001]]) / s
+    c2 = np.array([[-0.02, 0, 0.05], [-0.05, 0, 0.05], [-0.02, 0, 0.05], [-0.01, 0, -0.005]]) / s
+    scores = [0.6, 0.9, 0.4, 0.95]  # 2nd too wide (100 mm), 3rd below 0.5, 4th below the table
+    net = FixedNet(c1, c2, [0.0, 0.0, 0.0, 0.0], scores)
+    predictor = Predictor(net, ModelConfig(points=64), score_min=0.5)
+    cloud = np.random.default_rng(0).uniform([-0.05, -0.05, 0.01], [0.05, 0.05, 0.1], (500, 3))
+    pred = predictor(cloud, np.random.default_rng(0))
+    assert pred.scores.tolist() == pytest.approx([0.6])
+    assert pred.widths == pytest.approx([0.04])
+    centres, quats, _ = contacts_to_pose(pred.contacts, pred.cos)
+    assert np.allclose(centres, pred.centres) and np.allclose(quats, pred.quaternions_wxyz)
+    assert pred.cloud.shape == (64, 3) and pred.seconds > 0
+    frame = quat_wxyz_to_matrix(pred.quaternions_wxyz[0])
+    assert frame[2, 2] >= 0  # approach from above the table
+    two = FixedNet(c1[:1].repeat(2, 0), c2[:1].repeat(2, 0), [0.0, 0.5], [0.7, 0.8])
+    pred = Predictor(two, ModelConfig(points=64))(cloud, np.random.default_rng(0))
+    assert pred.scores.tolist() == pytest.approx([0.8, 0.7])
+
+
+def test_predictor_rejects_an_empty_workspace():
+    net = FixedNet(np.zeros((1, 3)), np.zeros((1, 3)), [0.0], [1.0])
+    far = np.full((100, 3), 0.5)
+    with pytest.raises(ValueError, match="no point left"):
+        Predictor(net, ModelConfig(points=64))(far, np.random.default_rng(0))
