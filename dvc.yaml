@@ -88,3 +88,76 @@ stages:
     metrics:
       - reports/data_stats.json:
           cache: false
+  train:
+    matrix:
+      model: ${train.models}
+      seed: ${train.seeds}
+    cmd: python stages/train.py ${item.model} ${item.seed}
+    deps:
+      - stages/train.py
+      - l2g/train.py
+      - l2g/losses.py
+      - l2g/models
+      - l2g/dataset.py
+      - l2g/tracking.py
+      - l2g/recording.py
+      - data/synthetic/manifest.json
+      - data/synthetic/views
+      - data/synthetic/grasps
+    params:
+      - model
+      - train
+    outs:
+      - data/runs/${item.model}-${item.seed}:
+          persist: true    # the checkpoint: an interrupted run resumes from it
+      - reports/recordings/train-${item.model}-${item.seed}.rrd:
+          cache: false
+    metrics:
+      - reports/train/${item.model}-${item.seed}.json:
+          cache: false
+  evaluate:
+    matrix:
+      model: ${train.models}
+      seed: ${train.seeds}
+    cmd: python stages/evaluate.py ${item.model} ${item.seed}
+    deps:
+      - stages/evaluate.py
+      - l2g/evaluate.py
+      - l2g/recording.py
+      - l2g/sim
+      - data/runs/${item.model}-${item.seed}
+      - data/synthetic/manifest.json
+      - data/synthetic/views
+      - data/synthetic/grasps
+      - data/synthetic/urdf
+      - data/external/manifest.json
+      - data/external/views
+      - data/external/grasps
+      - data/external/urdf
+    params:
+      - evaluate
+    outs:
+      - data/eval/${item.model}-${item.seed}
+      - reports/recordings/${item.model}-${item.seed}-synthetic.rrd:
+          cache: false
+      - reports/recordings/${item.model}-${item.seed}-external.rrd:
+          cache: false
+    metrics:
+      - reports/metrics/${item.model}-${item.seed}-synthetic.json:
+          cache: false
+      - reports/metrics/${item.model}-${item.seed}-external.json:
+          cache: false
+  report:
+    cmd: python stages/report.py
+    deps:
+      - stages/report.py
+      - l2g/report.py
+      - reports/metrics
+      - reports/train
+    params:
+      - profile
+    outs:
+      - reports/tables.md:
+          cache: false
+      - reports/tables.csv:
+          cache: false

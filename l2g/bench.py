@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +38,21 @@ def bench_objects(folder: Path, categories: tuple[str, ...] = CATEGORIES) -> lis
     return objects
 
 
+def bench_views(views: int, categories: tuple[str, ...] = CATEGORIES) -> Iterator[tuple]:
+    """Per bench object, a Renderer and `views` camera poses on the upper hemisphere (20-70
+    degrees of elevation, 0.45-0.6 m away), from the fixed bench seed."""
+    from l2g.render import Renderer, sample_camera_poses
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for obj in bench_objects(Path(tmp), categories):
+            mesh = obj["mesh"]
+            rng = object_rng(BENCH_SEED, obj["id"])
+            poses = sample_camera_poses(
+                views, rng, (20.0, 70.0), (0.45, 0.6), (0.0, 0.0, float(mesh.bounds[1, 2]) / 2)
+            )
+            yield Renderer(mesh), poses
+
+
 def bench_render(
     views: int = 20,
     width: int = 640,
@@ -45,26 +61,19 @@ def bench_render(
     categories: tuple[str, ...] = CATEGORIES,
 ) -> dict:
     """ms per view (ray casting + back-projection + table removal), after a warm-up."""
-    from l2g.render import Intrinsics, Renderer, depth_to_points, remove_table, sample_camera_poses
+    from l2g.render import Intrinsics, depth_to_points, remove_table
 
     intrinsics = Intrinsics.from_fov(width, height, fov_y_deg)
     times, points = [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        for obj in bench_objects(Path(tmp), categories):
-            mesh = obj["mesh"]
-            renderer = Renderer(mesh)
-            rng = object_rng(BENCH_SEED, obj["id"])
-            poses = sample_camera_poses(
-                views, rng, (20.0, 70.0), (0.45, 0.6), (0.0, 0.0, float(mesh.bounds[1, 2]) / 2)
+    for renderer, poses in bench_views(views, categories):
+        renderer.render(poses[0], intrinsics)  # warm-up: ray buffers, BVH caches
+        for pose in poses:
+            start = time.perf_counter()
+            cloud = remove_table(
+                depth_to_points(renderer.render(pose, intrinsics), intrinsics, pose)
             )
-            renderer.render(poses[0], intrinsics)  # warm-up: ray buffers, BVH caches
-            for pose in poses:
-                start = time.perf_counter()
-                cloud = remove_table(
-                    depth_to_points(renderer.render(pose, intrinsics), intrinsics, pose)
-                )
-                times.append(1000.0 * (time.perf_counter() - start))
-                points.append(len(cloud))
+            times.append(1000.0 * (time.perf_counter() - start))
+            points.append(len(cloud))
     return {
         "ms_per_view": round(float(np.median(times)), 2),
         "ms_per_view_max": round(float(np.max(times)), 2),
@@ -137,4 +146,66 @@ def bench_sim(
                     "confusion_fast_rows_faithful_cols": agree["confusion"],
                 }
             )
+    return out
+
+
+def bench_clouds(views: int = 5, categories: tuple[str, ...] = CATEGORIES) -> list[np.ndarray]:
+    """Raw 640 x 480 views (table removed, table frame, metres) of the bench objects: the
+    clouds `bench_infer` times every model on."""
+    from l2g.render import Intrinsics, depth_to_points, remove_table
+
+    intrinsics = Intrinsics.from_fov(640, 480, 45.0)
+    clouds = []
+    for renderer, poses in bench_views(views, categories):
+        for pose in poses:
+            depth = renderer.render(pose, intrinsics)
+            clouds.append(remove_table(depth_to_points(depth, intrinsics, pose)))
+    return clouds
+
+
+def bench_infer(
+    models: dict[str, str | None],
+    params: Path = Path("params.yaml"),
+    profile: str | None = None,
+    views: int = 5,
+    warmup: int = 3,
+    device: str = "cpu",
+) -> dict[str, dict]:
+    """Inference time per shape, raw cloud to filtered grasps (l2g.evaluate.Predictor), of
+    each model on the same bench clouds in one process, after `warmup` untimed runs.
+
+    models: name -> checkpoint path, or None for the profile's network freshly initialised
+    (seed 0; the time does not depend on the weights beyond the number of grasps kept).
+    Returns {name: {"median_ms", "min_ms", "max_ms", "points", "clouds"}}; points: the cloud
+    size the model sees.
+    """
+    import torch
+
+    from l2g.config import load_config
+    from l2g.evaluate import Predictor
+    from l2g.train import build_model, model_from_checkpoint, resolve_device
+
+    cfg = load_config(params, profile)
+    dev = resolve_device(device)
+    clouds = bench_clouds(views)
+    out = {}
+    for name, checkpoint in models.items():
+        if checkpoint is None:
+            torch.manual_seed(0)
+            net, model_cfg = build_model(name, cfg.model), cfg.model
+        else:
+            net, model_cfg, _ = model_from_checkpoint(checkpoint, name, dev)
+        predictor = Predictor(net, model_cfg, cfg.evaluate.score_min, cfg.evaluate.max_width, dev)
+        for _ in range(warmup):
+            predictor(clouds[0], np.random.default_rng(0))
+        ms = np.array(
+            [1000 * predictor(c, np.random.default_rng(i)).seconds for i, c in enumerate(clouds)]
+        )
+        out[name] = {
+            "median_ms": float(np.median(ms)),
+            "min_ms": float(ms.min()),
+            "max_ms": float(ms.max()),
+            "points": model_cfg.points,
+            "clouds": len(clouds),
+        }
     return out

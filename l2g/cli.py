@@ -30,6 +30,8 @@ DataRootOpt = typer.Option(Path("data"), "--data-root", help="Where the data set
 ReportsOpt = typer.Option(Path("reports"), "--reports-root", help="Where reports are written.")
 WorkersOpt = typer.Option(None, "--workers", help="Worker processes (default: one per core).")
 JsonOpt = typer.Option(False, "--json", help="Print one JSON object on stdout.")
+ModelArg = typer.Argument("l2g", help="The model: l2g.")
+SeedOpt = typer.Option(0, "--seed", help="The training seed.")
 
 
 def _config(params: Path, profile: str | None):
@@ -215,3 +217,192 @@ def bench_render(
         f"view (median of {result['views']}, max {result['ms_per_view_max']:.1f} ms), "
         f"{result['points_per_view_median']:.0f} points per view"
     )
+
+
+@bench_app.command("infer")
+def bench_infer(
+    model: list[str] = typer.Option(
+        None,
+        "--model",
+        help="NAME=CHECKPOINT to time a trained model (repeatable); default: the profile's "
+        "untrained l2g network, or data/runs/l2g-0/checkpoint.pt when it exists.",
+    ),
+    views: int = typer.Option(5, help="Views per bench object (8 objects, 640 x 480)."),
+    device: str = typer.Option("cpu", help="cpu | cuda | auto."),
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    as_json: bool = JsonOpt,
+) -> None:
+    """Inference time per shape, raw cloud to grasps, on fixed rendered clouds."""
+    from l2g.bench import bench_infer as run
+
+    models: dict[str, str | None] = {}
+    for spec in model or []:
+        name, sep, path = spec.partition("=")
+        if not sep:
+            raise typer.BadParameter(f"--model {spec}: expected NAME=CHECKPOINT")
+        models[name] = path
+    if not models:
+        default = Path("data/runs/l2g-0/checkpoint.pt")
+        models["l2g"] = str(default) if default.exists() else None
+    result = run(models, params, profile, views=views, device=device)
+    if as_json:
+        typer.echo(
+            json.dumps(
+                {
+                    k: {x: v[x] for x in ("median_ms", "min_ms", "max_ms", "points")}
+                    for k, v in result.items()
+                }
+            )
+        )
+        return
+    for name, r in result.items():
+        typer.echo(
+            f"{name}: median {r['median_ms']:.1f} ms per shape (min {r['min_ms']:.1f}, max "
+            f"{r['max_ms']:.1f}) over {r['clouds']} clouds of {r['points']} points"
+        )
+
+
+# ------------------------------------------------------------------ models
+
+
+@app.command("train")
+def train_cmd(
+    model: str = ModelArg,
+    seed: int = SeedOpt,
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path = DataRootOpt,
+    reports_root: Path = ReportsOpt,
+) -> None:
+    """Train a model (the DVC stage train@MODEL-SEED); resumes an interrupted run."""
+    from l2g.pipeline import train_stage
+
+    report = train_stage(_config(params, profile), model, seed, data_root, reports_root)
+    typer.echo(json.dumps({k: report[k] for k in ("model", "seed", "steps", "seconds")}))
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    model: str = ModelArg,
+    seed: int = SeedOpt,
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path = DataRootOpt,
+    reports_root: Path = ReportsOpt,
+    workers: int | None = WorkersOpt,
+) -> None:
+    """Evaluate a trained model on both test sets (the DVC stage evaluate@MODEL-SEED)."""
+    from l2g.pipeline import evaluate_stage
+
+    out = evaluate_stage(
+        _config(params, profile), model, seed, data_root, reports_root, workers or default_workers()
+    )
+    for test_set, s in out.items():
+        typer.echo(f"{test_set}: sim success {s['sim_success']}, rule success {s['rule_success']}")
+
+
+@app.command("report")
+def report_cmd(params: Path = ParamsOpt, profile: str | None = ProfileOpt) -> None:
+    """Write reports/tables.md and tables.csv from reports/metrics (the DVC stage report)."""
+    from l2g.pipeline import report_stage
+
+    report_stage(_config(params, profile))
+    typer.echo("wrote reports/tables.md and reports/tables.csv")
+
+
+@app.command("predict")
+def predict_cmd(
+    cloud: Path = typer.Argument(..., help="A point cloud: .ply, .pcd, .npy (P, 3) or .xyz."),
+    model: str = typer.Option(
+        "l2g-0", "--model", help="A checkpoint.pt, a run folder, or a run name in data/runs/."
+    ),
+    camera_frame: bool = typer.Option(
+        False,
+        "--camera-frame",
+        help="The cloud is in a camera frame: find the table plane by RANSAC first.",
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", help="Output prefix for .npz and .json (default: next to the cloud)."
+    ),
+    rrd: Path | None = typer.Option(None, "--rrd", help="Also write a Rerun recording."),
+    score_min: float = typer.Option(0.5, "--score-min", help="Keep grasps scoring at least this."),
+    device: str = typer.Option("auto", help="auto | cpu | cuda."),
+    seed: int = typer.Option(0, help="Seed of the resampling and of RANSAC."),
+    data_root: Path = DataRootOpt,
+) -> None:
+    """Propose 6-DOF grasps for your own point cloud (metres)."""
+    from l2g.cloud_io import CloudError
+    from l2g.planner import load_predictor, plan, record_plan, write_plan
+    from l2g.train import CheckpointError
+
+    try:
+        predictor = load_predictor(model, device, score_min, data_root)
+        result = plan(predictor, cloud, camera_frame, seed)
+    except (CloudError, CheckpointError, ValueError) as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    prefix = out or cloud.with_name(f"{cloud.stem}.grasps")
+    npz, js = write_plan(result, prefix)
+    n = len(result.prediction.scores)
+    typer.echo(
+        f"{n} grasps in {1000 * result.prediction.seconds:.1f} ms -> {npz}, {js}"
+        + (" (poses in the table and the camera frame)" if camera_frame else "")
+    )
+    if rrd is not None:
+        typer.echo(f"recording -> {record_plan(result, rrd)}")
+
+
+@app.command("ui")
+def ui_cmd(
+    port: int = typer.Option(5000, help="Port on 127.0.0.1."),
+    host: str = typer.Option("127.0.0.1", help="Interface to listen on."),
+) -> None:
+    """Start the MLflow dashboard over the project's store (mlflow.db, mlartifacts/)."""
+    import os
+    import subprocess
+    import sys
+
+    from l2g.tracking import artifact_root, repo_root, tracking_uri
+
+    root = repo_root()
+    uri = tracking_uri(root)
+    cmd = [
+        sys.executable,
+        "-m",
+        "mlflow",
+        "server",
+        "--backend-store-uri",
+        uri,
+        "--default-artifact-root",
+        artifact_root(root).as_uri(),
+        "--host",
+        host,
+        "--port",
+        str(port),
+        "--workers",
+        "1",
+    ]
+    typer.echo(f"MLflow store {uri}\nopen http://{host}:{port} in a browser (Ctrl-C stops it)")
+    env = dict(
+        os.environ, MLFLOW_DISABLE_TELEMETRY=os.environ.get("MLFLOW_DISABLE_TELEMETRY", "true")
+    )
+    try:
+        raise typer.Exit(subprocess.call(cmd, env=env))
+    except KeyboardInterrupt:
+        raise typer.Exit(0) from None
+
+
+@app.command("view")
+def view_cmd(
+    recording: Path = typer.Argument(..., help="A .rrd file, e.g. in reports/recordings/."),
+) -> None:
+    """Open a Rerun recording in the Rerun viewer."""
+    from l2g.recording import RecordingError, open_viewer
+
+    try:
+        open_viewer(recording)
+    except RecordingError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"opened {recording} in the Rerun viewer")

@@ -26,11 +26,11 @@ from l2g.config import (
     stage_hash,
 )
 from l2g.dataset import DataSet, is_up_to_date, read_npz, view_points
-from l2g.io import write_json, write_npz, write_text
+from l2g.io import source_hash, write_json, write_npz, write_text
 from l2g.sim import OUTCOME_NAMES
+from l2g.tracking import git_commit
 from l2g.workers import object_rng, run_all
 
-PACKAGE = Path(__file__).resolve().parent
 # The library code each stage's outputs depend on (as dvc.yaml's deps): part of the hash
 # that per-object files carry, so a change of code redoes them rather than resuming.
 STAGE_CODE = {
@@ -46,13 +46,7 @@ FILE_FORMAT = {"objects": 1, "render": 2, "annotate": 1}
 
 
 def code_hash(stage: str) -> str:
-    digest = hashlib.sha256()
-    for name in STAGE_CODE[stage]:
-        path = PACKAGE / name
-        for file in sorted(path.rglob("*.py")) if path.is_dir() else [path]:
-            digest.update(file.relative_to(PACKAGE).as_posix().encode())
-            digest.update(file.read_bytes())
-    return digest.hexdigest()[:12]
+    return source_hash(*STAGE_CODE[stage])
 
 
 def _key(stage: str, *parts: object) -> str:
@@ -708,38 +702,6 @@ def stage_main(stage: str, argv: list[str]) -> None:
     run_data_stage(stage, argv[0], load_config("params.yaml"), workers=default_workers())
 
 
-def _git_commit(cwd: Path) -> str:
-    import subprocess
-
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            cwd=cwd,
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        dirty = subprocess.run(  # the pipeline's own outputs do not count as changes
-            [
-                "git",
-                "status",
-                "--porcelain",
-                "--untracked-files=no",
-                "--",
-                ".",
-                ":!reports",
-                ":!dvc.lock",
-            ],
-            cwd=cwd,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return out.stdout.strip() + ("+changes" if dirty else "")
-
-
 def data_report(data_root: Path, reports_root: Path, profile: str = "default") -> str:
     """reports/data.md: per set and category, objects, views, grasps, positive rate and the
     outcome shares, with the collision-model and split checks from the stage reports."""
@@ -748,7 +710,7 @@ def data_report(data_root: Path, reports_root: Path, profile: str = "default") -
     lines = [
         "# Grasp data",
         "",
-        f"Profile `{profile}`, commit `{_git_commit(reports_root.resolve().parent)}`. "
+        f"Profile `{profile}`, commit `{git_commit(reports_root.resolve().parent)}`. "
         "Written by the `data_report` stage from data/ and reports/data/*.json.",
         "",
     ]
@@ -821,3 +783,186 @@ def _read_report(path: Path) -> dict:
 
 def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.1f}%"
+
+
+# ---------------------------------------------------------------- models: train, evaluate, report
+
+
+TEST_SETS = ("synthetic", "external")  # the synthetic set's test split; every external object
+
+
+def run_name(model: str, seed: int) -> str:
+    """The name of a training run, as DVC's matrix names it: train@l2g-0 -> l2g-0."""
+    return f"{model}-{seed}"
+
+
+def train_stage(
+    config: Config,
+    model: str,
+    seed: int,
+    data_root: Path = Path("data"),
+    reports_root: Path = Path("reports"),
+    progress: bool = True,
+) -> dict:
+    """Train one (model, seed) into data/runs/<run>/checkpoint.pt (resuming an interrupted
+    run), log it to MLflow, write reports/train/<run>.json and the training curves as
+    reports/recordings/train-<run>.rrd."""
+    from l2g.recording import record_scalars
+    from l2g.tracking import Tracker
+    from l2g.train import train
+
+    name = run_name(model, seed)
+    tracker = Tracker(root=reports_root.resolve().parent)
+    result = train(
+        config,
+        model,
+        seed,
+        Path(data_root),
+        Path(data_root) / "runs" / name,
+        tracker,
+        tags={"dvc_stage": f"train@{name}"},
+        progress=progress,
+    )
+    report = {**result.report, "mlflow_run_id": result.run_id, "commit": git_commit(Path.cwd())}
+    write_json(Path(reports_root) / "train" / f"{name}.json", report)
+    recording = Path(reports_root) / "recordings" / f"train-{name}.rrd"
+    record_scalars(recording, result.history)
+    if result.run_id:
+        tracker.log_artifact(result.run_id, recording, "recording")
+    return report
+
+
+def _flat_metrics(summary: dict, prefix: str) -> dict[str, float]:
+    out = {}
+    for name in ("sim_success", "rule_success", "rule_success_strict", "coverage"):
+        for k, v in summary[name].items():
+            out[f"{prefix}/{name}_{k}"] = v
+    for k, v in summary["counted_as_zero"]["sim_success"].items():
+        out[f"{prefix}/sim_success_zero_{k}"] = v
+    out[f"{prefix}/views_without_grasps"] = summary["views_without_grasps"]
+    out[f"{prefix}/random_candidate"] = summary["random_candidate"]["success"]
+    if summary["inference_ms"]:
+        out[f"{prefix}/inference_ms_median"] = summary["inference_ms"]["median"]
+    return out
+
+
+def evaluate_stage(
+    config: Config,
+    model: str,
+    seed: int,
+    data_root: Path = Path("data"),
+    reports_root: Path = Path("reports"),
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, dict]:
+    """Evaluate one trained run on every test set: predictions per view under
+    data/eval/<run>/<set>/, per-view rows there as views.json, the metrics JSON as
+    reports/metrics/<run>-<set>.json, a Rerun recording reports/recordings/<run>-<set>.rrd,
+    all logged to one MLflow run."""
+    from l2g.evaluate import Predictor, evaluate_set
+    from l2g.recording import record_predictions
+    from l2g.tracking import Tracker
+    from l2g.train import model_from_checkpoint, resolve_device
+
+    name = run_name(model, seed)
+    ecfg = config.evaluate
+    device = resolve_device(config.train.device)
+    ckpt = Path(data_root) / "runs" / name / "checkpoint.pt"
+    net, model_cfg, payload = model_from_checkpoint(ckpt, model, device)
+    predictor = Predictor(net, model_cfg, ecfg.score_min, ecfg.max_width, device)
+    tracker = Tracker(root=reports_root.resolve().parent)
+    tags = {
+        "stage": "evaluate",
+        "dvc_stage": f"evaluate@{name}",
+        "study": "main",
+        "model": model,
+        "encoder": "pointnet2",
+        "variant": "full",
+        "seed": seed,
+        "fraction": 1.0,
+        "params_hash": payload["run_hash"],
+        "profile": config.profile,
+    }
+    run_id = tracker.start("main", f"evaluate-{name}", tags, {"evaluate": asdict(ecfg)})
+    out: dict[str, dict] = {}
+    for test_set in TEST_SETS:
+        summary, rows, records = evaluate_set(
+            predictor,
+            Path(data_root),
+            test_set,
+            ecfg,
+            config.train.visible_radius,
+            workers=workers,
+            progress=progress,
+        )
+        summary = {
+            "model": model,
+            "encoder": "pointnet2",
+            "variant": "full",
+            "seed": seed,
+            "fraction": 1.0,
+            **summary,
+            "profile": config.profile,
+            "commit": git_commit(Path.cwd()),
+            "device": str(device),
+        }
+        folder = Path(data_root) / "eval" / name / test_set
+        keep = set()
+        for rec in records:
+            stem = f"{rec['object']}_v{rec['view']}"
+            keep.add(stem)
+            write_npz(
+                folder / "predictions" / f"{stem}.npz",
+                **{k: rec[k] for k in ("centres", "quaternions_wxyz", "widths", "scores")},
+                contacts=rec["contacts"],
+                cos=rec["cos"],
+                sim_outcome=rec["sim_outcome"],
+            )
+        _prune_folder(folder / "predictions", keep, ".npz")
+        write_json(folder / "views.json", rows)
+        metrics_path = Path(reports_root) / "metrics" / f"{name}-{test_set}.json"
+        write_json(metrics_path, summary)
+        shown = [r for r in records if r["view"] < ecfg.record_views_per_object]
+        recording = Path(reports_root) / "recordings" / f"{name}-{test_set}.rrd"
+        record_predictions(recording, shown, ecfg.ks)
+        tracker.log_artifact(run_id, recording, "recording")
+        tracker.log_metrics(run_id, _flat_metrics(summary, test_set))
+        tracker.log_artifact(run_id, metrics_path, "metrics")
+        out[test_set] = summary
+    tracker.finish(run_id)
+    return out
+
+
+def report_stage(config: Config, reports_root: Path = Path("reports")) -> list[dict]:
+    """reports/tables.md and tables.csv from reports/metrics and reports/train."""
+    from l2g.report import write_tables
+
+    reports_root = Path(reports_root)
+    return write_tables(
+        reports_root / "metrics",
+        reports_root / "train",
+        reports_root,
+        config.profile,
+        git_commit(reports_root.resolve().parent),
+    )
+
+
+def model_stage_main(stage: str, argv: list[str]) -> None:
+    """Entry point of the DVC model stages: `python stages/<stage>.py MODEL SEED` (train,
+    evaluate) or `python stages/report.py`, in the repo root, reading ./params.yaml."""
+    from l2g.config import load_config
+    from l2g.workers import default_workers
+
+    config = load_config("params.yaml")
+    if stage == "report":
+        report_stage(config)
+        return
+    if len(argv) != 2 or not argv[1].isdigit():
+        raise SystemExit(f"usage: python stages/{stage}.py MODEL SEED")
+    model, seed = argv[0], int(argv[1])
+    if stage == "train":
+        train_stage(config, model, seed)
+    elif stage == "evaluate":
+        evaluate_stage(config, model, seed, workers=default_workers())
+    else:
+        raise SystemExit(f"unknown model stage {stage!r}")

@@ -1,0 +1,207 @@
+"""The smoke profile's train -> evaluate -> report stages (run once per session through the
+real `dvc repro` by the smoke_repo fixture), read back from the files, the MLflow store and
+the Rerun recordings; then the user entry points on its trained model."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from l2g.dataset import DataSet, read_npz, view_points
+from l2g.recording import entity_paths, verify_rrd
+from tests.conftest import run
+
+pytestmark = pytest.mark.slow
+RUN = "l2g-0"
+KS = ("10", "30", "50", "100")
+
+
+def test_metrics_files_follow_the_contract(smoke_repo: Path):
+    for test_set, name in (("synthetic", "synthetic-test"), ("external", "external")):
+        m = json.loads((smoke_repo / "reports" / "metrics" / f"{RUN}-{test_set}.json").read_text())
+        assert m["model"] == "l2g" and m["encoder"] == "pointnet2" and m["variant"] == "full"
+        assert m["seed"] == 0 and m["fraction"] == 1.0 and m["test_set"] == name
+        assert m["views"] > 0 and 0 <= m["views_without_grasps"] <= m["views"]
+        for key in ("sim_success", "rule_success", "coverage", "rule_success_strict"):
+            assert set(m[key]) == set(KS)
+            for v in m[key].values():
+                assert v is None or 0.0 <= v <= 1.0
+        assert set(m["inference_ms"]) == {"min", "median", "max"}
+        assert m["inference_ms"]["min"] <= m["inference_ms"]["median"] <= m["inference_ms"]["max"]
+        assert m["simulated"] > 0 and m["sim_estimated"] is False
+        zero = m["counted_as_zero"]["sim_success"]["10"]
+        left = m["sim_success"]["10"]
+        assert zero <= left + 1e-9  # counting abstentions as zero never raises the mean
+
+
+def test_prediction_files_are_sorted_and_simulated(smoke_repo: Path):
+    folder = smoke_repo / "data" / "eval" / RUN / "synthetic" / "predictions"
+    files = sorted(folder.glob("*.npz"))
+    ds = DataSet(smoke_repo / "data" / "synthetic")
+    views = sum(len(read_npz(ds.views(o["id"]))["offsets"]) - 1 for o in ds.objects("test"))
+    assert len(files) == views
+    for path in files:
+        p = read_npz(path, ("centres", "quaternions_wxyz", "widths", "scores", "sim_outcome"))
+        assert (np.diff(p["scores"]) <= 0).all()
+        assert (p["widths"] < 0.085).all() and (p["centres"][:, 2] > 0).all()
+        assert p["sim_outcome"].shape == p["scores"].shape and (p["sim_outcome"] >= 0).all()
+        assert np.allclose(np.linalg.norm(p["quaternions_wxyz"], axis=1), 1.0)
+
+
+def test_tables_have_the_l2g_and_random_rows(smoke_repo: Path):
+    text = (smoke_repo / "reports" / "tables.md").read_text()
+    assert "Table I" in text and "Table II" in text and "Profile `smoke`" in text
+    assert "| L2G |" in text and "| random candidates |" in text
+    with (smoke_repo / "reports" / "tables.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    keys = {(r["table"], r["model"], r["metric"], r["k"]) for r in rows}
+    for k in KS:
+        assert ("Table I", "l2g", "sim_success", k) in keys
+        assert ("Table II", "l2g", "coverage", k) in keys
+    assert ("Table I", "random candidates", "sim_success", "") in keys
+
+
+def test_runs_are_in_mlflow(smoke_repo: Path):
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{smoke_repo / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("main")
+    assert exp is not None
+    assert exp.artifact_location == (smoke_repo / "mlartifacts" / "main").as_uri()
+    runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
+    train, evaluate = runs[f"train-{RUN}"], runs[f"evaluate-{RUN}"]
+    for r in (train, evaluate):
+        assert r.info.status == "FINISHED"
+        tags = r.data.tags
+        assert tags["model"] == "l2g" and tags["seed"] == "0" and tags["study"] == "main"
+        assert tags["dvc_stage"] in (f"train@{RUN}", f"evaluate@{RUN}")
+        assert tags["git_commit"] and "params_hash" in tags and "dvc_exp_name" in tags
+    assert "train.lr" in train.data.params and "model.points" in train.data.params
+    history = client.get_metric_history(train.info.run_id, "loss")
+    assert len(history) >= 2 and all(np.isfinite(h.value) for h in history)
+    for name in ("sigma", "cls_acc", "cls_recall", "t", "val_loss"):
+        assert name in train.data.metrics, name
+    arts = {a.path for a in client.list_artifacts(train.info.run_id, "checkpoint")}
+    assert "checkpoint/checkpoint.pt" in arts
+    assert "synthetic/sim_success_10" in evaluate.data.metrics
+    arts = {a.path for a in client.list_artifacts(evaluate.info.run_id, "recording")}
+    assert f"recording/{RUN}-synthetic.rrd" in arts
+
+
+def test_recordings_verify(smoke_repo: Path):
+    folder = smoke_repo / "reports" / "recordings"
+    for name in (f"{RUN}-synthetic.rrd", f"{RUN}-external.rrd", f"train-{RUN}.rrd"):
+        verify_rrd(folder / name)
+    paths = entity_paths(folder / f"{RUN}-synthetic.rrd")
+    assert {"cloud", "grasps/top_010", "grasps/top_100"} <= paths
+    assert "train/loss" in entity_paths(folder / f"train-{RUN}.rrd")
+
+
+def test_training_report(smoke_repo: Path):
+    t = json.loads((smoke_repo / "reports" / "train" / f"{RUN}.json").read_text())
+    assert t["steps"] == 12 and t["train_views"] > 0
+    assert [s for s, _ in t["sigma"]] == sorted(s for s, _ in t["sigma"])
+    assert t["sigma"][-1][1] < t["sigma"][0][1]  # the temperature falls
+
+
+def _test_cloud(smoke_repo: Path) -> np.ndarray:
+    ds = DataSet(smoke_repo / "data" / "synthetic")
+    obj = ds.objects("test")[0]
+    return view_points(read_npz(ds.views(obj["id"])), 0)
+
+
+@pytest.mark.parametrize("suffix", [".npy", ".xyz", ".ply"])
+def test_predict_cli_round_trip(smoke_repo: Path, tmp_path: Path, suffix: str):
+    points = _test_cloud(smoke_repo)
+    cloud = tmp_path / f"cloud{suffix}"
+    if suffix == ".npy":
+        np.save(cloud, points)
+    elif suffix == ".xyz":
+        np.savetxt(cloud, points)
+    else:
+        import trimesh
+
+        trimesh.PointCloud(points).export(cloud)
+    out = run(
+        ["l2g-exp", "predict", str(cloud), "--model", RUN, "--score-min", "0", "--rrd",
+         str(tmp_path / "p.rrd"), "--device", "cpu"],
+        smoke_repo,
+    )  # fmt: skip
+    assert "grasps in" in out.stdout
+    doc = json.loads((tmp_path / "cloud.grasps.json").read_text())
+    arrays = read_npz(tmp_path / "cloud.grasps.npz")
+    assert len(doc["grasps"]) == len(arrays["scores"]) > 0
+    g = doc["grasps"][0]
+    pose = np.array(g["table"]["pose"])
+    assert np.allclose(pose[:3, 3], g["table"]["centre"], atol=1e-5)
+    swapped = np.array(g["table"]["pose_fingers_swapped"])
+    assert np.allclose(swapped[:3, 0], -pose[:3, 0], atol=1e-5)
+    assert np.allclose(swapped[:3, 2], pose[:3, 2], atol=1e-5)
+    hand = np.array(g["table"]["hand_pose"])
+    assert np.allclose(hand[:3, 3] - pose[:3, 3], 0.015 * pose[:3, 2], atol=1e-5)
+    verify_rrd(tmp_path / "p.rrd")
+
+
+def test_predict_in_a_camera_frame(smoke_repo: Path, tmp_path: Path):
+    """The object on a table seen from a camera: grasps in both frames, consistent."""
+    rng = np.random.default_rng(0)
+    obj = _test_cloud(smoke_repo)
+    table = np.c_[rng.uniform(-0.3, 0.3, (8000, 2)), rng.normal(0, 0.0005, 8000)]
+    scene = np.concatenate([obj, table])
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    rot = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])  # camera tilted 45 degrees
+    cam = (scene - [0.02, -0.01, 0.5]) @ rot  # world -> camera coordinates
+    cloud = tmp_path / "scene.npy"
+    np.save(cloud, cam)
+    run(["l2g-exp", "predict", str(cloud), "--model", RUN, "--score-min", "0", "--camera-frame",
+         "--device", "cpu"], smoke_repo)  # fmt: skip
+    arrays = read_npz(tmp_path / "scene.grasps.npz")
+    t = arrays["table_to_camera"]
+    assert np.allclose(t[None] @ arrays["table_pose"], arrays["camera_pose"], atol=1e-9)
+    assert (arrays["centres"][:, 2] > 0).all()
+
+
+def test_predict_rejects_bad_clouds(smoke_repo: Path, tmp_path: Path):
+    bad = tmp_path / "nan.npy"
+    pts = _test_cloud(smoke_repo).copy()
+    pts[3] = np.nan
+    np.save(bad, pts)
+    proc = _fails(["l2g-exp", "predict", str(bad), "--model", RUN], smoke_repo)
+    assert "nan.npy" in proc.stderr and "NaN or infinite" in proc.stderr
+    few = tmp_path / "few.npy"
+    np.save(few, pts[:5])
+    assert "few.npy" in _fails(["l2g-exp", "predict", str(few), "--model", RUN], smoke_repo).stderr
+    proc = _fails(["l2g-exp", "predict", str(few), "--model", "nowhere"], smoke_repo)
+    assert "no checkpoint found" in proc.stderr
+
+
+def _fails(cmd: list[str], cwd: Path):
+    import subprocess
+
+    from tests.conftest import tool_env
+
+    proc = subprocess.run(cmd, cwd=cwd, env=tool_env(), capture_output=True, text=True)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    return proc
+
+
+def test_bench_infer_json(smoke_repo: Path):
+    out = run(["l2g-exp", "bench", "infer", "--json", "--views", "1"], smoke_repo)
+    result = json.loads(out.stdout)
+    assert set(result["l2g"]) == {"median_ms", "min_ms", "max_ms", "points"}
+    assert result["l2g"]["points"] == 512 and result["l2g"]["min_ms"] > 0
+
+
+def test_view_without_display(smoke_repo: Path):
+    env_display = {k: os.environ.pop(k) for k in ("DISPLAY", "WAYLAND_DISPLAY") if k in os.environ}
+    try:
+        rrd = smoke_repo / "reports" / "recordings" / f"{RUN}-synthetic.rrd"
+        proc = _fails(["l2g-exp", "view", str(rrd)], smoke_repo)
+        assert "display" in proc.stderr
+    finally:
+        os.environ.update(env_display)
