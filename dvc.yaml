@@ -99,6 +99,8 @@ stages:
       - l2g/losses.py
       - l2g/models
       - l2g/dataset.py
+      - l2g/grasp.py
+      - l2g/render.py
       - l2g/tracking.py
       - l2g/recording.py
       - data/synthetic/manifest.json
@@ -124,6 +126,10 @@ stages:
       - stages/evaluate.py
       - l2g/evaluate.py
       - l2g/recording.py
+      - l2g/models
+      - l2g/grasp.py
+      - l2g/dataset.py
+      - l2g/train.py
       - l2g/sim
       - data/runs/${item.model}-${item.seed}
       - data/synthetic/manifest.json

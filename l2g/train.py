@@ -55,7 +55,7 @@ from l2g.render import visible_contacts
 
 CHECKPOINT_FORMAT = "l2g-exp-checkpoint"
 CHECKPOINT_VERSION = 1
-TRAIN_CODE = ("train.py", "losses.py", "dataset.py", "models", "render.py")
+TRAIN_CODE = ("train.py", "losses.py", "dataset.py", "models", "render.py", "grasp.py")
 _SCALE = np.asarray(NORMALISE, dtype=np.float32)
 
 
@@ -298,6 +298,23 @@ def build_model(name: str, model: ModelConfig) -> L2GNet:
     return L2GNet(l2g_config(model))
 
 
+DENORMAL = 1e-30  # |w| below this is flushed to zero (float32 denormals start at 1.2e-38)
+
+
+@torch.no_grad()
+def flush_denormals_(module: torch.nn.Module) -> None:
+    """Set weights of magnitude below DENORMAL to zero, in place.
+
+    Adam with L2 weight decay walks the weights that get no data gradient (units a ReLU has
+    switched off) towards zero until they are float32 denormals; CPU matrix kernels run about
+    170 times slower on denormal operands (measured on a 768 x 256 layer: 1050 ms against
+    6 ms), and torch.set_flush_denormal does not reach them. Flushing after each step keeps
+    training and inference at full speed; the values lost are below 1e-30.
+    """
+    for p in module.parameters():
+        p.masked_fill_(p.abs() < DENORMAL, 0.0)
+
+
 def resolve_device(spec: str) -> torch.device:
     """ "auto": CUDA when present, else the CPU; or an explicit torch device string."""
     if spec == "auto":
@@ -377,6 +394,7 @@ def model_from_checkpoint(
         raise CheckpointError(
             f"{path}: the weights do not fit this code's {model} network ({err})"
         ) from None
+    flush_denormals_(net)
     return net.to(device).eval(), model_cfg, payload
 
 
@@ -541,6 +559,7 @@ def train(
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
+        flush_denormals_(net)
         seconds += time.perf_counter() - tick
         for k, v in values.items():
             window.setdefault(k, []).append(v)

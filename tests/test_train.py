@@ -209,6 +209,14 @@ def test_checkpoint_round_trip_and_refusals(tiny_data: Path, tmp_path: Path):
     a, b = net.predict(cloud)[0], again.predict(cloud)[0]
     assert all(torch.equal(a[k], b[k]) for k in a)
 
+    payload = T.load_checkpoint(result.checkpoint)
+    name = next(k for k, v in payload["state_dict"].items() if v.dtype == torch.float32)
+    payload["state_dict"][name].view(-1)[0] = 1e-40  # a denormal: slows CPU kernels ~100x
+    denormal = tmp_path / "denormal.pt"
+    torch.save(payload, denormal)
+    flushed, _, _ = T.model_from_checkpoint(denormal)
+    assert flushed.state_dict()[name].view(-1)[0].item() == 0.0
+
     with pytest.raises(T.CheckpointError, match="model 'l2g', not 'gpnet'"):
         T.load_checkpoint(result.checkpoint, "gpnet")
     garbage = tmp_path / "garbage.pt"
