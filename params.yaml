@@ -27,7 +27,7 @@ render:
   noise_std: 0.0      # Gaussian depth noise along each ray
   seed: 0
 annotate:
-  candidates: 1000    # per object: antipodal contact pairs x pitch angles
+  candidates: 3000    # per object: antipodal contact pairs x pitch angles
   angles: 9           # pitch angles per pair over [0, 180] degrees
   mu: 0.5             # friction cone of the antipodal test
   max_width: 0.085
@@ -62,6 +62,10 @@ train:                # l2g/train.py
   classifier_grasps: 1000
   classifier_positive: 0.3
   visible_radius: 0.0035
+  predicted_weight: 1.0     # the classifier also scores the predicted grasps (paper's L_class;
+  predicted_distance: 0.01  # 0: the authors' code), positive within 10 mm and 15 degrees of
+  predicted_angle_deg: 15.0 # a positive annotation (README: deviations)
+  predicted_share: 0.0      # > 0: those labels reweighted to this positive share
   device: auto
 evaluate:             # l2g/evaluate.py
   score_min: 0.5

@@ -100,7 +100,7 @@ class RenderConfig:
 class AnnotateConfig:
     """Antipodal candidates on the mesh, each labelled by the simulator."""
 
-    candidates: int = 1000  # per object: contact pairs x pitch angles
+    candidates: int = 3000  # per object: contact pairs x pitch angles
     angles: int = 9  # pitch angles per pair, evenly spaced over [0, pi]
     mu: float = 0.5  # friction coefficient of the antipodal test
     max_width: float = 0.085  # m
@@ -185,6 +185,12 @@ class TrainConfig:
     classifier_grasps: int = 1000  # annotated grasps per cloud for the classifier
     classifier_positive: float = 0.3  # their positive share
     visible_radius: float = 0.0035  # m: a contact is visible within this of a cloud point
+    # The classifier also scores the predicted grasps (the paper's L_class), labelled positive
+    # within these of a positive annotation; weight 0: the authors' code (annotations only).
+    predicted_weight: float = 1.0
+    predicted_distance: float = 0.01  # m
+    predicted_angle_deg: float = 15.0
+    predicted_share: float = 0.0  # > 0: those labels reweighted to this positive share
     device: str = "auto"  # auto | cpu | cuda | cuda:N
 
     def __post_init__(self) -> None:
@@ -198,6 +204,12 @@ class TrainConfig:
             raise ConfigError("train.lr_halve_every and classifier_grasps must be >= 1")
         if not 0.0 <= self.classifier_positive <= 1.0:
             raise ConfigError("train.classifier_positive must be in [0, 1]")
+        if self.predicted_weight < 0 or self.predicted_distance <= 0:
+            raise ConfigError("train.predicted_weight must be >= 0, predicted_distance > 0")
+        if not 0.0 <= self.predicted_share < 1.0:
+            raise ConfigError("train.predicted_share must be in [0, 1)")
+        if not 0.0 < self.predicted_angle_deg <= 180.0:
+            raise ConfigError("train.predicted_angle_deg must be in (0, 180]")
 
 
 @dataclass(frozen=True)

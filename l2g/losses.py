@@ -5,7 +5,10 @@ by 0.11 m, z by 0.22 m; `l2g.models.geometry`), as in their code: distances are 
 units, sigma in squared normalised units, and quaternions are those of the frames built from
 the normalised contacts. Metres appear only at test time.
 
-L = alpha * L_cc + sigma + (L_centre + lam * L_quat) + BCE, alpha = 10, lam = 0.1.
+L = alpha * L_cc + sigma + (L_centre + lam * L_quat) + BCE, alpha = 10, lam = 0.1, plus, where
+the classifier also scores the predicted grasps (`prediction_labels`), beta * BCE_pred.
+The labels of predicted grasps are the one exception to the normalised frame: they are decided
+in metres, on the poses the simulator would get.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from l2g.models.geometry import (
+    NORMALISE,
     contacts_to_pose_torch,
     finger_swap_torch,
     ordered_to_canonical_cos_torch,
@@ -138,20 +142,85 @@ def regression_loss(
     return l_centre, l_quat.mean()
 
 
-def classification_loss(logits: Tensor, labels: Tensor) -> Tensor:
-    """Binary cross-entropy of the classifier logits (B, G) against labels (B, G) in {0, 1}."""
-    return F.binary_cross_entropy_with_logits(logits, labels.to(logits.dtype))
+def prediction_labels(
+    pred_c1: Tensor,
+    pred_c2: Tensor,
+    pred_cos: Tensor,
+    pos_c1: Tensor,
+    pos_c2: Tensor,
+    pos_cos: Tensor,
+    pos_mask: Tensor | None,
+    max_distance: float,
+    max_angle: float,
+) -> Tensor:
+    """(B, M) bool: the predicted grasps within `max_distance` metres (centre) and `max_angle`
+    radians (rotation, either finger order) of one and the same positive annotation.
+
+    Inputs as `regression_loss` (normalised frame, order-relative cosines); the poses are
+    rebuilt in metres, as the metrics and the simulator see them. This is the paper's form of
+    L_class (the classifier scores the predicted grasps) with labels from the annotations; the
+    thresholds are tighter than the rule metric's 25 mm / 30 degrees because the simulator is:
+    on the validation objects, predictions within 10 mm / 15 degrees of a positive succeeded
+    in 72% of the trials, those only within 25 mm / 30 degrees in 23% (README, deviations).
+    """
+    with torch.no_grad():
+        scale = pred_c1.new_tensor(NORMALISE)
+        c1, c2 = pred_c1 * scale, pred_c2 * scale
+        centre, quat, _ = contacts_to_pose_torch(
+            c1, c2, ordered_to_canonical_cos_torch(c1, c2, pred_cos)
+        )
+        p1, p2 = pos_c1 * scale, pos_c2 * scale
+        p_centre, p_quat, _ = contacts_to_pose_torch(
+            p1, p2, ordered_to_canonical_cos_torch(p1, p2, pos_cos)
+        )
+        near = square_distances(centre, p_centre) <= max_distance**2  # (B, M, P)
+        dot = torch.maximum(
+            torch.einsum("bmq,bpq->bmp", quat, p_quat).abs(),
+            torch.einsum("bmq,bpq->bmp", quat, finger_swap_torch(p_quat)).abs(),
+        )
+        close = 2.0 * torch.acos(dot.clamp(max=1.0)) <= max_angle
+        match = near & close
+        if pos_mask is not None:
+            match &= pos_mask[:, None, :]
+        return match.any(-1)
+
+
+def classification_loss(logits: Tensor, labels: Tensor, share: float | None = None) -> Tensor:
+    """Binary cross-entropy of the classifier logits (B, G) against labels (B, G) in {0, 1}.
+
+    share: None, the plain mean; else the labels are reweighted so that the positives weigh
+    `share` of the total (where there are both classes), the prior of the annotated grasps the
+    classifier also learns from, so that its 0.5 threshold means the same on both."""
+    labels = labels.to(logits.dtype)
+    if share is None:
+        return F.binary_cross_entropy_with_logits(logits, labels)
+    observed = labels.mean()
+    if observed.item() in (0.0, 1.0):
+        return F.binary_cross_entropy_with_logits(logits, labels)
+    weight = torch.where(labels > 0.5, share / observed, (1.0 - share) / (1.0 - observed))
+    return F.binary_cross_entropy_with_logits(logits, labels, weight=weight)
 
 
 def l2g_loss(
-    out: dict[str, Tensor], batch: dict, alpha: float = 10.0, lam: float = 0.1
+    out: dict[str, Tensor],
+    batch: dict,
+    alpha: float = 10.0,
+    lam: float = 0.1,
+    beta: float = 1.0,
+    label_distance: float = 0.01,
+    label_angle: float = 0.2617993877991494,
+    label_share: float | None = None,
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """The total L2G loss of `L2GNet.forward_train` output and a batch, normalised frame.
 
     batch keys: sample_targets (list of (T_b, 3) or padded (B, T, 3)) with optional
     sample_mask (B, T); pos_c1, pos_c2 (B, P, 3), pos_cos (B, P), optional pos_mask (B, P);
-    cls_labels (B, G). total = alpha * L_cc + sigma + (L_centre + lam * L_quat) + BCE.
-    Returns (total, parts) with parts cc, sigma, centre, quat, bce (detached).
+    cls_labels (B, G). total = alpha * L_cc + sigma + (L_centre + lam * L_quat) + BCE, and
+    + beta * BCE_pred where `out` holds pred_cls_logits (B, M), the classifier's scores of the
+    predicted grasps, labelled by `prediction_labels` (label_distance m, label_angle rad) and
+    reweighted to the positive share label_share (`classification_loss`).
+    Returns (total, parts) with parts cc, sigma, centre, quat, bce (and bce_pred, pred_match:
+    the share of predicted grasps labelled positive), detached.
     """
     cc = closeness_coverage_loss(out["sampled"], batch["sample_targets"], batch.get("sample_mask"))
     sigma = projection_loss(out["sigma"])
@@ -167,4 +236,20 @@ def l2g_loss(
     bce = classification_loss(out["cls_logits"], batch["cls_labels"])
     total = alpha * cc + sigma + (centre + lam * quat) + bce
     parts = {"cc": cc, "sigma": sigma, "centre": centre, "quat": quat, "bce": bce}
+    if "pred_cls_logits" in out:
+        labels = prediction_labels(
+            out["projected"],
+            out["pred_c2"],
+            out["pred_cos"],
+            batch["pos_c1"],
+            batch["pos_c2"],
+            batch["pos_cos"],
+            batch.get("pos_mask"),
+            label_distance,
+            label_angle,
+        )
+        bce_pred = classification_loss(out["pred_cls_logits"], labels, label_share)
+        total = total + beta * bce_pred
+        parts["bce_pred"] = bce_pred
+        parts["pred_match"] = labels.float().mean()
     return total, {k: v.detach() for k, v in parts.items()}

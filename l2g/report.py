@@ -227,8 +227,9 @@ def training_lines(training: Sequence[dict[str, Any]]) -> list[str]:
         "## Training",
         "",
         "| run | steps | batch | points | seconds | s/step | sigma at floor from step | "
-        "final loss | val loss | val classifier acc / recall |",
-        "|---" * 10 + "|",
+        "final loss | val loss | val classifier acc / recall | "
+        "val predictions within 10 mm / 15 deg of a positive |",
+        "|---" * 11 + "|",
     ]
     nan = float("nan")
     for t in training:
@@ -245,6 +246,7 @@ def training_lines(training: Sequence[dict[str, Any]]) -> list[str]:
             f"{val.get('val_loss', nan):.3f}",
             f"{100 * val.get('val_cls_acc', nan):.1f}% / "
             f"{100 * val.get('val_cls_recall', nan):.1f}%",
+            f"{100 * val['val_pred_match']:.1f}%" if "val_pred_match" in val else "-",
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return lines + [""]

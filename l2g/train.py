@@ -411,7 +411,9 @@ def _classifier_stats(logits: Tensor, labels: Tensor) -> dict[str, float]:
     }
 
 
-def _step_metrics(net: L2GNet, batch: dict[str, Any]) -> tuple[Tensor, dict[str, float]]:
+def _step_metrics(
+    net: L2GNet, batch: dict[str, Any], cfg: TrainConfig
+) -> tuple[Tensor, dict[str, float]]:
     out = net.forward_train(
         batch["cloud"],
         batch["cls_c1"],
@@ -419,8 +421,16 @@ def _step_metrics(net: L2GNet, batch: dict[str, Any]) -> tuple[Tensor, dict[str,
         batch["cls_cos"],
         batch["indices"],
         batch["cls_neighbours"],
+        classify_predictions=cfg.predicted_weight > 0,
     )
-    loss, parts = l2g_loss(out, batch)
+    loss, parts = l2g_loss(
+        out,
+        batch,
+        beta=cfg.predicted_weight,
+        label_distance=cfg.predicted_distance,
+        label_angle=float(np.deg2rad(cfg.predicted_angle_deg)),
+        label_share=cfg.predicted_share or None,
+    )
     values = {"loss": loss.item(), **{k: v.item() for k, v in parts.items()}}
     values.update(_classifier_stats(out["cls_logits"].detach(), batch["cls_labels"]))
     values["t"] = net.projection.t.item()
@@ -441,7 +451,7 @@ def validate(
     counts: dict[str, int] = {}
     for i in range(0, len(examples), cfg.batch_size):
         chunk = examples[i : i + cfg.batch_size]
-        _, values = _step_metrics(net, collate(chunk, cfg, rng, device, net.cfg.nn))
+        _, values = _step_metrics(net, collate(chunk, cfg, rng, device, net.cfg.nn), cfg)
         for k, v in values.items():
             if np.isfinite(v):
                 sums[k] = sums.get(k, 0.0) + v * len(chunk)
@@ -555,7 +565,7 @@ def train(
         optimiser.param_groups[0]["lr"] = tc.lr * 0.5 ** (step // tc.lr_halve_every)
         rng = np.random.default_rng([seed, step, 0xC1A55])
         batch = collate(next(batches), tc, rng, device, net.cfg.nn)
-        loss, values = _step_metrics(net, batch)
+        loss, values = _step_metrics(net, batch, tc)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()

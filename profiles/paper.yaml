@@ -33,3 +33,4 @@ train:
   t_lr: 1.0e-4
   checkpoint_every: 2000
   log_every: 50
+  predicted_weight: 0.0  # the authors' code: the classifier learns from annotated grasps only

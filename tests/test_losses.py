@@ -11,6 +11,7 @@ from l2g.losses import (
     classification_loss,
     closeness_coverage_loss,
     l2g_loss,
+    prediction_labels,
     projection_loss,
     quat_angle,
     regression_loss,
@@ -157,3 +158,75 @@ def test_classification_projection_and_total() -> None:
     torch.testing.assert_close(total, expected + parts["bce"])
     assert parts["cc"].item() == pytest.approx(0.03)
     assert parts["centre"].item() == pytest.approx(0.01)
+
+
+def test_prediction_labels_in_metres_finger_symmetric() -> None:
+    d = torch.float64
+    scale = torch.tensor([0.11, 0.11, 0.22], dtype=d)
+    # one positive: contacts 60 mm apart along x at 50 mm height, straight down (cos 0)
+    p1 = torch.tensor([[[0.03, 0.0, 0.05]]], dtype=d) / scale
+    p2 = torch.tensor([[[-0.03, 0.0, 0.05]]], dtype=d) / scale
+    zero = torch.zeros(1, 1, dtype=d)
+
+    def label(c1_m, c2_m, cos, distance=0.01, angle_deg=15.0) -> bool:
+        c1 = torch.tensor([[c1_m]], dtype=d) / scale
+        c2 = torch.tensor([[c2_m]], dtype=d) / scale
+        cos = torch.tensor([[cos]], dtype=d)
+        out = prediction_labels(c1, c2, cos, p1, p2, zero, None, distance, math.radians(angle_deg))
+        return bool(out[0, 0])
+
+    assert label([0.03, 0.0, 0.05], [-0.03, 0.0, 0.05], 0.0)
+    # the same grasp, fingers swapped: the contacts in the other order (order-relative cos)
+    assert label([-0.03, 0.0, 0.05], [0.03, 0.0, 0.05], 0.0)
+    # 8 mm higher (in metres, though z is scaled twice as much as x in the normalised frame)
+    assert label([0.03, 0.0, 0.058], [-0.03, 0.0, 0.058], 0.0)
+    assert not label([0.03, 0.0, 0.062], [-0.03, 0.0, 0.062], 0.0)
+    # pitch 10 degrees off counts, 20 degrees off does not
+    assert label([0.03, 0.0, 0.05], [-0.03, 0.0, 0.05], math.sin(math.radians(10)))
+    assert not label([0.03, 0.0, 0.05], [-0.03, 0.0, 0.05], math.sin(math.radians(20)))
+    # the looser thresholds of the rule metric take both
+    assert label([0.03, 0.0, 0.062], [-0.03, 0.0, 0.062], 0.0, 0.025, 30.0)
+    # a masked-out positive matches nothing
+    c1, c2 = p1.clone(), p2.clone()
+    mask = torch.zeros(1, 1, dtype=torch.bool)
+    assert not prediction_labels(c1, c2, zero, p1, p2, zero, mask, 0.01, 0.3).any()
+
+
+def test_total_with_the_predicted_grasps_term() -> None:
+    targets = grid_targets().float()
+    c1, c2 = targets[:, :4], targets[:, 4:8]
+    out = {
+        "sampled": targets.clone(),
+        "projected": c1,
+        "sigma": torch.tensor(0.01),
+        "pred_c2": c2.clone(),
+        "pred_cos": torch.zeros(1, 4),
+        "cls_logits": torch.zeros(1, 3),
+        "pred_cls_logits": torch.tensor([[3.0, 3.0, 3.0, 3.0]]),
+    }
+    batch = {
+        "sample_targets": targets,
+        "pos_c1": c1,
+        "pos_c2": c2,
+        "pos_cos": torch.zeros(1, 4),
+        "cls_labels": torch.tensor([[1, 0, 1]]),
+    }
+    total, parts = l2g_loss(out, batch, beta=2.0)
+    assert parts["pred_match"].item() == 1.0  # every prediction is its own positive
+    torch.testing.assert_close(parts["bce_pred"], torch.nn.functional.softplus(torch.tensor(-3.0)))
+    rest = 10 * parts["cc"] + parts["sigma"] + parts["centre"] + 0.1 * parts["quat"] + parts["bce"]
+    torch.testing.assert_close(total, rest + 2.0 * parts["bce_pred"])
+
+
+def test_classification_reweighted_to_a_positive_share() -> None:
+    logits = torch.tensor([[1.0, -2.0, 0.5, 0.0]])
+    labels = torch.tensor([[1, 0, 0, 0]])
+    elem = torch.nn.functional.binary_cross_entropy_with_logits(
+        logits, labels.float(), reduction="none"
+    )[0]
+    # 25% observed, 50% wanted: positives weigh 2, negatives 2/3; the weights average to 1
+    manual = (2.0 * elem[0] + (2.0 / 3.0) * elem[1:].sum()) / 4
+    torch.testing.assert_close(classification_loss(logits, labels, 0.5), manual)
+    # a single class: nothing to reweight
+    ones = torch.ones(1, 4, dtype=torch.long)
+    torch.testing.assert_close(classification_loss(logits, ones, 0.3), classification_loss(logits, ones))

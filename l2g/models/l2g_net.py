@@ -259,6 +259,7 @@ class L2GNet(nn.Module):
         gt_cos: Tensor,
         indices: PointNet2Indices | None = None,
         gt_neighbours: Tensor | None = None,
+        classify_predictions: bool = False,
     ) -> dict[str, Tensor]:
         """One training pass; all points in the normalised frame.
 
@@ -269,19 +270,21 @@ class L2GNet(nn.Module):
         nn nearest cloud points of each first contact, nearest first (they depend on the data
         only, so a data loader can find them with a k-d tree). Returns:
         sampled (B, M, 3) before projection, projected (B, M, 3), sigma (scalar), pred_c2
-        (B, M, 3) and pred_cos (B, M) regressed at the projected contacts, cls_logits (B, G).
+        (B, M, 3) and pred_cos (B, M) regressed at the projected contacts, cls_logits (B, G),
+        and with `classify_predictions` pred_cls_logits (B, M): the classifier on the predicted
+        grasps as at test time (their c2 and cos detached, so that its loss shapes the
+        features and the classifier, not the regression).
         """
         _check_cloud(cloud, max(self.cfg.nn, self.cfg.k), "L2GConfig.nn and k")
         point_features, global_feature = self.point_features(cloud, indices)
         sampled = self.sampler(global_feature)
         projected, sigma = self.projection(sampled, cloud)
-        pred_c2, pred_cos = self.regressor(
-            neighbourhood(projected, cloud, point_features, self.cfg.nn)
-        )
+        pred_feats = neighbourhood(projected, cloud, point_features, self.cfg.nn)
+        pred_c2, pred_cos = self.regressor(pred_feats)
         if gt_neighbours is None:
             gt_neighbours = knn(gt_first_contacts, cloud, self.cfg.nn)
         gt_feats = gather_points(point_features, gt_neighbours)
-        return {
+        out = {
             "sampled": sampled,
             "projected": projected,
             "sigma": sigma,
@@ -289,6 +292,11 @@ class L2GNet(nn.Module):
             "pred_cos": pred_cos,
             "cls_logits": self.classifier(gt_feats, gt_second, gt_cos),
         }
+        if classify_predictions:
+            out["pred_cls_logits"] = self.classifier(
+                pred_feats, pred_c2.detach(), pred_cos.detach()
+            )
+        return out
 
     @torch.no_grad()
     def predict(
