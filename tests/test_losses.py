@@ -229,4 +229,6 @@ def test_classification_reweighted_to_a_positive_share() -> None:
     torch.testing.assert_close(classification_loss(logits, labels, 0.5), manual)
     # a single class: nothing to reweight
     ones = torch.ones(1, 4, dtype=torch.long)
-    torch.testing.assert_close(classification_loss(logits, ones, 0.3), classification_loss(logits, ones))
+    torch.testing.assert_close(
+        classification_loss(logits, ones, 0.3), classification_loss(logits, ones)
+    )

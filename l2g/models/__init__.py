@@ -1,5 +1,6 @@
 """Learned models: the PointNet++ MSG encoder shared by L2G and GPNet, the L2G network and its
-differentiable grasp geometry."""
+differentiable grasp geometry; the DeCo encoder (`l2g.models.deco`) and GPNet's proposal
+geometry (`l2g.models.gpnet`), not yet trained by the pipeline."""
 
 from l2g.models.geometry import (
     NORMALISE,
