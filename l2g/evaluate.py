@@ -188,9 +188,7 @@ def random_candidate_rate(
     return float(grasps["success"][visible].mean()) if visible.any() else float("nan")
 
 
-def aggregate(rows: Sequence[Mapping[str, Any]], ks: Sequence[int]) -> dict[str, Any]:
-    """Means over views of the per-view metrics: left out where a view has no prediction
-    (the authors' way) and with such views counted as zero."""
+def _view_means(rows: Sequence[Mapping[str, Any]], ks: Sequence[int]) -> dict[str, Any]:
     with_grasps = [r for r in rows if r["grasps"] > 0]
     out: dict[str, Any] = {"views": len(rows), "views_without_grasps": len(rows) - len(with_grasps)}
     zero: dict[str, Any] = {}
@@ -209,6 +207,18 @@ def aggregate(rows: Sequence[Mapping[str, Any]], ks: Sequence[int]) -> dict[str,
         "success": float(rates.mean()) if len(rates) else None,
         "views": int(len(rates)),
     }
+    return out
+
+
+def aggregate(rows: Sequence[Mapping[str, Any]], ks: Sequence[int]) -> dict[str, Any]:
+    """Means over views of the per-view metrics: left out where a view has no prediction
+    (the authors' way) and with such views counted as zero; the same per test object under
+    "objects" (for confidence intervals over objects)."""
+    out = _view_means(rows, ks)
+    by_object: dict[str, list[Mapping[str, Any]]] = {}
+    for r in rows:
+        by_object.setdefault(r["object"], []).append(r)
+    out["objects"] = {obj: _view_means(views, ks) for obj, views in sorted(by_object.items())}
     ms = np.array([r["inference_ms"] for r in rows], dtype=float)
     out["inference_ms"] = (
         {"min": float(ms.min()), "median": float(np.median(ms)), "max": float(ms.max())}

@@ -108,9 +108,9 @@ def test_sim_metrics_skip_unsimulated_and_subsample_strata():
     assert len(picks) == 10 and np.array_equal(picks // 10, np.arange(10))  # one per stratum
 
 
-def _row(grasps: int, value: float) -> dict:
+def _row(grasps: int, value: float, obj: str = "a") -> dict:
     metric = {"10": value}
-    row = {"grasps": grasps, "random_candidate": 0.25, "inference_ms": 5.0}
+    row = {"object": obj, "grasps": grasps, "random_candidate": 0.25, "inference_ms": 5.0}
     for name in (
         "sim_success",
         "rule_success",
@@ -129,6 +129,16 @@ def test_views_without_grasps_left_out_and_counted_as_zero():
     assert out["sim_success"]["10"] == pytest.approx(0.75)
     assert out["counted_as_zero"]["sim_success"]["10"] == pytest.approx(0.5)
     assert out["random_candidate"] == {"success": 0.25, "views": 3}
+
+
+def test_per_object_means():
+    rows = [_row(4, 1.0, "a"), _row(2, 0.5, "a"), _row(0, float("nan"), "b"), _row(1, 0.0, "b")]
+    objects = aggregate(rows, (10,))["objects"]
+    assert sorted(objects) == ["a", "b"]
+    assert objects["a"]["sim_success"]["10"] == pytest.approx(0.75)
+    assert objects["b"]["views"] == 2 and objects["b"]["views_without_grasps"] == 1
+    assert objects["b"]["sim_success"]["10"] == 0.0
+    assert objects["b"]["counted_as_zero"]["coverage"]["10"] == 0.0
 
 
 class FixedNet(torch.nn.Module):

@@ -1,0 +1,80 @@
+"""The claims evaluator on hand-made per-object metrics: a claim that holds, one that fails,
+one within the spread; seeds; the timing ratio; reading per-object metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from l2g.claims import FAILS, HOLDS, INCONCLUSIVE, Claim, bootstrap, check, per_object, verdict
+
+BEATS = Claim("beats", "A beats B at k = 10")
+
+
+def test_a_claim_that_holds_and_one_that_fails() -> None:
+    rng = np.random.default_rng(0)
+    b = rng.uniform(0.2, 0.4, size=30)
+    a = b + 0.2 + rng.normal(0, 0.02, size=30)  # clearly better on every object
+    row = check(BEATS, a, b)
+    assert row["verdict"] == HOLDS
+    assert row["low"] > 0.15 and row["high"] < 0.25
+    assert row["estimate"] == pytest.approx(float((a - b).mean()))
+    assert check(BEATS, b, a)["verdict"] == FAILS
+
+
+def test_a_difference_within_the_spread_is_inconclusive() -> None:
+    rng = np.random.default_rng(1)
+    b = rng.uniform(0.2, 0.6, size=12)
+    a = b + rng.normal(0.01, 0.2, size=12)  # a hair better on average, noisy per object
+    row = check(BEATS, a, b)
+    assert row["low"] < 0 < row["high"]
+    assert row["verdict"] == INCONCLUSIVE
+
+
+def test_seeds_widen_the_interval() -> None:
+    rng = np.random.default_rng(2)
+    b = np.full(20, 0.3)
+    base = rng.normal(0.1, 0.02, size=20)
+    one_seed = (b + base)[None]
+    spread = b + base + rng.normal(0, 0.1, size=(3, 20))  # three seeds that disagree
+    _, lo1, hi1 = bootstrap(one_seed, b)
+    _, lo3, hi3 = bootstrap(spread, b)
+    assert hi3 - lo3 > hi1 - lo1
+
+
+def test_log10_ratio_for_two_orders_of_magnitude() -> None:
+    faster = Claim("time", "A is two orders of magnitude faster", "log10_ratio", 2.0)
+    a = np.full(10, 0.01)  # seconds
+    assert check(faster, a, np.full(10, 5.0))["verdict"] == HOLDS  # 500x
+    assert check(faster, a, np.full(10, 0.2))["verdict"] == FAILS  # 20x
+    with pytest.raises(ValueError):
+        Claim("x", "y", "ratio")
+
+
+def test_objects_without_values_are_left_out_and_rule_edges() -> None:
+    a = np.array([0.9, np.nan, 0.8])
+    b = np.array([0.1, 0.2, np.nan])
+    estimate, low, high = bootstrap(a, b)
+    assert estimate == low == high == pytest.approx(0.8)  # one object left
+    with pytest.raises(ValueError):
+        bootstrap(np.array([np.nan]), np.array([0.1]))
+    assert verdict(0.1, 0.2, 0.0) == HOLDS
+    assert verdict(-0.2, -0.1, 0.0) == FAILS
+    assert verdict(0.0, 0.2, 0.0) == INCONCLUSIVE
+
+
+def test_per_object_reads_the_metrics_files() -> None:
+    def metrics(seed: int, value: float) -> dict:
+        obj = {
+            "sim_success": {"10": value, "100": None},
+            "random_candidate": {"success": 0.4, "views": 5},
+        }
+        return {"seed": seed, "objects": {"b": obj, "a": dict(obj)}}
+
+    objects, values = per_object([metrics(0, 0.5), metrics(1, 0.7)], "sim_success", 10)
+    assert objects == ["a", "b"]
+    np.testing.assert_allclose(values, [[0.5, 0.5], [0.7, 0.7]])
+    _, none = per_object([metrics(0, 0.5)], "sim_success", 100)
+    assert np.isnan(none).all()
+    _, rand = per_object([metrics(0, 0.5)], "random_candidate")
+    np.testing.assert_allclose(rand, 0.4)
