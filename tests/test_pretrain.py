@@ -1,0 +1,67 @@
+"""DeCo's pretext tasks: augmentations, the contrastive loss by hand, and pretraining steps
+that lower both losses on a few hand-built shapes."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from l2g.models.deco import DeCoConfig, DeCoEncoder
+from l2g.pretrain import (
+    PretextHeads,
+    augment,
+    pretrain_step,
+    supervised_contrastive_loss,
+    unit_sphere,
+    view_match_accuracy,
+)
+
+
+def shapes(n: int = 96) -> torch.Tensor:
+    """A flat box, a tall box and a sphere as (3, n, 3) surface points."""
+    g = torch.Generator().manual_seed(0)
+    sphere = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1)
+    cube = torch.rand(n, 3, generator=g) * 2 - 1
+    face = torch.randint(0, 3, (n,), generator=g)
+    cube[torch.arange(n), face] = torch.sign(cube[torch.arange(n), face])
+    return torch.stack(
+        [cube * torch.tensor([1.0, 1.0, 0.2]), cube * torch.tensor([0.3, 0.3, 1.0]), sphere]
+    )
+
+
+def test_unit_sphere_and_augment() -> None:
+    clouds = unit_sphere(shapes() * 5 + 2)
+    assert torch.linalg.vector_norm(clouds, dim=-1).amax(1).sub(1).abs().max() < 1e-6
+    g = torch.Generator().manual_seed(1)
+    view = augment(clouds, g)
+    assert view.shape == clouds.shape
+    # up-axis rotation and isotropic scale: heights scale, the xy radius spread too
+    ratio = view[..., 2].abs().amax(1) / clouds[..., 2].abs().amax(1)
+    assert ((ratio > 0.75) & (ratio < 1.35)).all()
+    assert not torch.allclose(view, clouds)
+
+
+def test_supervised_contrastive_loss_by_hand() -> None:
+    labels = torch.tensor([0, 1, 0, 1])
+    logits = torch.tensor(
+        [[-1e9, 0.0, 2.0, 0.0], [0.0, -1e9, 0.0, 1.0], [2.0, 0.0, -1e9, 0.0], [0.0, 1.0, 0.0, -1e9]]
+    )
+    lp = lambda row, j: logits[row, j] - torch.logsumexp(logits[row], 0)  # noqa: E731
+    expected = -(lp(0, 2) + lp(1, 3) + lp(2, 0) + lp(3, 1)) / 4
+    torch.testing.assert_close(supervised_contrastive_loss(logits, labels), expected)
+    assert view_match_accuracy(logits, labels) == 1.0
+
+
+def test_pretraining_steps_lower_both_losses() -> None:
+    torch.manual_seed(0)
+    enc = DeCoEncoder(DeCoConfig(width_factor=0.25, k_local=4, k_global=8))
+    heads = PretextHeads(enc)
+    opt = torch.optim.Adam([*enc.parameters(), *heads.parameters()], lr=3e-3)
+    clouds = shapes()
+    g = torch.Generator().manual_seed(0)
+    history = [pretrain_step(enc, heads, opt, clouds, g) for _ in range(40)]
+    first = {k: sum(h[k] for h in history[:5]) / 5 for k in history[0]}
+    last = {k: sum(h[k] for h in history[-5:]) / 5 for k in history[0]}
+    assert last["denoise"] < first["denoise"]
+    assert last["contrast"] < first["contrast"]
+    assert first["noise"] == pytest.approx(3 * 0.02**2, rel=0.2)
