@@ -5,6 +5,10 @@ clouds normalised to the unit sphere.
   points; a linear head on the local features predicts each point's displacement back; the
   loss is the mean squared distance to the clean points. Its reference is the noise's own
   error (3 * 0.02^2 per point): the branch learns when it falls below that.
+- Corpus (`corpus_clouds`): full-object clouds sampled on procedural shapes, half from the
+  8 categories' generators with their training parameter ranges (so never a test object:
+  the test objects' held-out band is not drawn) and half from shapes outside them (tori,
+  cones, capsules, ellipsoids, convex hulls of random points), each seeded by its index.
 - Contrast, for the global branch: 4 augmented views of each shape (a local patch dropped, a
   rotation about the up axis, a scale in [0.8, 1.25], jitter 0.01), a projection head on
   the global code, and the supervised-contrastive (SimCLR-style, several positives) loss with
@@ -16,6 +20,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -28,6 +33,48 @@ PATCH_SHARE = 0.1  # share of the points dropped around a random point
 SCALE_RANGE = (0.8, 1.25)
 JITTER = 0.01
 TEMPERATURE = 0.1
+
+
+OTHER_KINDS = ("torus", "cone", "capsule", "ellipsoid", "hull")
+
+
+def _other_shape(kind: str, rng: np.random.Generator):
+    import trimesh
+
+    size = rng.uniform(0.03, 0.1, size=3)  # m, as the objects of the 8 categories
+    if kind == "torus":
+        major = size[0]
+        return trimesh.creation.torus(major, major * rng.uniform(0.15, 0.5))
+    if kind == "cone":
+        return trimesh.creation.cone(size[0], 2 * size[1])
+    if kind == "capsule":
+        return trimesh.creation.capsule(height=2 * size[0], radius=size[1] / 2)
+    if kind == "ellipsoid":
+        mesh = trimesh.creation.icosphere(subdivisions=3)
+        mesh.apply_scale(size)
+        return mesh
+    return trimesh.convex.convex_hull(rng.uniform(-1, 1, size=(int(rng.integers(8, 24)), 3)) * size)
+
+
+def corpus_clouds(n_shapes: int, points: int, seed: int) -> tuple[np.ndarray, list[str]]:
+    """(clouds (n_shapes, points, 3) float32 in metres, kinds): the pretraining corpus of the
+    module docstring; shape i depends only on (seed, i)."""
+    import trimesh
+
+    from l2g.objects.procedural import CATEGORIES, generate
+
+    clouds, kinds = np.zeros((n_shapes, points, 3), np.float32), []
+    for i in range(n_shapes):
+        rng = np.random.default_rng(np.random.SeedSequence((seed, i)))
+        if rng.random() < 0.5:
+            kind = str(rng.choice(CATEGORIES))
+            mesh = generate(kind, rng, split="train").mesh
+        else:
+            kind = str(rng.choice(OTHER_KINDS))
+            mesh = _other_shape(kind, rng)
+        pts, _ = trimesh.sample.sample_surface(mesh, points, seed=rng)
+        clouds[i], _ = pts, kinds.append(kind)
+    return clouds, kinds
 
 
 def unit_sphere(cloud: Tensor) -> Tensor:

@@ -3,13 +3,16 @@ that lower both losses on a few hand-built shapes."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
 from l2g.models.deco import DeCoConfig, DeCoEncoder
 from l2g.pretrain import (
+    OTHER_KINDS,
     PretextHeads,
     augment,
+    corpus_clouds,
     pretrain_step,
     supervised_contrastive_loss,
     unit_sphere,
@@ -65,3 +68,16 @@ def test_pretraining_steps_lower_both_losses() -> None:
     assert last["denoise"] < first["denoise"]
     assert last["contrast"] < first["contrast"]
     assert first["noise"] == pytest.approx(3 * 0.02**2, rel=0.2)
+
+
+def test_corpus_is_seeded_mixed_and_full_object() -> None:
+    clouds, kinds = corpus_clouds(12, 256, seed=3)
+    assert clouds.shape == (12, 256, 3) and clouds.dtype == "float32"
+    again, kinds2 = corpus_clouds(12, 256, seed=3)
+    np.testing.assert_array_equal(clouds, again)
+    assert kinds == kinds2
+    assert any(k in OTHER_KINDS for k in kinds) and any(k not in OTHER_KINDS for k in kinds)
+    other, _ = corpus_clouds(12, 256, seed=4)
+    assert not np.array_equal(clouds, other)
+    extent = clouds.max(1) - clouds.min(1)
+    assert (extent > 0.005).all() and (extent < 0.5).all()  # metres, object-sized
