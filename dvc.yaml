@@ -97,7 +97,10 @@ stages:
       - stages/train.py
       - l2g/train.py
       - l2g/losses.py
-      - l2g/models
+      - l2g/models/__init__.py   # the modules the trained models run on (not every file in
+      - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
+      - l2g/models/pointnet2.py  # finished runs stale; l2g/train.py TRAIN_CODE is the same list)
+      - l2g/models/l2g_net.py
       - l2g/dataset.py
       - l2g/grasp.py
       - l2g/render.py
@@ -126,7 +129,10 @@ stages:
       - stages/evaluate.py
       - l2g/evaluate.py
       - l2g/recording.py
-      - l2g/models
+      - l2g/models/__init__.py
+      - l2g/models/geometry.py
+      - l2g/models/pointnet2.py
+      - l2g/models/l2g_net.py
       - l2g/grasp.py
       - l2g/dataset.py
       - l2g/train.py

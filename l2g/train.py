@@ -55,7 +55,15 @@ from l2g.render import visible_contacts
 
 CHECKPOINT_FORMAT = "l2g-exp-checkpoint"
 CHECKPOINT_VERSION = 1
-TRAIN_CODE = ("train.py", "losses.py", "dataset.py", "models", "render.py", "grasp.py")
+# The source the trained runs depend on (run_hash; dvc.yaml's train deps list the same model
+# files): the models the loop trains, not every file in l2g/models.
+MODEL_CODE = (
+    "models/__init__.py",
+    "models/geometry.py",
+    "models/pointnet2.py",
+    "models/l2g_net.py",
+)
+TRAIN_CODE = ("train.py", "losses.py", "dataset.py", *MODEL_CODE, "render.py", "grasp.py")
 _SCALE = np.asarray(NORMALISE, dtype=np.float32)
 
 

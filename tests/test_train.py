@@ -237,3 +237,13 @@ def test_checkpoint_round_trip_and_refusals(tiny_data: Path, tmp_path: Path):
     torch.save(payload, wrong)
     with pytest.raises(T.CheckpointError, match="incompatible model config"):
         T.model_from_checkpoint(wrong)
+
+
+def test_dvc_train_and_evaluate_deps_list_the_model_code():
+    import yaml
+
+    stages = yaml.safe_load((Path(__file__).parents[1] / "dvc.yaml").read_text())["stages"]
+    wanted = {f"l2g/{name}" for name in T.MODEL_CODE}
+    for stage in ("train", "evaluate"):
+        deps = {d for d in stages[stage]["deps"] if d.startswith("l2g/models")}
+        assert deps == wanted, stage
