@@ -18,10 +18,11 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from l2g.models.geometry import (
-    NORMALISE,
     contacts_to_pose_torch,
+    denormalise_points,
     finger_swap_torch,
     ordered_to_canonical_cos_torch,
+    symmetric_quat_dots,
 )
 from l2g.models.pointnet2 import square_distances
 
@@ -129,10 +130,7 @@ def regression_loss(
     # positives at the nearest first contact take the one nearest in rotation.
     tied = d2 <= d2.amin(-1, keepdim=True) + TIE_D2
     q = quat.detach()
-    dot = torch.maximum(
-        torch.einsum("bmq,bpq->bmp", q, all_quat).abs(),
-        torch.einsum("bmq,bpq->bmp", q, finger_swap_torch(all_quat)).abs(),
-    )
+    dot = symmetric_quat_dots(q, all_quat)
     match = dot.masked_fill(~tied, -1.0).argmax(-1)  # (B, M)
     batch = torch.arange(match.shape[0], device=match.device)[:, None]
     gt_centre = 0.5 * (first[batch, match] + second[batch, match])
@@ -164,20 +162,16 @@ def prediction_labels(
     in 72% of the trials, those only within 25 mm / 30 degrees in 23% (README, deviations).
     """
     with torch.no_grad():
-        scale = pred_c1.new_tensor(NORMALISE)
-        c1, c2 = pred_c1 * scale, pred_c2 * scale
+        c1, c2 = denormalise_points(pred_c1), denormalise_points(pred_c2)
         centre, quat, _ = contacts_to_pose_torch(
             c1, c2, ordered_to_canonical_cos_torch(c1, c2, pred_cos)
         )
-        p1, p2 = pos_c1 * scale, pos_c2 * scale
+        p1, p2 = denormalise_points(pos_c1), denormalise_points(pos_c2)
         p_centre, p_quat, _ = contacts_to_pose_torch(
             p1, p2, ordered_to_canonical_cos_torch(p1, p2, pos_cos)
         )
         near = square_distances(centre, p_centre) <= max_distance**2  # (B, M, P)
-        dot = torch.maximum(
-            torch.einsum("bmq,bpq->bmp", quat, p_quat).abs(),
-            torch.einsum("bmq,bpq->bmp", quat, finger_swap_torch(p_quat)).abs(),
-        )
+        dot = symmetric_quat_dots(quat, p_quat)
         close = 2.0 * torch.acos(dot.clamp(max=1.0)) <= max_angle
         match = near & close
         if pos_mask is not None:
@@ -224,30 +218,14 @@ def l2g_loss(
     """
     cc = closeness_coverage_loss(out["sampled"], batch["sample_targets"], batch.get("sample_mask"))
     sigma = projection_loss(out["sigma"])
-    centre, quat = regression_loss(
-        out["projected"],
-        out["pred_c2"],
-        out["pred_cos"],
-        batch["pos_c1"],
-        batch["pos_c2"],
-        batch["pos_cos"],
-        batch.get("pos_mask"),
-    )
+    grasps = (out["projected"], out["pred_c2"], out["pred_cos"])
+    positives = (batch["pos_c1"], batch["pos_c2"], batch["pos_cos"], batch.get("pos_mask"))
+    centre, quat = regression_loss(*grasps, *positives)
     bce = classification_loss(out["cls_logits"], batch["cls_labels"])
     total = alpha * cc + sigma + (centre + lam * quat) + bce
     parts = {"cc": cc, "sigma": sigma, "centre": centre, "quat": quat, "bce": bce}
     if "pred_cls_logits" in out:
-        labels = prediction_labels(
-            out["projected"],
-            out["pred_c2"],
-            out["pred_cos"],
-            batch["pos_c1"],
-            batch["pos_c2"],
-            batch["pos_cos"],
-            batch.get("pos_mask"),
-            label_distance,
-            label_angle,
-        )
+        labels = prediction_labels(*grasps, *positives, label_distance, label_angle)
         bce_pred = classification_loss(out["pred_cls_logits"], labels, label_share)
         total = total + beta * bce_pred
         parts["bce_pred"] = bce_pred

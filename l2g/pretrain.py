@@ -73,7 +73,8 @@ def corpus_clouds(n_shapes: int, points: int, seed: int) -> tuple[np.ndarray, li
             kind = str(rng.choice(OTHER_KINDS))
             mesh = _other_shape(kind, rng)
         pts, _ = trimesh.sample.sample_surface(mesh, points, seed=rng)
-        clouds[i], _ = pts, kinds.append(kind)
+        clouds[i] = pts
+        kinds.append(kind)
     return clouds, kinds
 
 

@@ -120,3 +120,12 @@ def finger_swap_torch(q: Tensor) -> Tensor:
     about the gripper's Z, as `l2g.grasp.finger_swap` (sign not normalised)."""
     w, x, y, z = q.unbind(-1)
     return torch.stack([-z, y, -x, w], dim=-1)
+
+
+def symmetric_quat_dots(q1: Tensor, q2: Tensor) -> Tensor:
+    """Pairwise |<q1, q2>| (..., A, 4), (..., B, 4) -> (..., A, B), the larger over the two
+    finger orders of q2; the rotation angle is 2 arccos of it (`l2g.grasp.rotation_angle`)."""
+    return torch.maximum(
+        torch.einsum("...aq,...bq->...ab", q1, q2).abs(),
+        torch.einsum("...aq,...bq->...ab", q1, finger_swap_torch(q2)).abs(),
+    )

@@ -33,6 +33,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from l2g.models.geometry import symmetric_quat_dots
+
 CELLS = 10  # per axis
 SPACING = 0.022  # m between cell centres
 GRID_LOW = np.array([-0.099, -0.099, 0.011])  # m, the first cell's centre
@@ -228,15 +230,6 @@ def grasp_from_proposal(
     return centre, 2.0 * centre - contact
 
 
-def rotation_angles_torch(q1: Tensor, q2: Tensor) -> Tensor:
-    """Pairwise rotation angles (A, 4), (B, 4) wxyz -> (A, B) radians, the smaller over the
-    two finger orders of q2 (as `l2g.grasp.rotation_angle`)."""
-    w, x, y, z = q2.unbind(-1)
-    swapped = torch.stack([-z, y, -x, w], dim=-1)
-    dot = torch.maximum((q1 @ q2.T).abs(), (q1 @ swapped.T).abs())
-    return 2.0 * torch.acos(dot.clamp(max=1.0))
-
-
 def nms(
     centres: Tensor,
     quats_wxyz: Tensor,
@@ -249,7 +242,8 @@ def nms(
     and max_angle (rotation, either finger order). Returns the kept indices, by score."""
     order = scores.argsort(descending=True, stable=True)
     c, q = centres[order], quats_wxyz[order]
-    close = (torch.cdist(c, c) <= max_distance) & (rotation_angles_torch(q, q) <= max_angle)
+    angle = 2.0 * torch.acos(symmetric_quat_dots(q, q).clamp(max=1.0))
+    close = (torch.cdist(c, c) <= max_distance) & (angle <= max_angle)
     close = close.cpu().numpy()
     suppressed = np.zeros(len(order), dtype=bool)
     keep = []
