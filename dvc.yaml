@@ -88,6 +88,24 @@ stages:
     metrics:
       - reports/data_stats.json:
           cache: false
+  pretrain_deco:
+    cmd: python stages/pretrain_deco.py
+    deps:
+      - stages/pretrain_deco.py
+      - l2g/pretrain.py
+      - l2g/models/deco.py
+      - l2g/models/geometry.py
+      - l2g/objects/procedural.py
+    params:
+      - pretrain
+      - model.deco
+    outs:
+      - data/pretrain/deco.pt
+      - reports/recordings/pretrain-deco.rrd:
+          cache: false
+    metrics:
+      - reports/pretrain/deco.json:
+          cache: false
   train:
     matrix:
       model: ${train.models}
@@ -101,6 +119,43 @@ stages:
       - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
       - l2g/models/pointnet2.py  # finished runs stale; l2g/train.py TRAIN_CODE is the same list)
       - l2g/models/l2g_net.py
+      - l2g/models/encoders.py
+      - l2g/dataset.py
+      - l2g/grasp.py
+      - l2g/render.py
+      - l2g/tracking.py
+      - l2g/recording.py
+      - data/synthetic/manifest.json
+      - data/synthetic/views
+      - data/synthetic/grasps
+    params:
+      - model
+      - train
+    outs:
+      - data/runs/${item.model}-${item.seed}:
+          persist: true    # the checkpoint: an interrupted run resumes from it
+      - reports/recordings/train-${item.model}-${item.seed}.rrd:
+          cache: false
+    metrics:
+      - reports/train/${item.model}-${item.seed}.json:
+          cache: false
+  train_deco:    # the models on the DeCo encoder: they also depend on its code and weights
+    matrix:
+      model: ${train.deco_models}
+      seed: ${train.seeds}
+    cmd: python stages/train.py ${item.model} ${item.seed}
+    deps:
+      - stages/train.py
+      - l2g/train.py
+      - l2g/losses.py
+      - l2g/models/__init__.py   # the modules the trained models run on (not every file in
+      - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
+      - l2g/models/pointnet2.py  # finished runs stale; l2g/train.py TRAIN_CODE is the same list)
+      - l2g/models/l2g_net.py
+      - l2g/models/encoders.py
+      - l2g/models/deco.py
+      - l2g/pretrain.py
+      - data/pretrain/deco.pt
       - l2g/dataset.py
       - l2g/grasp.py
       - l2g/render.py
@@ -133,6 +188,48 @@ stages:
       - l2g/models/geometry.py
       - l2g/models/pointnet2.py
       - l2g/models/l2g_net.py
+      - l2g/models/encoders.py
+      - l2g/grasp.py
+      - l2g/dataset.py
+      - l2g/train.py
+      - l2g/sim
+      - data/runs/${item.model}-${item.seed}
+      - data/synthetic/manifest.json
+      - data/synthetic/views
+      - data/synthetic/grasps
+      - data/synthetic/urdf
+      - data/external/manifest.json
+      - data/external/views
+      - data/external/grasps
+      - data/external/urdf
+    params:
+      - evaluate
+    outs:
+      - data/eval/${item.model}-${item.seed}
+      - reports/recordings/${item.model}-${item.seed}-synthetic.rrd:
+          cache: false
+      - reports/recordings/${item.model}-${item.seed}-external.rrd:
+          cache: false
+    metrics:
+      - reports/metrics/${item.model}-${item.seed}-synthetic.json:
+          cache: false
+      - reports/metrics/${item.model}-${item.seed}-external.json:
+          cache: false
+  evaluate_deco:
+    matrix:
+      model: ${train.deco_models}
+      seed: ${train.seeds}
+    cmd: python stages/evaluate.py ${item.model} ${item.seed}
+    deps:
+      - stages/evaluate.py
+      - l2g/evaluate.py
+      - l2g/recording.py
+      - l2g/models/__init__.py
+      - l2g/models/geometry.py
+      - l2g/models/pointnet2.py
+      - l2g/models/l2g_net.py
+      - l2g/models/encoders.py
+      - l2g/models/deco.py
       - l2g/grasp.py
       - l2g/dataset.py
       - l2g/train.py
@@ -166,6 +263,7 @@ stages:
       - l2g/report.py
       - reports/metrics
       - reports/train
+      - reports/pretrain
     params:
       - profile
     outs:

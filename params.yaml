@@ -48,8 +48,25 @@ model:                # l2g/models; the paper's sizes are in profiles/paper.yaml
     t_init: 1.0
     sigma_floor: 0.01
     neighbour_xyz: true  # coordinates beside the gathered features (l2g_net.L2GConfig; paper: false)
+  deco:               # the +DeCo models' encoder (l2g/models/deco.py)
+    width_factor: 0.5 # 64-d point / 576-d global features, as PointNet++ here (paper: 1.0)
+    k_local: 8
+    k_global: 24
+    rank: 11
+    finetune: false   # frozen after pretraining: features computed once (paper: fine-tuned)
+pretrain:             # pretrain_deco (l2g/pretrain.py): denoise + contrast on a procedural corpus
+  shapes: 1000        # full-object clouds, half outside the 8 categories (paper: ShapeNetPart)
+  val_shapes: 64      # held out, for the pretext metrics
+  points: 1024        # (paper: 2048; 1024 x 4 shapes: ~2.2 s a step here)
+  steps: 150
+  batch_size: 4       # shapes a step, 4 augmented views each for the contrast
+  lr: 1.0e-3
+  noise: 0.02
+  seed: 0
+  device: auto
 train:                # l2g/train.py
-  models: [l2g]
+  models: [l2g]       # on PointNet++
+  deco_models: [l2g_deco, l2g_deco_scratch]  # on DeCo, pretrained and untrained (the control)
   seeds: [0]
   steps: 2000         # optimiser steps
   batch_size: 8

@@ -148,16 +148,72 @@ class L2GModelConfig:
 
 
 @dataclass(frozen=True)
+class DeCoModelConfig:
+    """The DeCo encoder of the +DeCo models (l2g/models/deco.py; REFERENCE.md, "DeCo encoder").
+
+    width_factor scales every width as model.encoder.width_factor does PointNet++'s (0.5: the
+    same 64-d point and 576-d global features). finetune: train the pretrained encoder with the
+    heads (the paper) or keep it frozen and compute each training view's features once. DeCo's
+    per-edge filters make a training step ~40x PointNet++'s on a CPU (README, "Model
+    deviations"), so the CPU profiles freeze it; profiles/paper.yaml fine-tunes."""
+
+    width_factor: float = 0.5
+    k_local: int = 8
+    k_global: int = 24
+    rank: int = 11
+    finetune: bool = False
+
+    def __post_init__(self) -> None:
+        if not 0 < self.width_factor <= 1 or min(self.k_local, self.k_global, self.rank) < 1:
+            raise ConfigError("model.deco: width_factor in (0, 1], k_local, k_global, rank >= 1")
+
+
+@dataclass(frozen=True)
 class ModelConfig:
     """What the networks see and how big they are."""
 
     points: int = 2048  # fixed cloud size: each view is resampled to this many points
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    deco: DeCoModelConfig = field(default_factory=DeCoModelConfig)
     l2g: L2GModelConfig = field(default_factory=L2GModelConfig)
 
     def __post_init__(self) -> None:
         if self.points < 16:
             raise ConfigError("model.points must be >= 16")
+
+
+# The trained models: name -> (network, encoder, encoder initialisation). "pretrained" starts
+# from the pretrain_deco stage's weights; l2g_deco_scratch is the control (an untrained DeCo).
+MODELS: dict[str, tuple[str, str, str]] = {
+    "l2g": ("l2g", "pointnet2", "scratch"),
+    "l2g_deco": ("l2g", "deco", "pretrained"),
+    "l2g_deco_scratch": ("l2g", "deco", "scratch"),
+}
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """DeCo's self-supervised pretraining (l2g/pretrain.py): denoising and contrast on full-object
+    clouds of a procedural corpus (never a test object), in the frame the downstream models
+    see (the table frame scaled by NORMALISE; the paper: ShapeNetPart in the unit sphere).
+    noise: the denoising task's Gaussian std in those units. val_shapes: held-out corpus shapes
+    the pretext metrics are measured on (S = batch_size shapes per contrastive batch)."""
+
+    shapes: int = 1000
+    val_shapes: int = 64
+    points: int = 1024
+    steps: int = 150
+    batch_size: int = 4
+    lr: float = 1.0e-3
+    noise: float = 0.02
+    seed: int = 0
+    device: str = "auto"
+
+    def __post_init__(self) -> None:
+        if min(self.shapes, self.val_shapes, self.steps) < 1 or self.batch_size < 2:
+            raise ConfigError("pretrain: shapes, val_shapes, steps >= 1 and batch_size >= 2")
+        if self.points < 32 or self.noise <= 0 or self.lr <= 0:
+            raise ConfigError("pretrain: points >= 32, noise > 0, lr > 0")
 
 
 @dataclass(frozen=True)
@@ -172,7 +228,9 @@ class TrainConfig:
     by epoch 100 in the paper (REFERENCE.md).
     """
 
-    models: tuple[str, ...] = ("l2g",)
+    models: tuple[str, ...] = ("l2g",)  # on PointNet++ (DVC stages train, evaluate)
+    # on DeCo (train_deco, evaluate_deco: they also depend on DeCo's code and pretrained weights)
+    deco_models: tuple[str, ...] = ("l2g_deco", "l2g_deco_scratch")
     seeds: tuple[int, ...] = (0,)
     steps: int = 2000
     batch_size: int = 8
@@ -194,10 +252,11 @@ class TrainConfig:
     device: str = "auto"  # auto | cpu | cuda | cuda:N
 
     def __post_init__(self) -> None:
-        known = ("l2g",)
-        unknown = sorted(set(self.models) - set(known))
-        if unknown:
-            raise ConfigError(f"train.models: unknown {unknown}; known {known}")
+        for key, kind in (("models", "pointnet2"), ("deco_models", "deco")):
+            known = tuple(name for name, spec in MODELS.items() if spec[1] == kind)
+            unknown = sorted(set(getattr(self, key)) - set(known))
+            if unknown:
+                raise ConfigError(f"train.{key}: unknown {unknown}; known {known}")
         if min(self.steps, self.batch_size, self.checkpoint_every, self.log_every) < 1:
             raise ConfigError("train.steps, batch_size, checkpoint_every, log_every must be >= 1")
         if self.lr_halve_every < 1 or self.classifier_grasps < 1:
@@ -245,6 +304,7 @@ class Config:
     render: RenderConfig = field(default_factory=RenderConfig)
     annotate: AnnotateConfig = field(default_factory=AnnotateConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
 

@@ -796,6 +796,55 @@ def run_name(model: str, seed: int) -> str:
     return f"{model}-{seed}"
 
 
+def dvc_stage_family(stage: str, model: str) -> str:
+    """The DVC stage (train or evaluate) of a model: the DeCo models' are train_deco and
+    evaluate_deco, which also depend on DeCo's code and weights."""
+    from l2g.config import MODELS
+
+    return f"{stage}_deco" if MODELS[model][1] == "deco" else stage
+
+
+def pretrained_path(data_root: Path = Path("data")) -> Path:
+    """Where the pretrain_deco stage writes DeCo's weights."""
+    return Path(data_root) / "pretrain" / "deco.pt"
+
+
+def pretrain_stage(
+    config: Config,
+    data_root: Path = Path("data"),
+    reports_root: Path = Path("reports"),
+    progress: bool = True,
+) -> dict:
+    """DeCo's self-supervised pretraining into data/pretrain/deco.pt, logged to MLflow, its
+    metrics in reports/pretrain/deco.json and its curves in reports/recordings/pretrain-deco.rrd."""
+    from l2g.pretrain import pretrain
+    from l2g.recording import record_scalars
+    from l2g.tracking import Tracker
+    from l2g.train import deco_config
+
+    tracker = Tracker(root=reports_root.resolve().parent)
+    result = pretrain(
+        config.pretrain,
+        deco_config(config.model),
+        pretrained_path(data_root),
+        tracker,
+        tags={"dvc_stage": "pretrain_deco", "profile": config.profile},
+        progress=progress,
+    )
+    report = {
+        **result.report,
+        "profile": config.profile,
+        "mlflow_run_id": result.run_id,
+        "commit": git_commit(Path.cwd()),
+    }
+    write_json(Path(reports_root) / "pretrain" / "deco.json", report)
+    recording = Path(reports_root) / "recordings" / "pretrain-deco.rrd"
+    record_scalars(recording, result.history)
+    if result.run_id:
+        tracker.log_artifact(result.run_id, recording, "recording")
+    return report
+
+
 def train_stage(
     config: Config,
     model: str,
@@ -807,12 +856,14 @@ def train_stage(
     """Train one (model, seed) into data/runs/<run>/checkpoint.pt (resuming an interrupted
     run), log it to MLflow, write reports/train/<run>.json and the training curves as
     reports/recordings/train-<run>.rrd."""
+    from l2g.config import MODELS
     from l2g.recording import record_scalars
     from l2g.tracking import Tracker
     from l2g.train import train
 
     name = run_name(model, seed)
     tracker = Tracker(root=reports_root.resolve().parent)
+    family = dvc_stage_family("train", model)
     result = train(
         config,
         model,
@@ -820,8 +871,9 @@ def train_stage(
         Path(data_root),
         Path(data_root) / "runs" / name,
         tracker,
-        tags={"dvc_stage": f"train@{name}"},
+        tags={"dvc_stage": f"{family}@{name}"},
         progress=progress,
+        pretrained=pretrained_path(data_root) if MODELS[model][2] == "pretrained" else None,
     )
     report = {**result.report, "mlflow_run_id": result.run_id, "commit": git_commit(Path.cwd())}
     write_json(Path(reports_root) / "train" / f"{name}.json", report)
@@ -859,6 +911,7 @@ def evaluate_stage(
     data/eval/<run>/<set>/, per-view rows there as views.json, the metrics JSON as
     reports/metrics/<run>-<set>.json, a Rerun recording reports/recordings/<run>-<set>.rrd,
     all logged to one MLflow run."""
+    from l2g.config import MODELS
     from l2g.evaluate import Predictor, evaluate_set
     from l2g.recording import record_predictions
     from l2g.tracking import Tracker
@@ -873,10 +926,11 @@ def evaluate_stage(
     tracker = Tracker(root=reports_root.resolve().parent)
     tags = {
         "stage": "evaluate",
-        "dvc_stage": f"evaluate@{name}",
+        "dvc_stage": f"{dvc_stage_family('evaluate', model)}@{name}",
         "study": "main",
         "model": model,
-        "encoder": "pointnet2",
+        "encoder": MODELS[model][1],
+        "encoder_init": MODELS[model][2],
         "variant": "full",
         "seed": seed,
         "fraction": 1.0,
@@ -897,7 +951,8 @@ def evaluate_stage(
         )
         summary = {
             "model": model,
-            "encoder": "pointnet2",
+            "encoder": MODELS[model][1],
+            "encoder_init": MODELS[model][2],
             "variant": "full",
             "seed": seed,
             "fraction": 1.0,
@@ -934,7 +989,8 @@ def evaluate_stage(
 
 
 def report_stage(config: Config, reports_root: Path = Path("reports")) -> list[dict]:
-    """reports/tables.md and tables.csv from reports/metrics and reports/train."""
+    """reports/tables.md and tables.csv from reports/metrics, reports/train and
+    reports/pretrain."""
     from l2g.report import write_tables
 
     reports_root = Path(reports_root)
@@ -944,6 +1000,7 @@ def report_stage(config: Config, reports_root: Path = Path("reports")) -> list[d
         reports_root,
         config.profile,
         git_commit(reports_root.resolve().parent),
+        reports_root / "pretrain" / "deco.json",
     )
 
 
@@ -956,6 +1013,9 @@ def model_stage_main(stage: str, argv: list[str]) -> None:
     config = load_config("params.yaml")
     if stage == "report":
         report_stage(config)
+        return
+    if stage == "pretrain_deco":
+        pretrain_stage(config)
         return
     if len(argv) != 2 or not argv[1].isdigit():
         raise SystemExit(f"usage: python stages/{stage}.py MODEL SEED")

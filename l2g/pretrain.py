@@ -14,18 +14,37 @@ clouds normalised to the unit sphere.
   the global code, and the supervised-contrastive (SimCLR-style, several positives) loss with
   the shape as label; `view_match_accuracy` is the share of views whose nearest other view
   is of the same shape (chance: 3 / (4 S - 1) for S shapes).
+
+Frame (a deviation, README): the paper pretrains on ShapeNetPart in the unit sphere and then
+fine-tunes. Here the corpus shapes rest on the table origin as the scene objects do and are
+scaled by NORMALISE, the frame the downstream networks see, so that a frozen encoder's
+features transfer without a change of scale; the noise is 0.02 in those units.
+
+`pretrain` is the pretrain_deco stage: the corpus, `steps` optimiser steps on batches of
+`batch_size` shapes, and the pretext metrics on held-out corpus shapes before and after
+(MLflow experiment "main", stage pretrain_deco); `load_pretrained` reads its weights back.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from l2g.models.deco import DeCoEncoder
+from l2g.models.deco import DeCoConfig, DeCoEncoder
+from l2g.models.geometry import NORMALISE
+
+PRETRAINED_FORMAT = "l2g-exp-deco-pretrained"
+PRETRAINED_VERSION = 1
 
 NOISE_STD = 0.02
 VIEWS = 4
@@ -56,22 +75,27 @@ def _other_shape(kind: str, rng: np.random.Generator):
     return trimesh.convex.convex_hull(rng.uniform(-1, 1, size=(int(rng.integers(8, 24)), 3)) * size)
 
 
-def corpus_clouds(n_shapes: int, points: int, seed: int) -> tuple[np.ndarray, list[str]]:
-    """(clouds (n_shapes, points, 3) float32 in metres, kinds): the pretraining corpus of the
-    module docstring; shape i depends only on (seed, i)."""
+def corpus_clouds(
+    n_shapes: int, points: int, seed: int, first: int = 0
+) -> tuple[np.ndarray, list[str]]:
+    """(clouds (n_shapes, points, 3) float32 in metres, kinds): shapes first .. first +
+    n_shapes - 1 of the pretraining corpus of the module docstring, each resting on the
+    origin (centred in x, y, lowest point at z = 0); shape i depends only on (seed, i)."""
     import trimesh
 
     from l2g.objects.procedural import CATEGORIES, generate
 
     clouds, kinds = np.zeros((n_shapes, points, 3), np.float32), []
     for i in range(n_shapes):
-        rng = np.random.default_rng(np.random.SeedSequence((seed, i)))
+        rng = np.random.default_rng(np.random.SeedSequence((seed, first + i)))
         if rng.random() < 0.5:
             kind = str(rng.choice(CATEGORIES))
             mesh = generate(kind, rng, split="train").mesh
         else:
             kind = str(rng.choice(OTHER_KINDS))
             mesh = _other_shape(kind, rng)
+            low, high = mesh.bounds
+            mesh.apply_translation([-(low[0] + high[0]) / 2, -(low[1] + high[1]) / 2, -low[2]])
         pts, _ = trimesh.sample.sample_surface(mesh, points, seed=rng)
         clouds[i] = pts
         kinds.append(kind)
@@ -127,11 +151,15 @@ class PretextHeads(nn.Module):
 
 
 def denoising_loss(
-    encoder: DeCoEncoder, heads: PretextHeads, clean: Tensor, generator: torch.Generator
+    encoder: DeCoEncoder,
+    heads: PretextHeads,
+    clean: Tensor,
+    generator: torch.Generator,
+    noise: float = NOISE_STD,
 ) -> tuple[Tensor, Tensor]:
     """(loss, the noise's own error): mean squared distance to the clean points (B, N, 3)
     after and before the predicted displacement."""
-    noisy = clean + torch.randn(clean.shape, generator=generator).to(clean) * NOISE_STD
+    noisy = clean + torch.randn(clean.shape, generator=generator).to(clean) * noise
     denoised = noisy + heads.denoise(encoder.local_features(noisy))
     loss = (denoised - clean).square().sum(-1).mean()
     return loss, (noisy - clean).square().sum(-1).mean().detach()
@@ -170,11 +198,11 @@ def pretrain_step(
     optimiser: torch.optim.Optimizer,
     clouds: Tensor,
     generator: torch.Generator,
+    noise: float = NOISE_STD,
 ) -> dict[str, float]:
-    """One optimiser step on both pretext tasks for a batch of full-object clouds (S, N, 3)
-    (normalised here to the unit sphere)."""
-    clouds = unit_sphere(clouds)
-    denoise, noise = denoising_loss(encoder, heads, clouds, generator)
+    """One optimiser step on both pretext tasks for a batch of full-object clouds (S, N, 3),
+    already in the pretraining frame."""
+    denoise, noise_error = denoising_loss(encoder, heads, clouds, generator, noise)
     logits, labels = contrastive_logits(encoder, heads, clouds, generator)
     contrast = supervised_contrastive_loss(logits, labels)
     optimiser.zero_grad(set_to_none=True)
@@ -182,7 +210,186 @@ def pretrain_step(
     optimiser.step()
     return {
         "denoise": denoise.item(),
-        "noise": noise.item(),
+        "noise": noise_error.item(),
         "contrast": contrast.item(),
         "view_match": view_match_accuracy(logits.detach(), labels),
     }
+
+
+def to_frame(clouds_m: np.ndarray) -> Tensor:
+    """Corpus clouds in metres -> the pretraining frame (module docstring)."""
+    return torch.from_numpy((clouds_m / np.asarray(NORMALISE)).astype(np.float32))
+
+
+@torch.no_grad()
+def pretext_metrics(
+    encoder: DeCoEncoder,
+    heads: PretextHeads,
+    clouds: Tensor,
+    batch_size: int,
+    noise: float,
+    seed: int,
+) -> dict[str, float]:
+    """The pretext tasks on held-out clouds (V, N, 3), fixed noise and views: mean denoised
+    error against the noise's own, and view-match accuracy within batches of batch_size
+    shapes against its chance level 3 / (4 S - 1)."""
+    was_training = encoder.training
+    encoder.eval()
+    heads.eval()
+    generator = torch.Generator().manual_seed(seed)
+    sums = {"denoise": 0.0, "noise": 0.0, "contrast": 0.0, "view_match": 0.0, "chance": 0.0}
+    batches = 0
+    device = next(encoder.parameters()).device
+    for start in range(0, len(clouds) - batch_size + 1, batch_size):
+        chunk = clouds[start : start + batch_size].to(device)
+        denoise, noise_error = denoising_loss(encoder, heads, chunk, generator, noise)
+        logits, labels = contrastive_logits(encoder, heads, chunk, generator)
+        sums["denoise"] += denoise.item()
+        sums["noise"] += noise_error.item()
+        sums["contrast"] += supervised_contrastive_loss(logits, labels).item()
+        sums["view_match"] += view_match_accuracy(logits, labels)
+        sums["chance"] += (VIEWS - 1) / (VIEWS * len(chunk) - 1)
+        batches += 1
+    encoder.train(was_training)
+    heads.train(was_training)
+    out = {k: v / max(1, batches) for k, v in sums.items()}
+    out["denoise_ratio"] = out["denoise"] / out["noise"] if out["noise"] else float("nan")
+    return out
+
+
+def state_hash(state: dict[str, Tensor]) -> str:
+    """A hash of a state dict's names and values (what a run started from it depends on)."""
+    digest = hashlib.sha256()
+    for name in sorted(state):
+        digest.update(name.encode())
+        digest.update(state[name].detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
+@dataclass
+class PretrainResult:
+    path: Path
+    report: dict[str, Any]
+    history: list[dict[str, float]]
+    run_id: str | None
+
+
+def pretrain(
+    cfg: Any,
+    deco: DeCoConfig,
+    out_path: Path,
+    tracker: Any | None = None,
+    tags: dict[str, str] | None = None,
+    progress: bool = True,
+) -> PretrainResult:
+    """The pretrain_deco stage (module docstring). cfg: l2g.config.PretrainConfig; deco: the
+    encoder to pretrain (the downstream models' DeCoConfig). Writes out_path atomically."""
+    from tqdm import tqdm
+
+    from l2g.io import atomic_path
+    from l2g.train import flush_denormals_, resolve_device
+
+    device = resolve_device(cfg.device)
+    tick = time.perf_counter()
+    train_m, kinds = corpus_clouds(cfg.shapes, cfg.points, cfg.seed)
+    val_m, _ = corpus_clouds(cfg.val_shapes, cfg.points, cfg.seed, first=cfg.shapes)
+    corpus_seconds = time.perf_counter() - tick
+    train_clouds, val_clouds = to_frame(train_m), to_frame(val_m)
+
+    torch.manual_seed(cfg.seed)
+    encoder = DeCoEncoder(deco).to(device)
+    heads = PretextHeads(encoder).to(device)
+    params = [*encoder.parameters(), *heads.parameters()]
+    optimiser = torch.optim.Adam(params, lr=cfg.lr)
+    before = pretext_metrics(encoder, heads, val_clouds, cfg.batch_size, cfg.noise, cfg.seed)
+
+    run_id = None
+    if tracker is not None:
+        run_id = tracker.start(
+            "main",
+            "pretrain-deco",
+            {"stage": "pretrain_deco", "study": "main", "model": "deco", **(tags or {})},
+            {"pretrain": dataclasses.asdict(cfg), "deco": dataclasses.asdict(deco)},
+        )
+        tracker.log_metrics(run_id, {f"val_{k}": v for k, v in before.items()}, 0)
+
+    generator = torch.Generator().manual_seed(cfg.seed)
+    history: list[dict[str, float]] = []
+    window: dict[str, list[float]] = {}
+    train_tick = time.perf_counter()
+    encoder.train()
+    for step in tqdm(range(cfg.steps), disable=not progress, desc="pretrain deco"):
+        rng = np.random.default_rng([cfg.seed, step, 0xDEC0])
+        pick = rng.choice(len(train_clouds), size=cfg.batch_size, replace=False)
+        batch = train_clouds[torch.from_numpy(pick)].to(device)
+        values = pretrain_step(encoder, heads, optimiser, batch, generator, cfg.noise)
+        flush_denormals_(encoder)
+        flush_denormals_(heads)
+        for k, v in values.items():
+            window.setdefault(k, []).append(v)
+        if (step + 1) % 10 == 0 or step + 1 == cfg.steps:
+            row = {k: float(np.mean(v)) for k, v in window.items()}
+            row["step"] = step + 1
+            window = {}
+            history.append(row)
+            if tracker is not None:
+                tracker.log_metrics(run_id, {k: v for k, v in row.items() if k != "step"}, step + 1)
+    train_seconds = time.perf_counter() - train_tick
+    after = pretext_metrics(encoder, heads, val_clouds, cfg.batch_size, cfg.noise, cfg.seed)
+    state = {k: v.detach().cpu() for k, v in encoder.state_dict().items()}
+    report = {
+        "shapes": cfg.shapes,
+        "val_shapes": cfg.val_shapes,
+        "points": cfg.points,
+        "steps": cfg.steps,
+        "batch_size": cfg.batch_size,
+        "corpus_kinds": {k: kinds.count(k) for k in sorted(set(kinds))},
+        "corpus_seconds": round(corpus_seconds, 1),
+        "seconds": round(train_seconds, 1),
+        "seconds_per_step": round(train_seconds / cfg.steps, 3),
+        "before": before,
+        "after": after,
+        "targets": {
+            "denoise_below_noise": after["denoise"] < after["noise"],
+            "view_match_above_chance": after["view_match"] > 2 * after["chance"],
+        },
+        "hash": state_hash(state),
+    }
+    if tracker is not None:
+        tracker.log_metrics(run_id, {f"val_{k}": v for k, v in after.items()}, cfg.steps)
+    payload = {
+        "format": PRETRAINED_FORMAT,
+        "version": PRETRAINED_VERSION,
+        "deco_config": dataclasses.asdict(deco),
+        "state_dict": state,
+        "metrics": {"before": before, "after": after},
+        "hash": report["hash"],
+    }
+    with atomic_path(out_path) as tmp:
+        torch.save(payload, tmp)
+    if tracker is not None:
+        tracker.log_artifact(run_id, out_path, "weights")
+        tracker.finish(run_id)
+    return PretrainResult(Path(out_path), report, history, run_id)
+
+
+def load_pretrained(path: str | Path, deco: DeCoConfig | None = None) -> dict[str, Any]:
+    """The pretrain_deco stage's payload (torch.load weights_only); refuses another file, another
+    version or, when `deco` is given, weights of another encoder size."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no pretrained DeCo weights (run `dvc repro pretrain_deco`)")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:
+        raise ValueError(f"{path}: not a readable torch file ({err})") from None
+    if not isinstance(payload, dict) or payload.get("format") != PRETRAINED_FORMAT:
+        raise ValueError(f"{path}: not pretrained DeCo weights of l2g-exp")
+    if payload.get("version") != PRETRAINED_VERSION:
+        raise ValueError(f"{path}: version {payload.get('version')}, expected {PRETRAINED_VERSION}")
+    if deco is not None and payload["deco_config"] != dataclasses.asdict(deco):
+        raise ValueError(
+            f"{path}: weights of DeCo {payload['deco_config']}, the model needs "
+            f"{dataclasses.asdict(deco)}; rerun pretrain_deco"
+        )
+    return payload

@@ -3,7 +3,10 @@
 reports/tables.csv holds one row per (table, test_set, model, metric, k) with the mean, the
 standard deviation over seeds and the number of seeds; reports/tables.md renders the same
 numbers as percentages, shaped like the paper's Table I (procedural test set) and Table II
-(external unseen set): simulation success@k, rule-based success@k and coverage@k.
+(external unseen set): simulation success@k, rule-based success@k and coverage@k, each
+followed by the paper's own figures for reference (l2g.paper_figures, measured by the authors
+on their data); the time-complexity table; DeCo's pretraining (reports/pretrain/deco.json);
+the training runs.
 """
 
 from __future__ import annotations
@@ -18,10 +21,22 @@ from typing import Any
 
 import numpy as np
 
+from l2g import paper_figures
 from l2g.io import write_text
 
-MODEL_NAMES = {"l2g": "L2G"}
+MODEL_NAMES = {
+    "l2g": "L2G",
+    "l2g_deco": "L2G+DeCo",
+    "l2g_deco_scratch": "L2G+DeCo, untrained (control)",
+}
+ORDER = tuple(MODEL_NAMES)
 RANDOM = "random candidates"
+
+
+def _model_order(models: set[str]) -> list[str]:
+    return sorted(models, key=lambda m: (ORDER.index(m) if m in ORDER else len(ORDER), m))
+
+
 TABLES = (
     ("Table I", "synthetic-test", "procedural test set (ShapeNetSem-8-like, held-out objects)"),
     ("Table II", "external", "external unseen set (pybullet_data meshes in resting poses)"),
@@ -132,6 +147,7 @@ def render_markdown(
     training: Sequence[dict[str, Any]],
     profile: str,
     commit: str,
+    pretraining: dict[str, Any] | None = None,
 ) -> str:
     """reports/tables.md from the long-format rows."""
     index = {(r["table"], r["model"], r["metric"], str(r["k"])): r for r in rows}
@@ -148,7 +164,9 @@ def render_markdown(
         "",
     ]
     for table, test_set, title in TABLES:
-        models = sorted({r["model"] for r in rows if r["table"] == table and r["model"] != RANDOM})
+        models = _model_order(
+            {r["model"] for r in rows if r["table"] == table and r["model"] != RANDOM}
+        )
         if not models:
             continue
         ks = sorted({int(r["k"]) for r in rows if r["table"] == table and r["k"] != ""})
@@ -187,9 +205,59 @@ def render_markdown(
             for m in runs
         ]
         lines += ["", "Views without grasps: " + ", ".join(without) + ".", ""]
+        lines += paper_lines(
+            paper_figures.TABLE_I if table == "Table I" else paper_figures.TABLE_II
+        )
     lines += timing_lines(rows)
+    lines += pretrain_lines(pretraining)
     lines += training_lines(training)
     return "\n".join(lines) + "\n"
+
+
+def paper_lines(ref: dict[str, Any]) -> list[str]:
+    """The paper's figures for a table, labelled as the authors' measurements on their data."""
+    ks = paper_figures.KS
+    header = ["paper's method (our model)"]
+    for _, name in BLOCKS:
+        header += [f"{name.split('@')[0]} @{k}" for k in ks]
+    lines = [
+        f"For reference, {ref['source']}: measured by the authors on their data, not by this "
+        "suite.",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|---" * len(header) + "|",
+    ]
+    for method, (model, *blocks) in ref["rows"].items():
+        cells = [f"{method} ({model})"] + [f"{v:.1f}" for block in blocks for v in block]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
+def pretrain_lines(pretraining: dict[str, Any] | None) -> list[str]:
+    """DeCo's pretext tasks on held-out corpus shapes, before and after pretraining."""
+    if not pretraining:
+        return []
+    before, after = pretraining["before"], pretraining["after"]
+    kinds = ", ".join(f"{k} {n}" for k, n in pretraining["corpus_kinds"].items())
+    return [
+        "## DeCo pretraining",
+        "",
+        f"{pretraining['shapes']} corpus shapes ({kinds}), {pretraining['points']} points, "
+        f"{pretraining['steps']} steps of {pretraining['batch_size']} shapes "
+        f"({pretraining['seconds']:.0f} s); metrics on {pretraining['val_shapes']} held-out "
+        "corpus shapes. Denoising: mean squared error to the clean points (normalised units) "
+        "against the added noise's own; contrast: share of augmented views whose nearest other "
+        "view shows the same shape, against chance.",
+        "",
+        "| | denoised error | noise's own error | ratio | view match | chance |",
+        "|---|---|---|---|---|---|",
+        *(
+            f"| {when} | {m['denoise']:.5f} | {m['noise']:.5f} | {m['denoise_ratio']:.3f} | "
+            f"{100 * m['view_match']:.1f}% | {100 * m['chance']:.1f}% |"
+            for when, m in (("untrained", before), ("pretrained", after))
+        ),
+        "",
+    ]
 
 
 def timing_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
@@ -217,6 +285,16 @@ def timing_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
                 lines.append(
                     f"| {MODEL_NAMES.get(model, model)} | {test_set} | " + " | ".join(cells) + " |"
                 )
+    ref = paper_figures.TIMING
+    lines += [
+        "",
+        f"For reference, {ref['source']} (measured by the authors, not by this suite):",
+        "",
+        "| paper's method (our model) | min (ms) | max (ms) |",
+        "|---|---|---|",
+    ]
+    for method, (model, low, high) in ref["rows"].items():
+        lines.append(f"| {method} ({model}) | {1000 * low:.0f} | {1000 * high:.0f} |")
     return lines + [""]
 
 
@@ -226,16 +304,18 @@ def training_lines(training: Sequence[dict[str, Any]]) -> list[str]:
     lines = [
         "## Training",
         "",
-        "| run | steps | batch | points | seconds | s/step | sigma at floor from step | "
+        "| run | encoder | steps | batch | points | seconds | s/step | sigma at floor from step | "
         "final loss | val loss | val classifier acc / recall | "
         "val predictions within 10 mm / 15 deg of a positive |",
-        "|---" * 11 + "|",
+        "|---" * 12 + "|",
     ]
     nan = float("nan")
     for t in training:
         val = t.get("val", {})
+        enc = t.get("encoder", {"kind": "pointnet2", "init": "scratch", "frozen": False})
         cells = [
             f"{t['model']}-{t['seed']}",
+            f"{enc['kind']}, {enc['init']}" + (", frozen" if enc["frozen"] else ""),
             str(t["steps"]),
             str(t["batch_size"]),
             str(t["points"]),
@@ -253,11 +333,23 @@ def training_lines(training: Sequence[dict[str, Any]]) -> list[str]:
 
 
 def write_tables(
-    metrics_dir: Path, training_dir: Path, out_dir: Path, profile: str, commit: str
+    metrics_dir: Path,
+    training_dir: Path,
+    out_dir: Path,
+    profile: str,
+    commit: str,
+    pretrain_file: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Write out_dir/tables.csv and tables.md; returns the CSV rows."""
     metrics = read_metrics(metrics_dir)
     training = [json.loads(p.read_text()) for p in sorted(Path(training_dir).glob("*.json"))]
+    rank = {m: i for i, m in enumerate(_model_order({t["model"] for t in training}))}
+    training.sort(key=lambda t: (rank[t["model"]], t["seed"]))
+    pretraining = (
+        json.loads(Path(pretrain_file).read_text())
+        if pretrain_file is not None and Path(pretrain_file).is_file()
+        else None
+    )
     rows = table_rows(metrics)
     buf = io.StringIO()
     fields = ["table", "test_set", "model", "metric", "k", "mean", "std", "seeds"]
@@ -267,7 +359,8 @@ def write_tables(
         writer.writerow({**r, "mean": _num(r["mean"]), "std": _num(r["std"])})
     write_text(Path(out_dir) / "tables.csv", buf.getvalue())
     write_text(
-        Path(out_dir) / "tables.md", render_markdown(rows, metrics, training, profile, commit)
+        Path(out_dir) / "tables.md",
+        render_markdown(rows, metrics, training, profile, commit, pretraining),
     )
     return rows
 

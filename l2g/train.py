@@ -1,4 +1,5 @@
-"""One training loop for the models (so far L2G): examples, batches, checkpoints, resume, MLflow.
+"""One training loop for the models (so far L2G with PointNet++ or DeCo): examples, batches,
+checkpoints, resume, MLflow.
 
 Examples. Each training example is one rendered view of a training object (REFERENCE.md,
 "L2G details (code)"): the view's points cleaned (table removed, cropped) and resampled to a
@@ -22,6 +23,11 @@ resumed from a checkpoint continues exactly as if never stopped. Adam (lr 1e-4, 
 1e-4) with the lr halved every `lr_halve_every` steps; the projection temperature t has its
 own learning rate `t_lr` (constant), so that sigma reaches its floor inside a short CPU run.
 
+Encoders (`l2g.config.MODELS`). l2g uses PointNet++; l2g_deco the DeCo encoder initialised from
+the pretrain_deco stage's weights, l2g_deco_scratch an untrained DeCo (the control). With
+model.deco.finetune false the DeCo encoder is frozen: its features of every (fixed) training
+and validation cloud are computed once and the heads train on them.
+
 Checkpoints. Every `checkpoint_every` steps and at the end, written atomically to
 <run_dir>/checkpoint.pt: weights, optimiser, step, history, the model config and the hash of
 everything that shapes the run. A run finding a checkpoint with the same hash resumes from it;
@@ -43,11 +49,12 @@ import torch
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-from l2g.config import Config, ModelConfig, TrainConfig, config_from_dict
+from l2g.config import MODELS, Config, ModelConfig, TrainConfig, config_from_dict
 from l2g.dataset import DataSet, model_cloud, read_npz, view_points, view_rng
 from l2g.grasp import ordered_to_canonical_cos
 from l2g.io import atomic_path, source_hash
 from l2g.losses import l2g_loss
+from l2g.models.deco import DeCoConfig
 from l2g.models.geometry import NORMALISE
 from l2g.models.l2g_net import L2GConfig, L2GNet
 from l2g.models.pointnet2 import PointNet2Config, PointNet2Indices
@@ -62,8 +69,21 @@ MODEL_CODE = (
     "models/geometry.py",
     "models/pointnet2.py",
     "models/l2g_net.py",
+    "models/encoders.py",
 )
+DECO_CODE = ("models/deco.py", "pretrain.py")  # the +DeCo models' too (dvc.yaml: train_deco)
 TRAIN_CODE = ("train.py", "losses.py", "dataset.py", *MODEL_CODE, "render.py", "grasp.py")
+
+
+def uses_deco(name: str) -> bool:
+    return MODELS[name][1] == "deco"
+
+
+def train_code(name: str) -> tuple[str, ...]:
+    """The l2g/ files a model's training run depends on."""
+    return TRAIN_CODE + (DECO_CODE if uses_deco(name) else ())
+
+
 _SCALE = np.asarray(NORMALISE, dtype=np.float32)
 
 
@@ -92,6 +112,7 @@ class ViewExample:
     cls_label: np.ndarray
     indices: PointNet2Indices | None = None
     tree: cKDTree | None = None
+    encoded: tuple[Tensor, Tensor] | None = None  # a frozen encoder's output, batch 1
 
 
 def view_example(
@@ -258,6 +279,9 @@ def collate(
         "indices": stack_indices([ex.indices for ex in batch]).to(device)
         if all(ex.indices is not None for ex in batch)
         else None,
+        "encoded": tuple(torch.cat(parts).to(device) for parts in zip(*encoded, strict=True))
+        if (encoded := [ex.encoded for ex in batch]) and all(e is not None for e in encoded)
+        else None,
     }
 
 
@@ -282,12 +306,38 @@ def precompute_indices(net: L2GNet, examples: Sequence[ViewExample]) -> None:
             ex.indices = net.encoder.precompute(torch.from_numpy(ex.cloud)[None])
 
 
+@torch.no_grad()
+def precompute_features(
+    net: L2GNet, examples: Sequence[ViewExample], device: torch.device, batch: int = 8
+) -> None:
+    """A frozen encoder's output for every example's fixed cloud, computed once (kept on the
+    CPU, moved to the device per batch)."""
+    todo = [ex for ex in examples if ex.encoded is None]
+    net.encoder.eval()
+    for i in range(0, len(todo), batch):
+        chunk = todo[i : i + batch]
+        clouds = torch.from_numpy(np.stack([ex.cloud for ex in chunk])).to(device)
+        points, glob = net.encoder(clouds)
+        for j, ex in enumerate(chunk):
+            ex.encoded = (points[j : j + 1].cpu(), glob[j : j + 1].cpu())
+
+
 # ------------------------------------------------------------------------------ models
 
 
-def l2g_config(model: ModelConfig) -> L2GConfig:
-    """The network of a profile's model section."""
-    enc = PointNet2Config().scaled(model.encoder.npoint_factor, model.encoder.width_factor)
+def deco_config(model: ModelConfig) -> DeCoConfig:
+    d = model.deco
+    return DeCoConfig(
+        width_factor=d.width_factor, k_local=d.k_local, k_global=d.k_global, rank=d.rank
+    )
+
+
+def l2g_config(model: ModelConfig, encoder: str = "pointnet2") -> L2GConfig:
+    """The network of a profile's model section, with PointNet++ or DeCo as its encoder."""
+    if encoder == "deco":
+        enc = deco_config(model)
+    else:
+        enc = PointNet2Config().scaled(model.encoder.npoint_factor, model.encoder.width_factor)
     m = model.l2g
     return L2GConfig(
         encoder=enc,
@@ -301,9 +351,24 @@ def l2g_config(model: ModelConfig) -> L2GConfig:
 
 
 def build_model(name: str, model: ModelConfig) -> L2GNet:
-    if name != "l2g":
-        raise ValueError(f"unknown model {name!r}; known: l2g")
-    return L2GNet(l2g_config(model))
+    """The untrained network of model `name` (l2g.config.MODELS)."""
+    if name not in MODELS:
+        raise ValueError(f"unknown model {name!r}; known: {', '.join(MODELS)}")
+    return L2GNet(l2g_config(model, MODELS[name][1]))
+
+
+def frozen_encoder(name: str, model: ModelConfig) -> bool:
+    """Whether the model trains its heads on a fixed encoder (DeCo without finetune)."""
+    return uses_deco(name) and not model.deco.finetune
+
+
+def load_pretrained_encoder(net: L2GNet, path: Path, model: ModelConfig) -> dict[str, Any]:
+    """Load the pretrain_deco stage's encoder weights into net.encoder; their metadata."""
+    from l2g.pretrain import load_pretrained
+
+    payload = load_pretrained(path, deco_config(model))
+    net.encoder.load_state_dict(payload["state_dict"])
+    return payload
 
 
 DENORMAL = 1e-30  # |w| below this is flushed to zero (float32 denormals start at 1.2e-38)
@@ -333,9 +398,10 @@ def resolve_device(spec: str) -> torch.device:
     return device
 
 
-def run_hash(name: str, seed: int, cfg: Config) -> str:
-    """What shapes a training run: model, seed, model and train sections, the data and the
-    training code (a resumed run must be the run the current code would make)."""
+def run_hash(name: str, seed: int, cfg: Config, pretrained_hash: str | None = None) -> str:
+    """What shapes a training run: model, seed, model and train sections, the data, the
+    training code and the pretrained weights' hash (a resumed run must be the run the current
+    code would make)."""
     from l2g.tracking import params_hash
 
     train = dataclasses.asdict(cfg.train)
@@ -345,7 +411,8 @@ def run_hash(name: str, seed: int, cfg: Config) -> str:
         {
             "name": name,
             "seed": seed,
-            "code": source_hash(*TRAIN_CODE),
+            "code": source_hash(*train_code(name)),
+            "pretrained": pretrained_hash,
             "model": dataclasses.asdict(cfg.model),
             "train": train,
             "data": [dataclasses.asdict(cfg.objects.synthetic), dataclasses.asdict(cfg.render)]
@@ -430,6 +497,7 @@ def _step_metrics(
         batch["indices"],
         batch["cls_neighbours"],
         classify_predictions=cfg.predicted_weight > 0,
+        encoded=batch["encoded"],
     )
     loss, parts = l2g_loss(
         out,
@@ -485,23 +553,33 @@ def train(
     tracker: Any | None = None,
     tags: dict[str, str] | None = None,
     progress: bool = True,
+    pretrained: Path | None = None,
 ) -> TrainResult:
     """Train model `name` with `seed` on the synthetic set's train split (validation on its
-    val split), resuming from run_dir/checkpoint.pt when it belongs to the same run."""
+    val split), resuming from run_dir/checkpoint.pt when it belongs to the same run.
+    pretrained: the pretrain_deco stage's weights, needed by the models that start from them."""
     from tqdm import tqdm
 
     tc = cfg.train
     device = resolve_device(tc.device)
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = run_dir / "checkpoint.pt"
-    key = run_hash(name, seed, cfg)
     root = Path(data_root) / "synthetic"
     radius = tc.visible_radius
 
     torch.manual_seed(seed)
     net = build_model(name, cfg.model)
+    init, pretrained_meta = MODELS[name][2], None
+    if init == "pretrained":
+        if pretrained is None:
+            raise ValueError(f"model {name} starts from pretrained DeCo weights: pass pretrained=")
+        pretrained_meta = load_pretrained_encoder(net, Path(pretrained), cfg.model)
+    key = run_hash(name, seed, cfg, pretrained_meta["hash"] if pretrained_meta else None)
+    frozen = frozen_encoder(name, cfg.model)
+    if frozen:
+        net.encoder.requires_grad_(False)
     t_params = [net.projection.t]
-    others = [p for n, p in net.named_parameters() if n != "projection.t"]
+    others = [p for n, p in net.named_parameters() if n != "projection.t" and p.requires_grad]
     optimiser = torch.optim.Adam(
         [{"params": others, "lr": tc.lr}, {"params": t_params, "lr": tc.t_lr}],
         weight_decay=tc.weight_decay,
@@ -523,7 +601,14 @@ def train(
     val_objs, val_dropped = load_examples(root, "val", cfg.model.points, seed, radius)
     if not train_objs:
         raise ValueError(f"{root}: no training view has a visible positive grasp")
-    precompute_indices(net, [ex for views in train_objs + val_objs for ex in views])
+    all_examples = [ex for views in train_objs + val_objs for ex in views]
+    if frozen:
+        feature_tick = time.perf_counter()
+        precompute_features(net, all_examples, device)
+        feature_seconds = time.perf_counter() - feature_tick
+    else:
+        precompute_indices(net, all_examples)
+        feature_seconds = 0.0
 
     if tracker is not None:
         run_id = tracker.start(
@@ -533,7 +618,9 @@ def train(
                 "stage": "train",
                 "study": "main",
                 "model": name,
-                "encoder": "pointnet2",
+                "encoder": MODELS[name][1],
+                "encoder_init": init,
+                "encoder_frozen": frozen,
                 "variant": "full",
                 "seed": seed,
                 "fraction": 1.0,
@@ -601,6 +688,13 @@ def train(
 
     report = training_report(name, seed, cfg, history, seconds, train_objs, dropped, val_dropped)
     report["device"] = str(device)
+    report["encoder"] = {
+        "kind": MODELS[name][1],
+        "init": init,
+        "frozen": frozen,
+        "feature_seconds": round(feature_seconds, 1),
+        **({"pretrained": pretrained_meta["metrics"]} if pretrained_meta else {}),
+    }
     if tracker is not None:
         tracker.log_artifact(run_id, ckpt_path, "checkpoint")
         tracker.finish(run_id)

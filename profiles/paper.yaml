@@ -24,6 +24,15 @@ model:                # the authors' network on the whole view, batch 1, ~98k st
     m: 500
     nn: 100
     neighbour_xyz: false  # the authors' heads see encoder features only
+  deco:
+    width_factor: 1.0
+    finetune: true    # the paper fine-tunes the pretrained encoder
+pretrain:             # the paper: ShapeNetPart (~16.9k shapes), 2048 points
+  shapes: 16000
+  val_shapes: 512
+  points: 2048
+  steps: 50000
+  batch_size: 16
 train:
   seeds: [0, 1, 2]
   steps: 98000

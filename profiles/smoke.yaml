@@ -21,9 +21,19 @@ model:
   encoder:
     npoint_factor: 0.25
     width_factor: 0.25
+  deco:
+    width_factor: 0.25
+    k_local: 4
+    k_global: 6
   l2g:
     m: 24
     nn: 8
+pretrain:
+  shapes: 16
+  val_shapes: 8
+  points: 128
+  steps: 4
+  batch_size: 4
 train:
   steps: 12
   batch_size: 2

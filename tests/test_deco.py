@@ -11,6 +11,7 @@ import torch
 from l2g.models.deco import (
     DeCoConfig,
     DeCoEncoder,
+    EdgeConv,
     LowRankGraphConv,
     feature_knn,
     gather_neighbours,
@@ -72,3 +73,15 @@ def test_low_rank_graph_conv_matches_a_per_edge_loop() -> None:
             total = total + math.exp(-(e @ e).item() / 10.0) * message
         expected = torch.nn.functional.leaky_relu(total / (k + 1) + conv.bias, 0.2)
         torch.testing.assert_close(out[0, i], expected)
+
+
+def test_edge_conv_matches_the_per_edge_form() -> None:
+    torch.manual_seed(2)
+    conv = EdgeConv(4, 6, k=3).double()
+    h = torch.randn(2, 7, 4, dtype=torch.float64)
+    neighbours = gather_neighbours(h, feature_knn(h, 3))
+    centre = h[:, :, None].expand_as(neighbours)
+    naive = torch.nn.functional.leaky_relu(
+        conv.linear(torch.cat([neighbours - centre, centre], dim=-1)), 0.2
+    ).amax(dim=2)
+    torch.testing.assert_close(conv(h), naive)

@@ -205,3 +205,34 @@ def test_view_without_display(smoke_repo: Path):
         assert "display" in proc.stderr
     finally:
         os.environ.update(env_display)
+
+
+def test_deco_models_pretraining_and_their_rows(smoke_repo: Path):
+    pre = json.loads((smoke_repo / "reports" / "pretrain" / "deco.json").read_text())
+    assert pre["steps"] == 4 and pre["shapes"] == 16
+    for when in ("before", "after"):
+        assert pre[when]["noise"] > 0 and 0.0 <= pre[when]["view_match"] <= 1.0
+    verify_rrd(smoke_repo / "reports" / "recordings" / "pretrain-deco.rrd")
+    for model, init in (("l2g_deco", "pretrained"), ("l2g_deco_scratch", "scratch")):
+        t = json.loads((smoke_repo / "reports" / "train" / f"{model}-0.json").read_text())
+        assert t["encoder"]["kind"] == "deco" and t["encoder"]["init"] == init
+        assert t["encoder"]["frozen"] is True
+        for test_set in ("synthetic", "external"):
+            m = json.loads(
+                (smoke_repo / "reports" / "metrics" / f"{model}-0-{test_set}.json").read_text()
+            )
+            assert m["model"] == model and m["encoder"] == "deco" and m["encoder_init"] == init
+    text = (smoke_repo / "reports" / "tables.md").read_text()
+    assert "| L2G+DeCo |" in text and "| L2G+DeCo, untrained (control) |" in text
+    assert "## DeCo pretraining" in text and "measured by the authors" in text
+    assert text.index("| L2G |") < text.index("| L2G+DeCo |")
+
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{smoke_repo / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("main")
+    runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
+    assert runs["pretrain-deco"].data.tags["dvc_stage"] == "pretrain_deco"
+    assert "val_view_match" in runs["pretrain-deco"].data.metrics
+    assert runs["train-l2g_deco-0"].data.tags["dvc_stage"] == "train_deco@l2g_deco-0"
+    assert runs["train-l2g_deco-0"].data.tags["encoder"] == "deco"

@@ -81,3 +81,30 @@ def test_corpus_is_seeded_mixed_and_full_object() -> None:
     assert not np.array_equal(clouds, other)
     extent = clouds.max(1) - clouds.min(1)
     assert (extent > 0.005).all() and (extent < 0.5).all()  # metres, object-sized
+
+
+def test_pretrain_writes_weights_metrics_and_refuses_other_files(tmp_path) -> None:
+    from l2g.config import PretrainConfig
+    from l2g.pretrain import load_pretrained, pretrain
+
+    cfg = PretrainConfig(shapes=6, val_shapes=4, points=64, steps=3, batch_size=2, device="cpu")
+    deco = DeCoConfig(width_factor=0.25, k_local=4, k_global=6)
+    out = pretrain(cfg, deco, tmp_path / "deco.pt", progress=False)
+    again = pretrain(cfg, deco, tmp_path / "again.pt", progress=False)
+    assert out.report["hash"] == again.report["hash"]  # deterministic
+    for when in ("before", "after"):
+        m = out.report[when]
+        assert m["noise"] == pytest.approx(3 * cfg.noise**2, rel=0.3)
+        assert m["chance"] == pytest.approx(3 / (4 * 2 - 1))
+        assert 0.0 <= m["view_match"] <= 1.0
+    assert [r["step"] for r in out.history] == [3]
+    payload = load_pretrained(tmp_path / "deco.pt", deco)
+    enc = DeCoEncoder(deco)
+    enc.load_state_dict(payload["state_dict"])
+    with pytest.raises(ValueError, match="rerun pretrain_deco"):
+        load_pretrained(tmp_path / "deco.pt", DeCoConfig(width_factor=0.5))
+    with pytest.raises(ValueError, match="no pretrained"):
+        load_pretrained(tmp_path / "missing.pt")
+    torch.save({"something": 1}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not pretrained DeCo weights"):
+        load_pretrained(tmp_path / "other.pt")

@@ -12,9 +12,11 @@ import torch
 import l2g.train as T
 from l2g.config import (
     Config,
+    DeCoModelConfig,
     EncoderConfig,
     L2GModelConfig,
     ModelConfig,
+    PretrainConfig,
     TrainConfig,
 )
 from l2g.dataset import DataSet
@@ -25,6 +27,9 @@ TINY_MODEL = ModelConfig(
     points=256,
     encoder=EncoderConfig(npoint_factor=0.125, width_factor=0.25),
     l2g=L2GModelConfig(m=16, nn=8),
+)
+TINY_DECO = dataclasses.replace(
+    TINY_MODEL, deco=DeCoModelConfig(width_factor=0.25, k_local=4, k_global=6)
 )
 TINY_TRAIN = TrainConfig(
     steps=6,
@@ -247,3 +252,52 @@ def test_dvc_train_and_evaluate_deps_list_the_model_code():
     for stage in ("train", "evaluate"):
         deps = {d for d in stages[stage]["deps"] if d.startswith("l2g/models")}
         assert deps == wanted, stage
+    deco = {f"l2g/{name}" for name in T.DECO_CODE}
+    deps = {d for d in stages["train_deco"]["deps"] if d.startswith("l2g/")}
+    assert wanted | deco <= deps and "data/pretrain/deco.pt" in stages["train_deco"]["deps"]
+    assert set(T.train_code("l2g_deco")) - set(T.train_code("l2g")) == set(T.DECO_CODE)
+    deps = {d for d in stages["evaluate_deco"]["deps"] if d.startswith("l2g/models")}
+    assert deps == wanted | {"l2g/models/deco.py"}
+
+
+def test_deco_models_train_frozen_from_the_pretrained_weights(tiny_data: Path, tmp_path: Path):
+    from l2g.pretrain import pretrain
+
+    cfg = Config(model=TINY_DECO, train=TINY_TRAIN)
+    weights = tmp_path / "deco.pt"
+    pre = PretrainConfig(shapes=4, val_shapes=4, points=64, steps=2, batch_size=2, device="cpu")
+    pretrain(pre, T.deco_config(cfg.model), weights, progress=False)
+    with pytest.raises(ValueError, match="pretrained"):
+        T.train(cfg, "l2g_deco", 0, tiny_data, tmp_path / "x", progress=False)
+    a = T.train(cfg, "l2g_deco", 0, tiny_data, tmp_path / "a", progress=False, pretrained=weights)
+    start = torch.load(weights, weights_only=True)["state_dict"]
+    end = T.load_checkpoint(a.checkpoint, "l2g_deco")["state_dict"]
+    # frozen: the encoder is the pretrained one after training, the heads moved
+    assert all(torch.equal(end[f"encoder.{k}"], v) for k, v in start.items())
+    assert a.report["encoder"] == {**a.report["encoder"], "kind": "deco", "init": "pretrained"}
+    assert a.report["encoder"]["frozen"] and "pretrained" in a.report["encoder"]
+    scratch = T.train(cfg, "l2g_deco_scratch", 0, tiny_data, tmp_path / "b", progress=False)
+    other = T.load_checkpoint(scratch.checkpoint, "l2g_deco_scratch")["state_dict"]
+    assert not all(torch.equal(other[f"encoder.{k}"], v) for k, v in start.items())
+    net, _, _ = T.model_from_checkpoint(a.checkpoint, "l2g_deco")
+    assert type(net.encoder).__name__ == "DeCoEncoder"
+    # weights of another DeCo size are refused
+    wrong = dataclasses.replace(
+        cfg,
+        model=dataclasses.replace(
+            TINY_DECO, deco=DeCoModelConfig(width_factor=0.5, k_local=4, k_global=6)
+        ),
+    )
+    with pytest.raises(ValueError, match="rerun pretrain_deco"):
+        T.train(wrong, "l2g_deco", 0, tiny_data, tmp_path / "c", progress=False, pretrained=weights)
+
+
+def test_precomputed_features_equal_the_encoder_pass():
+    torch.manual_seed(0)
+    net = T.build_model("l2g_deco_scratch", TINY_DECO)
+    cloud = torch.rand(2, 256, 3)
+    direct = net.point_features(cloud)
+    encoded = net.encoder(cloud)
+    again = net.point_features(cloud, encoded=encoded)
+    for x, y in zip(direct, again, strict=True):
+        torch.testing.assert_close(x, y)

@@ -92,7 +92,14 @@ class LowRankGraphConv(nn.Module):
     """One graph convolution: for the edge i -> j, e = h_j - h_i drives a small network that
     emits two rank-r factors theta1, theta2 (r x C) and r scales; the message is
     theta2^T [(theta1 h_j) * scales] weighted by exp(-|e|^2 / 10), summed over the k
-    neighbours; output = (W_self h_i + sum) / (k + 1) + bias, LeakyReLU 0.2."""
+    neighbours; output = (W_self h_i + sum) / (k + 1) + bias, LeakyReLU 0.2.
+
+    The filters are linear in the filter network's hidden layer z, so the same sums are taken
+    without forming a filter per edge: theta1 h_j = sum_h z_h (W1[h] h_j) + b1 h_j with
+    W1[h] h_j computed once per point, and the weighted sum over the k messages is
+    W2-contracted once per point from sum_k w_k (z_k outer a_k), a = (theta1 h_j) * scales.
+    That is ~4.5x fewer multiplications than generating 2 r C filter entries per edge (tested
+    against the per-edge loop)."""
 
     def __init__(self, channels: int, rank: int) -> None:
         super().__init__()
@@ -105,16 +112,29 @@ class LowRankGraphConv(nn.Module):
     def forward(self, h: Tensor, index: Tensor) -> Tensor:
         b, n, k = index.shape
         c, r = self.channels, self.rank
-        neighbours = gather_neighbours(h, index)  # (B, N, k, C)
-        edge = neighbours - h[:, :, None]
-        filters = self.filter_out(F.leaky_relu(self.filter_hidden(edge), FILTER_LEAK))
-        theta1 = filters[..., : r * c].reshape(b, n, k, r, c)
-        theta2 = filters[..., r * c : 2 * r * c].reshape(b, n, k, r, c)
-        scales = filters[..., 2 * r * c :]  # (B, N, k, r)
-        inner = torch.einsum("bnkrc,bnkc->bnkr", theta1, neighbours) * scales
-        message = torch.einsum("bnkrc,bnkr->bnkc", theta2, inner)
-        weight = torch.exp(-(edge * edge).sum(-1, keepdim=True) / EDGE_SCALE)
-        out = (self.self_map(h) + (weight * message).sum(2)) / (k + 1) + self.bias
+        weight, bias = self.filter_out.weight, self.filter_out.bias  # (2rC + r, H), H = C
+        w1 = weight[: r * c].reshape(r, c, -1)  # theta1[r, c] = w1[r, c] . z + b1[r, c]
+        w2 = weight[r * c : 2 * r * c].reshape(r, c, -1)
+        b1 = bias[: r * c].reshape(r, c)
+        b2 = bias[r * c : 2 * r * c].reshape(r, c)
+        ws, bs = weight[2 * r * c :], bias[2 * r * c :]
+        # per point j: W1[h] h_j (H x r) and b1 h_j (r), gathered for the neighbours
+        per_point = torch.cat(
+            [torch.einsum("rch,bnc->bnhr", w1, h).flatten(2), h @ b1.T], dim=-1
+        )  # (B, N, (H + 1) r)
+        neighbours = gather_neighbours(torch.cat([h, per_point], dim=-1), index)
+        h_nb, u_nb = neighbours[..., :c], neighbours[..., c:].unflatten(-1, (-1, r))
+        edge = h_nb - h[:, :, None]
+        z = F.leaky_relu(self.filter_hidden(edge), FILTER_LEAK)  # (B, N, k, H)
+        z1 = torch.cat([z, torch.ones_like(z[..., :1])], dim=-1)  # the bias as a constant unit
+        scales = z @ ws.T + bs  # (B, N, k, r)
+        a = torch.einsum("bnkh,bnkhr->bnkr", z1, u_nb) * scales
+        w_edge = torch.exp(-(edge * edge).sum(-1) / EDGE_SCALE)  # (B, N, k)
+        wa = a * w_edge[..., None]
+        summed = torch.einsum("bnkh,bnkr->bnhr", z1, wa).flatten(2)  # sum_k w_k z_k (x) a_k
+        w2_full = torch.cat([w2, b2[..., None]], dim=-1)  # (r, C, H + 1)
+        message = summed @ w2_full.permute(2, 0, 1).reshape(-1, c)  # (B, N, C)
+        out = (self.self_map(h) + message) / (k + 1) + self.bias
         return F.leaky_relu(out, LEAK)
 
 
@@ -137,7 +157,8 @@ class ResidualGraphBlock(nn.Module):
 
 class EdgeConv(nn.Module):
     """DGCNN's EdgeConv: max over the k nearest neighbours (in the input's feature space) of
-    LeakyReLU(W [h_j - h_i, h_i])."""
+    LeakyReLU(W [h_j - h_i, h_i]). With W = [A, B] that is LeakyReLU(max_j A h_j + (B - A) h_i)
+    (LeakyReLU is increasing), so the map runs once per point, not once per edge."""
 
     def __init__(self, in_channels: int, out_channels: int, k: int) -> None:
         super().__init__()
@@ -145,10 +166,9 @@ class EdgeConv(nn.Module):
         self.linear = nn.Linear(2 * in_channels, out_channels, bias=False)
 
     def forward(self, h: Tensor) -> Tensor:
-        neighbours = gather_neighbours(h, feature_knn(h, self.k))
-        centre = h[:, :, None].expand_as(neighbours)
-        edge = torch.cat([neighbours - centre, centre], dim=-1)
-        return F.leaky_relu(self.linear(edge), LEAK).amax(dim=2)
+        a, b = self.linear.weight.chunk(2, dim=1)
+        neighbour_max = gather_neighbours(h @ a.T, feature_knn(h, self.k)).amax(dim=2)
+        return F.leaky_relu(neighbour_max + h @ (b - a).T, LEAK)
 
 
 class DeCoEncoder(nn.Module):
@@ -189,6 +209,10 @@ class DeCoEncoder(nn.Module):
             h = conv(h)
             parts.append(h)
         return F.leaky_relu(self.code(torch.cat(parts, dim=-1)), LEAK).amax(dim=1)
+
+    def precompute(self, cloud: Tensor) -> None:
+        """Nothing about a cloud is fixed for DeCo (its neighbours are in feature space)."""
+        return None
 
     def forward(self, cloud: Tensor, indices: object = None) -> tuple[Tensor, Tensor]:
         local = self.local_features(cloud)

@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor, nn
 
+from l2g.models.encoders import EncoderSpec, build_encoder
 from l2g.models.pointnet2 import (
     PointNet2Config,
     PointNet2Indices,
-    PointNet2MSG,
     gather_points,
     square_distances,
 )
@@ -46,7 +46,7 @@ class L2GConfig:
     False is the authors' network (profiles/paper.yaml).
     """
 
-    encoder: PointNet2Config = field(default_factory=PointNet2Config)
+    encoder: EncoderSpec = field(default_factory=PointNet2Config)
     m: int = 500
     nn: int = 100
     k: int = 10
@@ -235,18 +235,22 @@ class L2GNet(nn.Module):
         super().__init__()
         self.cfg = cfg = cfg or L2GConfig()
         c = cfg.encoder.point_dim + (3 if cfg.neighbour_xyz else 0)
-        self.encoder = PointNet2MSG(cfg.encoder)
+        self.encoder = build_encoder(cfg.encoder)
         self.sampler = ContactSampler(cfg.encoder.global_dim, cfg.m)
         self.projection = SoftProjection(cfg.k, cfg.t_init, cfg.sigma_floor)
         self.regressor = GraspRegressor(c, cfg.nn)
         self.classifier = GraspClassifier(c, cfg.nn)
 
     def point_features(
-        self, cloud: Tensor, indices: PointNet2Indices | None = None
+        self,
+        cloud: Tensor,
+        indices: PointNet2Indices | None = None,
+        encoded: tuple[Tensor, Tensor] | None = None,
     ) -> tuple[Tensor, Tensor]:
         """The per-point features the heads gather, (B, N, C) (C = point_dim, + 3 with
-        neighbour_xyz), and the global feature (B, global_dim)."""
-        feats, global_feature = self.encoder(cloud, indices)
+        neighbour_xyz), and the global feature (B, global_dim). `encoded`: the encoder's
+        output for this cloud computed beforehand (a frozen encoder), used instead of it."""
+        feats, global_feature = encoded if encoded is not None else self.encoder(cloud, indices)
         if self.cfg.neighbour_xyz:
             feats = torch.cat([feats, cloud], dim=-1)
         return feats, global_feature
@@ -260,6 +264,7 @@ class L2GNet(nn.Module):
         indices: PointNet2Indices | None = None,
         gt_neighbours: Tensor | None = None,
         classify_predictions: bool = False,
+        encoded: tuple[Tensor, Tensor] | None = None,
     ) -> dict[str, Tensor]:
         """One training pass; all points in the normalised frame.
 
@@ -276,7 +281,7 @@ class L2GNet(nn.Module):
         features and the classifier, not the regression).
         """
         _check_cloud(cloud, max(self.cfg.nn, self.cfg.k), "L2GConfig.nn and k")
-        point_features, global_feature = self.point_features(cloud, indices)
+        point_features, global_feature = self.point_features(cloud, indices, encoded)
         sampled = self.sampler(global_feature)
         projected, sigma = self.projection(sampled, cloud)
         pred_feats = neighbourhood(projected, cloud, point_features, self.cfg.nn)
