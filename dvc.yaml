@@ -120,6 +120,7 @@ stages:
       - l2g/models/pointnet2.py  # finished runs stale; l2g/train.py TRAIN_CODE is the same list)
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
+      - l2g/models/gpnet.py
       - l2g/dataset.py
       - l2g/grasp.py
       - l2g/render.py
@@ -128,9 +129,27 @@ stages:
       - data/synthetic/manifest.json
       - data/synthetic/views
       - data/synthetic/grasps
-    params:
-      - model
-      - train
+    params:   # named keys, not whole sections: adding a model to train.models adds its stages
+      - model.points   # and leaves the finished runs alone
+      - model.encoder
+      - model.l2g
+      - model.gpnet
+      - train.steps
+      - train.batch_size
+      - train.lr
+      - train.weight_decay
+      - train.lr_halve_every
+      - train.t_lr
+      - train.classifier_grasps
+      - train.classifier_positive
+      - train.visible_radius
+      - train.predicted_weight
+      - train.predicted_distance
+      - train.predicted_angle_deg
+      - train.predicted_share
+      - train.device
+      - train.checkpoint_every
+      - train.log_every
     outs:
       - data/runs/${item.model}-${item.seed}:
           persist: true    # the checkpoint: an interrupted run resumes from it
@@ -153,6 +172,7 @@ stages:
       - l2g/models/pointnet2.py  # finished runs stale; l2g/train.py TRAIN_CODE is the same list)
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
+      - l2g/models/gpnet.py
       - l2g/models/deco.py
       - l2g/pretrain.py
       - data/pretrain/deco.pt
@@ -165,8 +185,27 @@ stages:
       - data/synthetic/views
       - data/synthetic/grasps
     params:
-      - model
-      - train
+      - model.points
+      - model.encoder
+      - model.l2g
+      - model.gpnet
+      - model.deco
+      - train.steps
+      - train.batch_size
+      - train.lr
+      - train.weight_decay
+      - train.lr_halve_every
+      - train.t_lr
+      - train.classifier_grasps
+      - train.classifier_positive
+      - train.visible_radius
+      - train.predicted_weight
+      - train.predicted_distance
+      - train.predicted_angle_deg
+      - train.predicted_share
+      - train.device
+      - train.checkpoint_every
+      - train.log_every
     outs:
       - data/runs/${item.model}-${item.seed}:
           persist: true    # the checkpoint: an interrupted run resumes from it
@@ -189,6 +228,7 @@ stages:
       - l2g/models/pointnet2.py
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
+      - l2g/models/gpnet.py
       - l2g/grasp.py
       - l2g/dataset.py
       - l2g/train.py
@@ -229,6 +269,7 @@ stages:
       - l2g/models/pointnet2.py
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
+      - l2g/models/gpnet.py
       - l2g/models/deco.py
       - l2g/grasp.py
       - l2g/dataset.py

@@ -48,6 +48,14 @@ model:                # l2g/models; the paper's sizes are in profiles/paper.yaml
     t_init: 1.0
     sigma_floor: 0.01
     neighbour_xyz: true  # coordinates beside the gathered features (l2g_net.L2GConfig; paper: false)
+  gpnet:              # GPNet's heads and sampling (l2g/models/gpnet.py)
+    region_width: 64  # local-region network and heads (paper scale: 128)
+    train_proposals: 1000  # per training view, half positive (authors: 4000)
+    grasp_samples: 500     # annotated grasps per view for the grasp classifier (authors: 2000)
+    positive_share: 0.5
+    grasp_positive_share: 0.5
+    angle_weight: 0.01
+    proposal_cap: 0   # proposals scored per cloud at evaluation (0: every one, the authors')
   deco:               # the +DeCo models' encoder (l2g/models/deco.py)
     width_factor: 0.5 # 64-d point / 576-d global features, as PointNet++ here (paper: 1.0)
     k_local: 8

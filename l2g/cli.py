@@ -30,7 +30,9 @@ DataRootOpt = typer.Option(Path("data"), "--data-root", help="Where the data set
 ReportsOpt = typer.Option(Path("reports"), "--reports-root", help="Where reports are written.")
 WorkersOpt = typer.Option(None, "--workers", help="Worker processes (default: one per core).")
 JsonOpt = typer.Option(False, "--json", help="Print one JSON object on stdout.")
-ModelArg = typer.Argument("l2g", help="The model: l2g.")
+ModelArg = typer.Argument(
+    "l2g", help="The model: l2g, l2g_deco or l2g_deco_scratch (l2g.config.MODELS)."
+)
 SeedOpt = typer.Option(0, "--seed", help="The training seed.")
 
 
@@ -224,8 +226,9 @@ def bench_infer(
     model: list[str] = typer.Option(
         None,
         "--model",
-        help="NAME=CHECKPOINT to time a trained model (repeatable); default: the profile's "
-        "untrained l2g network, or data/runs/l2g-0/checkpoint.pt when it exists.",
+        help="NAME=CHECKPOINT to time a trained model (repeatable); default: every model of "
+        "the profile (train.models and train.deco_models), each from "
+        "data/runs/NAME-SEED/checkpoint.pt (the first seed) when it exists, else untrained.",
     ),
     views: int = typer.Option(5, help="Views per bench object (8 objects, 640 x 480)."),
     device: str = typer.Option("cpu", help="cpu | cuda | auto."),
@@ -243,8 +246,13 @@ def bench_infer(
             raise typer.BadParameter(f"--model {spec}: expected NAME=CHECKPOINT")
         models[name] = path
     if not models:
-        default = Path("data/runs/l2g-0/checkpoint.pt")
-        models["l2g"] = str(default) if default.exists() else None
+        from l2g.config import load_config
+
+        cfg = load_config(params, profile)
+        seed = cfg.train.seeds[0]
+        for name in (*cfg.train.models, *cfg.train.deco_models):
+            default = Path("data/runs") / f"{name}-{seed}" / "checkpoint.pt"
+            models[name] = str(default) if default.exists() else None
     result = run(models, params, profile, views=views, device=device)
     if as_json:
         typer.echo(

@@ -169,6 +169,33 @@ class DeCoModelConfig:
 
 
 @dataclass(frozen=True)
+class GPNetModelConfig:
+    """GPNet's heads and sampling (l2g/models/gpnet.py; REFERENCE.md, "GPNet details").
+
+    region_width: the local-region network's and heads' width (128 at the paper's scale).
+    train_proposals / grasp_samples: proposals (half positive) and annotated grasps (half
+    successful) per training view (the authors' 4000 and 2000). proposal_cap: at most this
+    many proposals scored per cloud at evaluation, drawn at random and reported (0: every
+    proposal, the authors'; the timing study always uses every proposal)."""
+
+    region_width: int = 64
+    train_proposals: int = 1000
+    grasp_samples: int = 500
+    positive_share: float = 0.5
+    grasp_positive_share: float = 0.5
+    angle_weight: float = 0.01
+    proposal_cap: int = 0
+
+    def __post_init__(self) -> None:
+        if min(self.region_width, self.train_proposals, self.grasp_samples) < 1:
+            raise ConfigError("model.gpnet: region_width, train_proposals, grasp_samples >= 1")
+        if not (0 <= self.positive_share <= 1 and 0 <= self.grasp_positive_share <= 1):
+            raise ConfigError("model.gpnet: positive_share, grasp_positive_share in [0, 1]")
+        if self.angle_weight < 0 or self.proposal_cap < 0:
+            raise ConfigError("model.gpnet: angle_weight >= 0, proposal_cap >= 0 (0: no cap)")
+
+
+@dataclass(frozen=True)
 class ModelConfig:
     """What the networks see and how big they are."""
 
@@ -176,6 +203,7 @@ class ModelConfig:
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     deco: DeCoModelConfig = field(default_factory=DeCoModelConfig)
     l2g: L2GModelConfig = field(default_factory=L2GModelConfig)
+    gpnet: GPNetModelConfig = field(default_factory=GPNetModelConfig)
 
     def __post_init__(self) -> None:
         if self.points < 16:
@@ -188,6 +216,8 @@ MODELS: dict[str, tuple[str, str, str]] = {
     "l2g": ("l2g", "pointnet2", "scratch"),
     "l2g_deco": ("l2g", "deco", "pretrained"),
     "l2g_deco_scratch": ("l2g", "deco", "scratch"),
+    "gpnet": ("gpnet", "pointnet2", "scratch"),
+    "gpnet_deco": ("gpnet", "deco", "pretrained"),
 }
 
 

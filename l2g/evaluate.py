@@ -43,6 +43,7 @@ from l2g.grasp import (
     top_count,
 )
 from l2g.models.geometry import NORMALISE
+from l2g.models.gpnet import GPNet
 from l2g.render import visible_contacts
 from l2g.sim import SUCCESS
 
@@ -64,6 +65,8 @@ class Prediction:
     cos: np.ndarray
     cloud: np.ndarray
     seconds: float
+    proposals: int = 0  # GPNet: the proposals its algorithm formed on the cloud
+    capped: int = 0  # GPNet: how many of them a proposal cap left unscored
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The prediction file's arrays (DESIGN.md, "Contracts")."""
@@ -78,8 +81,10 @@ class Prediction:
 
 
 class Predictor:
-    """A trained L2G network as a grasp planner: raw cloud (P, 3) in the table frame, metres,
-    -> `Prediction`. The filters are REFERENCE.md's (score, width, height of the centre)."""
+    """A trained network (L2G or GPNet) as a grasp planner: raw cloud (P, 3) in the table
+    frame, metres, -> `Prediction`. The filters are REFERENCE.md's (score, width, height of
+    the centre); GPNet's own inference applies them too, with its NMS, on every proposal
+    unless its config caps them (the count is in `Prediction.proposals` / `capped`)."""
 
     def __init__(
         self,
@@ -98,8 +103,15 @@ class Predictor:
     def __call__(self, points: np.ndarray, rng: np.random.Generator) -> Prediction:
         start = time.perf_counter()
         cloud = model_cloud(points, self.points, rng)
-        x = torch.from_numpy((cloud / _SCALE).astype(np.float32))[None].to(self.device)
-        out = self.net.predict(x)[0]
+        proposals = capped = 0
+        if isinstance(self.net, GPNet):
+            generator = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
+            x = torch.from_numpy(cloud.astype(np.float32)).to(self.device)
+            out = self.net.predict(x, generator)
+            proposals, capped = int(out["n_proposals"]), int(out["n_capped"])
+        else:
+            x = torch.from_numpy((cloud / _SCALE).astype(np.float32))[None].to(self.device)
+            out = self.net.predict(x)[0]
         c1 = out["c1"].double().cpu().numpy() * _SCALE
         c2 = out["c2"].double().cpu().numpy() * _SCALE
         scores = out["scores"].double().cpu().numpy()
@@ -120,6 +132,8 @@ class Predictor:
             cos=cos[order],
             cloud=cloud,
             seconds=seconds,
+            proposals=proposals,
+            capped=capped,
         )
 
 
@@ -225,6 +239,14 @@ def aggregate(rows: Sequence[Mapping[str, Any]], ks: Sequence[int]) -> dict[str,
         if len(ms)
         else None
     )
+    proposals = np.array([r.get("proposals", 0) for r in rows], dtype=float)
+    if len(proposals) and proposals.any():  # GPNet: proposals formed and left unscored by a cap
+        capped = np.array([r.get("proposals_capped", 0) for r in rows], dtype=float)
+        out["proposals_per_view"] = {
+            "mean": float(proposals.mean()),
+            "max": float(proposals.max()),
+            "capped_share": float(capped.sum() / proposals.sum()),
+        }
     counts = np.array([r["grasps"] for r in rows])
     out["grasps_per_view"] = {
         "mean": float(counts.mean()) if len(counts) else 0.0,
@@ -307,6 +329,8 @@ def evaluate_set(
             "grasps": int(len(pred.scores)),
             "simulated": int(len(pick)),
             "inference_ms": 1000.0 * pred.seconds,
+            "proposals": pred.proposals,
+            "proposals_capped": pred.capped,
             "random_candidate": random_candidate_rate(cleaned, grasps, radius),
             "sim_success": sim_metrics(outcome, cfg.ks),
         }

@@ -50,7 +50,7 @@ def load_predictor(
 ) -> Predictor:
     """The predictor of a trained model (see `resolve_model`)."""
     dev = resolve_device(device)
-    net, model_cfg, _ = model_from_checkpoint(resolve_model(spec, data_root), "l2g", dev)
+    net, model_cfg, _ = model_from_checkpoint(resolve_model(spec, data_root), None, dev)
     return Predictor(net, model_cfg, score_min=score_min, device=dev)
 
 

@@ -28,6 +28,8 @@ MODEL_NAMES = {
     "l2g": "L2G",
     "l2g_deco": "L2G+DeCo",
     "l2g_deco_scratch": "L2G+DeCo, untrained (control)",
+    "gpnet": "GPNet",
+    "gpnet_deco": "GPNet+DeCo",
 }
 ORDER = tuple(MODEL_NAMES)
 RANDOM = "random candidates"

@@ -1,4 +1,4 @@
-"""One training loop for the models (so far L2G with PointNet++ or DeCo): examples, batches,
+"""One training loop for the models (L2G and GPNet, on PointNet++ or DeCo): examples, batches,
 checkpoints, resume, MLflow.
 
 Examples. Each training example is one rendered view of a training object (REFERENCE.md,
@@ -22,6 +22,12 @@ classifier draws of step s come from generators seeded by (seed, e) and (seed, s
 resumed from a checkpoint continues exactly as if never stopped. Adam (lr 1e-4, weight decay
 1e-4) with the lr halved every `lr_halve_every` steps; the projection temperature t has its
 own learning rate `t_lr` (constant), so that sigma reaches its floor inside a short CPU run.
+
+GPNet (`l2g.models.gpnet`) trains on the same views: each view's proposals are formed and
+labelled once (its training cells drawn from the view's seed), and each step draws
+`model.gpnet.train_proposals` of them (half positive) and `grasp_samples` of the view's
+annotated grasps (the classifier pool above, half successful) with generators seeded by
+(seed, step), as the classifier draws.
 
 Encoders (`l2g.config.MODELS`). l2g uses PointNet++; l2g_deco the DeCo encoder initialised from
 the pretrain_deco stage's weights, l2g_deco_scratch an untrained DeCo (the control). With
@@ -56,6 +62,15 @@ from l2g.io import atomic_path, source_hash
 from l2g.losses import l2g_loss
 from l2g.models.deco import DeCoConfig
 from l2g.models.geometry import NORMALISE
+from l2g.models.gpnet import (
+    GPNet,
+    GPNetConfig,
+    ViewCandidates,
+    collate_targets,
+    gpnet_loss,
+    sample_targets,
+    view_candidates,
+)
 from l2g.models.l2g_net import L2GConfig, L2GNet
 from l2g.models.pointnet2 import PointNet2Config, PointNet2Indices
 from l2g.render import visible_contacts
@@ -70,6 +85,7 @@ MODEL_CODE = (
     "models/pointnet2.py",
     "models/l2g_net.py",
     "models/encoders.py",
+    "models/gpnet.py",
 )
 DECO_CODE = ("models/deco.py", "pretrain.py")  # the +DeCo models' too (dvc.yaml: train_deco)
 TRAIN_CODE = ("train.py", "losses.py", "dataset.py", *MODEL_CODE, "render.py", "grasp.py")
@@ -113,6 +129,8 @@ class ViewExample:
     indices: PointNet2Indices | None = None
     tree: cKDTree | None = None
     encoded: tuple[Tensor, Tensor] | None = None  # a frozen encoder's output, batch 1
+    box: np.ndarray | None = None  # (2, 3) the object mesh's bounding box, metres (GPNet)
+    gpnet: ViewCandidates | None = None  # GPNet's labelled proposals of the view
 
 
 def view_example(
@@ -157,22 +175,36 @@ def view_example(
     )
 
 
+def mesh_box(path: Path) -> np.ndarray:
+    """(2, 3) the bounding box of the mesh at path (metres, its scene pose)."""
+    import trimesh
+
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as err:
+        raise ValueError(f"{path}: unreadable mesh ({err})") from None
+    return np.asarray(mesh.bounds, dtype=np.float64)
+
+
 def load_examples(
-    root: Path, split: str, n_points: int, seed: int, radius: float
+    root: Path, split: str, n_points: int, seed: int, radius: float, boxes: bool = False
 ) -> tuple[list[list[ViewExample]], int]:
     """Per object of `split` of the set at root, the examples of its views (objects without
-    any usable view are left out); and the number of views left out."""
+    any usable view are left out); and the number of views left out. boxes: also read each
+    object's mesh bounding box (GPNet's training cells)."""
     ds = DataSet(Path(root))
     per_object, dropped = [], 0
     for obj in ds.objects(split):
         views = read_npz(ds.views(obj["id"]), ("points", "offsets"))
         grasps = read_npz(ds.grasps(obj["id"]), ("contacts", "cos", "success"))
+        box = mesh_box(ds.mesh(obj["id"])) if boxes else None
         examples = []
         for v in range(len(views["offsets"]) - 1):
             ex = view_example(obj["id"], v, view_points(views, v), grasps, n_points, seed, radius)
             if ex is None:
                 dropped += 1
             else:
+                ex.box = box
                 examples.append(ex)
         if examples:
             per_object.append(examples)
@@ -285,6 +317,85 @@ def collate(
     }
 
 
+def gpnet_collate(
+    batch: Sequence[ViewExample],
+    cfg: GPNetConfig,
+    rng: np.random.Generator,
+    device: torch.device,
+) -> dict[str, Any]:
+    """GPNet's batch: each view's draw of proposals and grasp samples (`sample_targets`, a
+    generator seeded from rng), padded (`collate_targets`), with the clouds, indices and
+    precomputed features as `collate`'s."""
+    generator = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
+    scale = torch.as_tensor(_SCALE)
+    views = []
+    for ex in batch:
+        if ex.gpnet is None:
+            raise ValueError(f"{ex.obj_id} view {ex.view}: GPNet's proposals were not prepared")
+        cloud_m = torch.from_numpy(ex.cloud) * scale
+        views.append(
+            sample_targets(
+                cloud_m,
+                ex.gpnet,
+                torch.from_numpy(ex.cls_c1) * scale,
+                torch.from_numpy(ex.cls_c2) * scale,
+                torch.from_numpy(ex.cls_cos),
+                torch.from_numpy(ex.cls_label),
+                cfg,
+                generator,
+            )
+        )
+
+    def t(x: np.ndarray) -> Tensor:
+        return torch.from_numpy(np.ascontiguousarray(x)).to(device)
+
+    encoded = [ex.encoded for ex in batch]
+    return {
+        "cloud": t(np.stack([ex.cloud for ex in batch])),
+        "gpnet": collate_targets(views).to(device),
+        "indices": stack_indices([ex.indices for ex in batch]).to(device)
+        if all(ex.indices is not None for ex in batch)
+        else None,
+        "encoded": tuple(torch.cat(parts).to(device) for parts in zip(*encoded, strict=True))
+        if all(e is not None for e in encoded)
+        else None,
+    }
+
+
+def make_batch(
+    net: torch.nn.Module,
+    batch: Sequence[ViewExample],
+    cfg: TrainConfig,
+    rng: np.random.Generator,
+    device: torch.device,
+) -> dict[str, Any]:
+    """The batch the network's step takes (`collate` for L2G, `gpnet_collate` for GPNet)."""
+    if isinstance(net, GPNet):
+        return gpnet_collate(batch, net.cfg, rng, device)
+    return collate(batch, cfg, rng, device, net.cfg.nn)
+
+
+def precompute_gpnet(examples: Sequence[ViewExample], cfg: GPNetConfig, seed: int) -> None:
+    """GPNet's labelled proposals of every example (`view_candidates`), once; the training
+    cells of a view drawn from (seed, object, view)."""
+    scale = torch.as_tensor(_SCALE)
+    for ex in examples:
+        if ex.gpnet is not None:
+            continue
+        if ex.box is None:
+            raise ValueError(f"{ex.obj_id}: GPNet needs the mesh's bounding box")
+        ex.gpnet = view_candidates(
+            torch.from_numpy(ex.cloud) * scale,
+            ex.box[0],
+            ex.box[1],
+            torch.from_numpy(ex.pos_c1) * scale,
+            torch.from_numpy(ex.pos_c2) * scale,
+            torch.from_numpy(ex.pos_cos),
+            cfg,
+            view_rng(seed, ex.obj_id, ex.view),
+        )
+
+
 def stack_indices(parts: Sequence[PointNet2Indices | None]) -> PointNet2Indices:
     """Per-cloud indices (batch 1 each) -> one batch."""
     return PointNet2Indices(
@@ -350,11 +461,33 @@ def l2g_config(model: ModelConfig, encoder: str = "pointnet2") -> L2GConfig:
     )
 
 
-def build_model(name: str, model: ModelConfig) -> L2GNet:
+def gpnet_config(model: ModelConfig, encoder: str = "pointnet2") -> GPNetConfig:
+    """GPNet of a profile's model section, with PointNet++ or DeCo as its encoder."""
+    if encoder == "deco":
+        enc = deco_config(model)
+    else:
+        enc = PointNet2Config().scaled(model.encoder.npoint_factor, model.encoder.width_factor)
+    g = model.gpnet
+    return GPNetConfig(
+        encoder=enc,
+        region_width=g.region_width,
+        train_proposals=g.train_proposals,
+        positive_share=g.positive_share,
+        grasp_samples=g.grasp_samples,
+        grasp_positive_share=g.grasp_positive_share,
+        angle_weight=g.angle_weight,
+        proposal_cap=g.proposal_cap,
+    )
+
+
+def build_model(name: str, model: ModelConfig) -> L2GNet | GPNet:
     """The untrained network of model `name` (l2g.config.MODELS)."""
     if name not in MODELS:
         raise ValueError(f"unknown model {name!r}; known: {', '.join(MODELS)}")
-    return L2GNet(l2g_config(model, MODELS[name][1]))
+    network, encoder, _ = MODELS[name]
+    if network == "gpnet":
+        return GPNet(gpnet_config(model, encoder))
+    return L2GNet(l2g_config(model, encoder))
 
 
 def frozen_encoder(name: str, model: ModelConfig) -> bool:
@@ -452,10 +585,14 @@ def load_checkpoint(path: str | Path, model: str | None = "l2g") -> dict[str, An
 
 
 def model_from_checkpoint(
-    path: str | Path, model: str = "l2g", device: torch.device | str = "cpu"
-) -> tuple[L2GNet, ModelConfig, dict[str, Any]]:
-    """The trained network (eval mode, on device), its model config and the payload."""
+    path: str | Path, model: str | None = "l2g", device: torch.device | str = "cpu"
+) -> tuple[L2GNet | GPNet, ModelConfig, dict[str, Any]]:
+    """The trained network (eval mode, on device), its model config and the payload; model
+    None takes whichever model the checkpoint holds."""
     payload = load_checkpoint(path, model)
+    model = model or payload.get("model")
+    if model not in MODELS:
+        raise CheckpointError(f"{path}: a checkpoint of an unknown model {model!r}")
     try:
         model_cfg = config_from_dict(
             {**dataclasses.asdict(Config()), "model": payload["model_config"]}, str(path)
@@ -487,8 +624,12 @@ def _classifier_stats(logits: Tensor, labels: Tensor) -> dict[str, float]:
 
 
 def _step_metrics(
-    net: L2GNet, batch: dict[str, Any], cfg: TrainConfig
+    net: L2GNet | GPNet, batch: dict[str, Any], cfg: TrainConfig
 ) -> tuple[Tensor, dict[str, float]]:
+    if isinstance(net, GPNet):
+        out = net.forward_train(batch["cloud"], batch["gpnet"], batch["indices"], batch["encoded"])
+        loss, parts = gpnet_loss(out, batch["gpnet"], net.cfg.angle_weight)
+        return loss, {"loss": loss.item(), **{k: v.item() for k, v in parts.items()}}
     out = net.forward_train(
         batch["cloud"],
         batch["cls_c1"],
@@ -527,7 +668,7 @@ def validate(
     counts: dict[str, int] = {}
     for i in range(0, len(examples), cfg.batch_size):
         chunk = examples[i : i + cfg.batch_size]
-        _, values = _step_metrics(net, collate(chunk, cfg, rng, device, net.cfg.nn), cfg)
+        _, values = _step_metrics(net, make_batch(net, chunk, cfg, rng, device), cfg)
         for k, v in values.items():
             if np.isfinite(v):
                 sums[k] = sums.get(k, 0.0) + v * len(chunk)
@@ -578,12 +719,12 @@ def train(
     frozen = frozen_encoder(name, cfg.model)
     if frozen:
         net.encoder.requires_grad_(False)
-    t_params = [net.projection.t]
+    is_l2g = isinstance(net, L2GNet)
     others = [p for n, p in net.named_parameters() if n != "projection.t" and p.requires_grad]
-    optimiser = torch.optim.Adam(
-        [{"params": others, "lr": tc.lr}, {"params": t_params, "lr": tc.t_lr}],
-        weight_decay=tc.weight_decay,
-    )
+    groups = [{"params": others, "lr": tc.lr}]
+    if is_l2g:  # the projection temperature's own learning rate
+        groups.append({"params": [net.projection.t], "lr": tc.t_lr})
+    optimiser = torch.optim.Adam(groups, weight_decay=tc.weight_decay)
     start, history, run_id, seconds = 0, [], None, 0.0
     if ckpt_path.exists():
         try:
@@ -597,8 +738,9 @@ def train(
             run_id, seconds = payload.get("mlflow_run_id"), payload.get("seconds", 0.0)
     net.to(device)
 
-    train_objs, dropped = load_examples(root, "train", cfg.model.points, seed, radius)
-    val_objs, val_dropped = load_examples(root, "val", cfg.model.points, seed, radius)
+    boxes = not is_l2g
+    train_objs, dropped = load_examples(root, "train", cfg.model.points, seed, radius, boxes)
+    val_objs, val_dropped = load_examples(root, "val", cfg.model.points, seed, radius, boxes)
     if not train_objs:
         raise ValueError(f"{root}: no training view has a visible positive grasp")
     all_examples = [ex for views in train_objs + val_objs for ex in views]
@@ -609,6 +751,11 @@ def train(
     else:
         precompute_indices(net, all_examples)
         feature_seconds = 0.0
+    proposal_seconds = 0.0
+    if not is_l2g:
+        proposal_tick = time.perf_counter()
+        precompute_gpnet(all_examples, net.cfg, seed)
+        proposal_seconds = time.perf_counter() - proposal_tick
 
     if tracker is not None:
         run_id = tracker.start(
@@ -659,7 +806,7 @@ def train(
         tick = time.perf_counter()
         optimiser.param_groups[0]["lr"] = tc.lr * 0.5 ** (step // tc.lr_halve_every)
         rng = np.random.default_rng([seed, step, 0xC1A55])
-        batch = collate(next(batches), tc, rng, device, net.cfg.nn)
+        batch = make_batch(net, next(batches), tc, rng, device)
         loss, values = _step_metrics(net, batch, tc)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
@@ -671,7 +818,8 @@ def train(
         done = step + 1
         if done % tc.log_every == 0 or done == tc.steps:
             row = {k: float(np.nanmean(v)) for k, v in window.items() if np.isfinite(v).any()}
-            row["sigma"] = float(net.projection.sigma().item())
+            if is_l2g:
+                row["sigma"] = float(net.projection.sigma().item())
             row["lr"] = optimiser.param_groups[0]["lr"]
             row["step"] = done
             window = {}
@@ -680,7 +828,7 @@ def train(
             history.append(row)
             if tracker is not None:
                 tracker.log_metrics(run_id, {k: v for k, v in row.items() if k != "step"}, done)
-            bar.set_postfix(loss=f"{row['loss']:.3f}", sigma=f"{row['sigma']:.3f}")
+            bar.set_postfix(loss=f"{row['loss']:.3f}")
         if done % tc.checkpoint_every == 0 or done == tc.steps:
             checkpoint(done)
         bar.update(1)
@@ -693,6 +841,7 @@ def train(
         "init": init,
         "frozen": frozen,
         "feature_seconds": round(feature_seconds, 1),
+        "proposal_seconds": round(proposal_seconds, 1),
         **({"pretrained": pretrained_meta["metrics"]} if pretrained_meta else {}),
     }
     if tracker is not None:
@@ -714,7 +863,9 @@ def training_report(
     """The training metrics file: final losses, validation, sigma over training, timing."""
     last = history[-1] if history else {}
     floor = cfg.model.l2g.sigma_floor
-    at_floor = next((r["step"] for r in history if r["sigma"] <= floor * (1 + 1e-6)), None)
+    at_floor = next(
+        (r["step"] for r in history if r.get("sigma", floor + 1) <= floor * (1 + 1e-6)), None
+    )
     val = [r for r in history if "val_loss" in r]
     return {
         "model": name,
@@ -731,6 +882,6 @@ def training_report(
         "final": {k: v for k, v in last.items() if k != "step" and not k.startswith("val_")},
         "val": {k: v for k, v in (val[-1] if val else {}).items() if k.startswith("val_")},
         "val_loss": [[r["step"], r["val_loss"]] for r in val],
-        "sigma": [[r["step"], r["sigma"]] for r in history],
+        "sigma": [[r["step"], r["sigma"]] for r in history if "sigma" in r],
         "sigma_floor_step": at_floor,
     }

@@ -24,6 +24,10 @@ model:                # the authors' network on the whole view, batch 1, ~98k st
     m: 500
     nn: 100
     neighbour_xyz: false  # the authors' heads see encoder features only
+  gpnet:
+    region_width: 128
+    train_proposals: 4000
+    grasp_samples: 2000
   deco:
     width_factor: 1.0
     finetune: true    # the paper fine-tunes the pretrained encoder

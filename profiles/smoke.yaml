@@ -28,6 +28,11 @@ model:
   l2g:
     m: 24
     nn: 8
+  gpnet:
+    region_width: 16
+    train_proposals: 64
+    grasp_samples: 32
+    proposal_cap: 2000
 pretrain:
   shapes: 16
   val_shapes: 8
@@ -35,6 +40,8 @@ pretrain:
   steps: 4
   batch_size: 4
 train:
+  models: [l2g, gpnet]
+  deco_models: [l2g_deco, l2g_deco_scratch, gpnet_deco]
   steps: 12
   batch_size: 2
   lr_halve_every: 6

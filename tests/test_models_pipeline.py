@@ -193,8 +193,10 @@ def _fails(cmd: list[str], cwd: Path):
 def test_bench_infer_json(smoke_repo: Path):
     out = run(["l2g-exp", "bench", "infer", "--json", "--views", "1"], smoke_repo)
     result = json.loads(out.stdout)
-    assert set(result["l2g"]) == {"median_ms", "min_ms", "max_ms", "points"}
-    assert result["l2g"]["points"] == 512 and result["l2g"]["min_ms"] > 0
+    assert set(result) == {"l2g", "gpnet", "l2g_deco", "l2g_deco_scratch", "gpnet_deco"}
+    for timing in result.values():
+        assert set(timing) == {"median_ms", "min_ms", "max_ms", "points"}
+        assert timing["points"] == 512 and timing["min_ms"] > 0
 
 
 def test_view_without_display(smoke_repo: Path):
@@ -236,3 +238,19 @@ def test_deco_models_pretraining_and_their_rows(smoke_repo: Path):
     assert "val_view_match" in runs["pretrain-deco"].data.metrics
     assert runs["train-l2g_deco-0"].data.tags["dvc_stage"] == "train_deco@l2g_deco-0"
     assert runs["train-l2g_deco-0"].data.tags["encoder"] == "deco"
+
+
+def test_gpnet_models_are_trained_evaluated_and_tabled(smoke_repo: Path):
+    for model, encoder in (("gpnet", "pointnet2"), ("gpnet_deco", "deco")):
+        t = json.loads((smoke_repo / "reports" / "train" / f"{model}-0.json").read_text())
+        assert t["steps"] == 12 and np.isfinite(t["final"]["loss"])
+        assert "antipodal" in t["final"] and t["sigma"] == []
+        for test_set in ("synthetic", "external"):
+            m = json.loads(
+                (smoke_repo / "reports" / "metrics" / f"{model}-0-{test_set}.json").read_text()
+            )
+            assert m["model"] == model and m["encoder"] == encoder
+            share = m["proposals_per_view"]["capped_share"]  # the smoke profile caps at 2000
+            assert m["proposals_per_view"]["max"] > 0 and 0.0 <= share < 1.0
+    text = (smoke_repo / "reports" / "tables.md").read_text()
+    assert "| GPNet |" in text and "| GPNet+DeCo |" in text

@@ -8,12 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import trimesh
 
 import l2g.train as T
 from l2g.config import (
     Config,
     DeCoModelConfig,
     EncoderConfig,
+    GPNetModelConfig,
     L2GModelConfig,
     ModelConfig,
     PretrainConfig,
@@ -30,6 +32,9 @@ TINY_MODEL = ModelConfig(
 )
 TINY_DECO = dataclasses.replace(
     TINY_MODEL, deco=DeCoModelConfig(width_factor=0.25, k_local=4, k_global=6)
+)
+TINY_GPNET = dataclasses.replace(
+    TINY_MODEL, gpnet=GPNetModelConfig(region_width=8, train_proposals=40, grasp_samples=16)
 )
 TINY_TRAIN = TrainConfig(
     steps=6,
@@ -162,6 +167,10 @@ def tiny_data(tmp_path: Path) -> Path:
             offsets=np.array([0, 2000, 4500]),
         )
         write_npz(ds.grasps(obj_id), **box_grasps(rng))
+        box = trimesh.creation.box((0.06, 0.04, 0.1))
+        box.apply_translation((0, 0, 0.05))
+        ds.mesh(obj_id).parent.mkdir(parents=True, exist_ok=True)
+        box.export(ds.mesh(obj_id))
         objects.append({"id": obj_id, "category": "cuboid", "split": split})
     ds.write_manifest({"objects": objects, "skipped": []})
     return tmp_path / "data"
@@ -301,3 +310,40 @@ def test_precomputed_features_equal_the_encoder_pass():
     again = net.point_features(cloud, encoded=encoded)
     for x, y in zip(direct, again, strict=True):
         torch.testing.assert_close(x, y)
+
+
+def test_gpnet_trains_deterministically_and_predicts(tiny_data: Path, tmp_path: Path):
+    from l2g.evaluate import Predictor
+    from l2g.models.gpnet import GPNet
+
+    cfg = Config(model=TINY_GPNET, train=TINY_TRAIN)
+    a = T.train(cfg, "gpnet", 0, tiny_data, tmp_path / "a", progress=False)
+    b = T.train(cfg, "gpnet", 0, tiny_data, tmp_path / "b", progress=False)
+    wa = T.load_checkpoint(a.checkpoint, "gpnet")["state_dict"]
+    wb = T.load_checkpoint(b.checkpoint, "gpnet")["state_dict"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)  # deterministic
+    first = a.history[0]
+    for key in ("loss", "antipodal", "grasp", "angle", "offset", "antipodal_acc", "grasp_acc"):
+        assert np.isfinite(first[key]), key
+    assert "val_loss" in a.history[1] and "sigma" not in first
+    assert a.report["encoder"]["proposal_seconds"] >= 0 and a.report["sigma"] == []
+    net, model_cfg, _ = T.model_from_checkpoint(a.checkpoint, None)  # the model it holds
+    assert isinstance(net, GPNet)
+    predictor = Predictor(net, model_cfg, score_min=0.0)
+    p = predictor(box_view(np.random.default_rng(7)), np.random.default_rng(0))
+    assert p.proposals > 0 and p.capped == 0
+    assert (np.diff(p.scores) <= 0).all() and (p.widths < 0.085).all()
+    np.testing.assert_allclose(p.contacts.mean(axis=1), p.centres, atol=1e-6)
+
+
+def test_dvc_train_params_name_every_key_that_shapes_a_run():
+    import yaml
+
+    stages = yaml.safe_load((Path(__file__).parents[1] / "dvc.yaml").read_text())["stages"]
+    per_run = {f.name for f in dataclasses.fields(TrainConfig)} - {"models", "deco_models", "seeds"}
+    for stage in ("train", "train_deco"):
+        params = set(stages[stage]["params"])
+        assert {f"train.{k}" for k in per_run} <= params, stage
+        assert not any(p in ("train", "train.models", "train.deco_models") for p in params)
+        assert {"model.points", "model.encoder", "model.l2g", "model.gpnet"} <= params
+    assert "model.deco" in stages["train_deco"]["params"]

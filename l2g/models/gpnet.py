@@ -439,13 +439,75 @@ class GPNetTargets:
     n_positive_candidates: int
 
 
-def training_targets(
+@dataclass
+class ViewCandidates:
+    """Every proposal of one training view with its labels, computed once per view: the cells
+    (`training_cells`, drawn once per view from its seed), the proposals within reach
+    (`make_proposals`) and, for the positive ones only, their targets (a negative's are 0).
+    positive_index (Q,) long into the candidates, positive_targets their ProposalTargets."""
+
+    candidates: Proposals
+    positive: Tensor
+    positive_index: Tensor
+    positive_targets: ProposalTargets
+
+    def targets(self, pick: Tensor) -> ProposalTargets:
+        """The ProposalTargets of candidates pick (M,) long."""
+        p = len(pick)
+        device = pick.device
+        out = ProposalTargets(
+            positive=self.positive[pick],
+            offset=torch.zeros(p, 3, device=device),
+            cos=torch.zeros(p, MAX_ANGLES, device=device),
+            cos_mask=torch.zeros(p, MAX_ANGLES, dtype=torch.bool, device=device),
+        )
+        slot = torch.full((len(self.positive),), -1, dtype=torch.long, device=device)
+        slot[self.positive_index] = torch.arange(len(self.positive_index), device=device)
+        rows = slot[pick]
+        hit = rows >= 0
+        t = self.positive_targets
+        out.offset[hit] = t.offset[rows[hit]].to(out.offset)
+        out.cos[hit] = t.cos[rows[hit]].to(out.cos)
+        out.cos_mask[hit] = t.cos_mask[rows[hit]]
+        return out
+
+
+def view_candidates(
     cloud_m: Tensor,
     box_low: np.ndarray | Tensor,
     box_high: np.ndarray | Tensor,
     pos_c1: Tensor,
     pos_c2: Tensor,
     pos_cos: Tensor,
+    cfg: GPNetConfig,
+    rng: np.random.Generator,
+) -> ViewCandidates:
+    """The labelled proposals of one view (`ViewCandidates`); arguments as
+    `training_targets`, rng draws the training cells."""
+    device = cloud_m.device
+    low, high = (
+        np.asarray(b.detach().cpu() if isinstance(b, Tensor) else b, dtype=np.float64)
+        for b in (box_low, box_high)
+    )
+    cells = torch.as_tensor(training_cells(low, high, rng), device=device)
+    candidates = make_proposals(cloud_m, cells)
+    first, second = torch.cat([pos_c1, pos_c2]), torch.cat([pos_c2, pos_c1])
+    cos = torch.cat([pos_cos, -pos_cos])
+    labels = _targets_near_positives(cloud_m, candidates, first, second, cos, cfg.visible)
+    index = labels.positive.nonzero()[:, 0]
+    return ViewCandidates(
+        candidates=candidates,
+        positive=labels.positive,
+        positive_index=index,
+        positive_targets=ProposalTargets(
+            labels.positive[index], labels.offset[index], labels.cos[index], labels.cos_mask[index]
+        ),
+    )
+
+
+def sample_targets(
+    cloud_m: Tensor,
+    view: ViewCandidates,
     grasp_c1: Tensor,
     grasp_c2: Tensor,
     grasp_cos: Tensor,
@@ -453,47 +515,13 @@ def training_targets(
     cfg: GPNetConfig,
     generator: torch.Generator,
 ) -> GPNetTargets:
-    """GPNet's training data for one view, deterministic given the generator. Metres.
-
-    cloud_m: (N, 3) the view's cloud; box_low, box_high: (3,) the object mesh's bounding box;
-    pos_c1, pos_c2: (Q, 3), pos_cos: (Q,) the positive annotations visible in the view, cosines
-    relative to the order c1 -> c2 (both contact orders are added here); grasp_c1, grasp_c2:
-    (R, 3), grasp_cos: (R,), grasp_label: (R,) the view's annotated grasps, successful and
-    not, for the grasp classifier.
-
-    Proposals: `training_cells` (box) + `make_proposals`, labelled by `proposal_targets`, then
-    up to cfg.train_proposals drawn, cfg.positive_share of them positive where there are
-    enough (the rest negative; positives again where negatives run out).
-
-    Grasp-classifier samples (REFERENCE.md says only "2000 grasps"): up to cfg.grasp_samples
-    annotated grasps whose first contact has a cloud point within cfg.visible (others have no
-    region at their contact), cfg.grasp_positive_share of them successful where there are
-    enough. Each is put on a proposal as the one the network would score it on: the contact
-    is the cloud point nearest its first contact, the cell the grid cell (of all 1000) nearest
-    its centre, so |offset| <= 1/2 for a centre inside the grid; the region is that proposal's
-    local region, the offset (cell centre - grasp centre) / CELL_RADIUS and the cosine the
-    annotated one (order-relative to its first contact). At test the classifier scores the
-    pose head's grasp on its own proposal, whose offset can reach 1 (a positive's cell lies
-    within a radius of its centre); pass the grasps in both contact orders (the second with
-    the cosine negated) to train it on both.
-    """
+    """One training draw of a view (`training_targets`' second half): up to
+    cfg.train_proposals of its candidates and cfg.grasp_samples of its annotated grasps, with
+    their local regions; deterministic given the generator."""
     device, dtype = cloud_m.device, cloud_m.dtype
-    rng = _numpy_rng(generator)
-    low = np.asarray(torch.as_tensor(box_low).cpu(), dtype=np.float64)
-    high = np.asarray(torch.as_tensor(box_high).cpu(), dtype=np.float64)
-    cells = torch.as_tensor(training_cells(low, high, rng), device=device)
-    candidates = make_proposals(cloud_m, cells)
-    first, second = torch.cat([pos_c1, pos_c2]), torch.cat([pos_c2, pos_c1])
-    cos = torch.cat([pos_cos, -pos_cos])
-    all_targets = _targets_near_positives(cloud_m, candidates, first, second, cos, cfg.visible)
-    pick = _draw(all_targets.positive, cfg.train_proposals, cfg.positive_share, generator)
-    proposals = candidates.subset(pick)
-    targets = ProposalTargets(
-        all_targets.positive[pick],
-        all_targets.offset[pick],
-        all_targets.cos[pick],
-        all_targets.cos_mask[pick],
-    )
+    pick = _draw(view.positive, cfg.train_proposals, cfg.positive_share, generator)
+    proposals = view.candidates.subset(pick)
+    targets = view.targets(pick)
 
     label = grasp_label.to(device).bool()
     if len(grasp_c1):
@@ -528,9 +556,53 @@ def training_targets(
         grasp_offset=(grasp.centre - g_centre) / CELL_RADIUS,
         grasp_cos=grasp_cos[chosen].to(dtype),
         grasp_label=label[chosen].to(dtype),
-        n_candidates=len(candidates),
-        n_positive_candidates=int(all_targets.positive.sum()),
+        n_candidates=len(view.candidates),
+        n_positive_candidates=int(view.positive.sum()),
     )
+
+
+def training_targets(
+    cloud_m: Tensor,
+    box_low: np.ndarray | Tensor,
+    box_high: np.ndarray | Tensor,
+    pos_c1: Tensor,
+    pos_c2: Tensor,
+    pos_cos: Tensor,
+    grasp_c1: Tensor,
+    grasp_c2: Tensor,
+    grasp_cos: Tensor,
+    grasp_label: Tensor,
+    cfg: GPNetConfig,
+    generator: torch.Generator,
+) -> GPNetTargets:
+    """GPNet's training data for one view, deterministic given the generator. Metres:
+    `view_candidates` (once per view in training) then `sample_targets` (each draw).
+
+    cloud_m: (N, 3) the view's cloud; box_low, box_high: (3,) the object mesh's bounding box;
+    pos_c1, pos_c2: (Q, 3), pos_cos: (Q,) the positive annotations visible in the view, cosines
+    relative to the order c1 -> c2 (both contact orders are added here); grasp_c1, grasp_c2:
+    (R, 3), grasp_cos: (R,), grasp_label: (R,) the view's annotated grasps, successful and
+    not, for the grasp classifier.
+
+    Proposals: `training_cells` (box) + `make_proposals`, labelled by `proposal_targets`, then
+    up to cfg.train_proposals drawn, cfg.positive_share of them positive where there are
+    enough (the rest negative; positives again where negatives run out).
+
+    Grasp-classifier samples (REFERENCE.md says only "2000 grasps"): up to cfg.grasp_samples
+    annotated grasps whose first contact has a cloud point within cfg.visible (others have no
+    region at their contact), cfg.grasp_positive_share of them successful where there are
+    enough. Each is put on a proposal as the one the network would score it on: the contact
+    is the cloud point nearest its first contact, the cell the grid cell (of all 1000) nearest
+    its centre, so |offset| <= 1/2 for a centre inside the grid; the region is that proposal's
+    local region, the offset (cell centre - grasp centre) / CELL_RADIUS and the cosine the
+    annotated one (order-relative to its first contact). At test the classifier scores the
+    pose head's grasp on its own proposal, whose offset can reach 1 (a positive's cell lies
+    within a radius of its centre); pass the grasps in both contact orders (the second with
+    the cosine negated) to train it on both.
+    """
+    rng = _numpy_rng(generator)
+    view = view_candidates(cloud_m, box_low, box_high, pos_c1, pos_c2, pos_cos, cfg, rng)
+    return sample_targets(cloud_m, view, grasp_c1, grasp_c2, grasp_cos, grasp_label, cfg, generator)
 
 
 @dataclass
