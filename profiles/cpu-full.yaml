@@ -12,6 +12,8 @@ objects:
 annotate:
   candidates: 3000
 train:
+  models: [l2g, gpnet]
+  deco_models: [l2g_deco, l2g_deco_scratch, gpnet_deco]
   seeds: [0, 1, 2]
   steps: 4000
   lr_halve_every: 800

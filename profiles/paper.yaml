@@ -38,6 +38,8 @@ pretrain:             # the paper: ShapeNetPart (~16.9k shapes), 2048 points
   steps: 50000
   batch_size: 16
 train:
+  models: [l2g, gpnet]
+  deco_models: [l2g_deco, l2g_deco_scratch, gpnet_deco]
   seeds: [0, 1, 2]
   steps: 98000
   lr: 1.0e-4         # the authors'
