@@ -31,7 +31,8 @@ ReportsOpt = typer.Option(Path("reports"), "--reports-root", help="Where reports
 WorkersOpt = typer.Option(None, "--workers", help="Worker processes (default: one per core).")
 JsonOpt = typer.Option(False, "--json", help="Print one JSON object on stdout.")
 ModelArg = typer.Argument(
-    "l2g", help="The model: l2g, l2g_deco or l2g_deco_scratch (l2g.config.MODELS)."
+    "l2g",
+    help="The model: l2g, l2g_deco, l2g_deco_scratch, gpnet or gpnet_deco (l2g.config.MODELS).",
 )
 SeedOpt = typer.Option(0, "--seed", help="The training seed.")
 

@@ -175,8 +175,8 @@ class GPNetModelConfig:
     region_width: the local-region network's and heads' width (128 at the paper's scale).
     train_proposals / grasp_samples: proposals (half positive) and annotated grasps (half
     successful) per training view (the authors' 4000 and 2000). proposal_cap: at most this
-    many proposals scored per cloud at evaluation, drawn at random and reported (0: every
-    proposal, the authors'; the timing study always uses every proposal)."""
+    many proposals scored per cloud at evaluation, drawn at random and reported in the
+    metrics (0: every proposal, the authors')."""
 
     region_width: int = 64
     train_proposals: int = 1000
