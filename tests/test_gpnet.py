@@ -320,7 +320,9 @@ def tiny_net(cfg: G.GPNetConfig, seed: int = 0) -> G.GPNet:
 def test_collate_pads_with_masks() -> None:
     cfg = tiny_cfg()
     _, batch = tiny_batch(cfg)
-    assert batch.contact.shape == (2, 200) and batch.region_index.shape == (2, 200, 100)
+    width = int(batch.region_valid.sum(-1).max())  # cut to the widest real region
+    assert batch.contact.shape == (2, 200) and batch.region_index.shape == (2, 200, width)
+    assert 1 <= width < G.LOCAL_POINTS and batch.region_valid[..., -1].any()
     assert batch.proposal_mask.sum(1).tolist() == [200, 150]
     assert not batch.positive[1, 150:].any() and not batch.region_valid[1, 150:].any()
     assert batch.grasp_mask.sum(1).tolist() == [40, 40] and batch.cos.shape == (2, 200, 9)

@@ -144,24 +144,34 @@ def cap_proposals(proposals: Proposals, cap: int, generator: torch.Generator) ->
     return proposals.subset(keep.to(proposals.contact.device))
 
 
+def region_candidates(cloud: Tensor, max_distance: float = LOCAL_DISTANCE) -> Tensor:
+    """(N, W) long: each point's neighbours closer than max_distance in cloud (N, 3), in
+    cloud order, padded with N (W the largest count). Only these can join the local region
+    of a proposal at that contact (`local_regions`), so a cloud's are found once."""
+    n = cloud.shape[0]
+    ball = torch.cdist(cloud, cloud) < max_distance  # (N, N)
+    width = int(ball.sum(1).max().item()) if n else 0
+    return torch.where(ball, torch.arange(n, device=cloud.device), n).sort(dim=1).values[:, :width]
+
+
 def local_regions(
     cloud: Tensor,
     proposals: Proposals,
     k: int = LOCAL_POINTS,
     max_distance: float = LOCAL_DISTANCE,
     chunk: int = 4096,
+    candidates: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """The local region of every proposal: (P, k) long indices into cloud (N, 3) of the first
     k points (in cloud order) with |p - c| (1 + |cos angle(c - g, p - c)|) < max_distance, and
     (P, k) bool which of them are real (a region may hold fewer than k points; the contact
     itself, at distance 0, always belongs). Only points within max_distance of the contact
-    can qualify, so each contact's ball is found once and shared by its cells."""
+    can qualify, so each contact's ball is found once and shared by its cells: candidates,
+    the cloud's `region_candidates` (computed here when not given)."""
     n = cloud.shape[0]
-    ball = torch.cdist(cloud, cloud) < max_distance  # (N, N): candidates per contact
-    width = int(ball.sum(1).max().item())
-    # each contact's candidate points in cloud order, padded with n
-    order = torch.where(ball, torch.arange(n, device=cloud.device), n).sort(dim=1).values
-    candidates = order[:, :width]  # (N, W)
+    if candidates is None:
+        candidates = region_candidates(cloud, max_distance)
+    candidates = candidates.long()
     padded = torch.cat([cloud, cloud.new_zeros(1, 3)])
     index_out, valid_out = [], []
     for start in range(0, len(proposals), chunk):
@@ -190,6 +200,13 @@ def local_regions(
     return torch.cat(index_out), torch.cat(valid_out)
 
 
+def trim_regions(index: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+    """Regions index, valid (..., k) cut to the widest region's real points (at least one):
+    the slots past it are padding in every region, so `region_max` gives the same result."""
+    width = max(1, int(valid.sum(-1).max().item())) if valid.numel() else 1
+    return index[..., :width], valid[..., :width]
+
+
 @dataclass
 class ProposalTargets:
     """Labels of P proposals: positive (P,) bool; offset (P, 3) (g - centre) / radius of the
@@ -202,6 +219,30 @@ class ProposalTargets:
     cos_mask: Tensor
 
 
+def pair_pitches(
+    pos_c1: Tensor, pos_c2: Tensor, pos_cos: Tensor, max_angles: int = 9
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The annotated pitches of each ordered contact pair: pair (Q,) long, the pair of each
+    annotation (equal contacts, in that order), and per pair cos (R, max_angles), mask (R,
+    max_angles) its first max_angles cosines in annotation order."""
+    q = len(pos_c1)
+    if q == 0:
+        empty = pos_cos.new_zeros(0, max_angles)
+        return torch.zeros(0, dtype=torch.long, device=pos_c1.device), empty, empty.bool()
+    _, pair = torch.unique(torch.cat([pos_c1, pos_c2], 1), dim=0, return_inverse=True)
+    order = torch.sort(pair, stable=True).indices
+    sorted_pair = pair[order]
+    first = torch.searchsorted(sorted_pair, sorted_pair, right=False)
+    rank = torch.arange(q, device=pair.device) - first
+    take = rank < max_angles
+    n_pairs = int(pair.max().item()) + 1
+    cos = pos_cos.new_zeros(n_pairs, max_angles)
+    mask = torch.zeros(n_pairs, max_angles, dtype=torch.bool, device=pos_c1.device)
+    cos[sorted_pair[take], rank[take]] = pos_cos[order[take]]
+    mask[sorted_pair[take], rank[take]] = True
+    return pair, cos, mask
+
+
 def proposal_targets(
     cloud: Tensor,
     proposals: Proposals,
@@ -211,10 +252,13 @@ def proposal_targets(
     visible: float = 0.0035,
     radius: float = CELL_RADIUS,
     max_angles: int = 9,
+    pitches: tuple[Tensor, Tensor, Tensor] | None = None,
 ) -> ProposalTargets:
     """Labels and targets of the proposals of cloud (N, 3) from the positive annotations
     pos_c1, pos_c2 (Q, 3), pos_cos (Q,) (order-relative cosines; pass both contact orders,
-    the second with the cosine negated). Metres."""
+    the second with the cosine negated). Metres. pitches: their `pair_pitches` (computed
+    here when not given)."""
+    pair, pair_cos, pair_mask = pitches or pair_pitches(pos_c1, pos_c2, pos_cos, max_angles)
     contact = cloud[proposals.contact]  # (P, 3)
     centre = 0.5 * (pos_c1 + pos_c2)  # (Q, 3)
     at_contact = torch.cdist(contact, pos_c1) <= visible  # (P, Q)
@@ -224,19 +268,12 @@ def proposal_targets(
     best = gap.masked_fill(~match, float("inf")).argmin(1)  # (P,)
     offset = (proposals.centre - centre[best]) / radius
     offset = torch.where(positive[:, None], offset, torch.zeros_like(offset))
-    # the pitches of the matched pair: positives with the same two contacts
-    same_pair = (
-        (torch.linalg.vector_norm(pos_c1[best][:, None] - pos_c1[None], dim=-1) < 1e-9)
-        & (torch.linalg.vector_norm(pos_c2[best][:, None] - pos_c2[None], dim=-1) < 1e-9)
-        & positive[:, None]
-    )  # (P, Q)
-    rank = same_pair.cumsum(1) - 1
-    take = same_pair & (rank < max_angles)
-    cos = pos_cos.new_zeros(len(positive), max_angles)
-    cos_mask = torch.zeros(len(positive), max_angles, dtype=torch.bool, device=cloud.device)
-    rows = take.nonzero(as_tuple=True)
-    cos[rows[0], rank[rows]] = pos_cos[rows[1]]
-    cos_mask[rows[0], rank[rows]] = True
+    if len(pair):  # the pitches of the matched pair: positives with the same two contacts
+        cos = torch.where(positive[:, None], pair_cos[pair[best]], 0.0)
+        cos_mask = pair_mask[pair[best]] & positive[:, None]
+    else:
+        cos = pos_cos.new_zeros(len(positive), max_angles)
+        cos_mask = torch.zeros(len(positive), max_angles, dtype=torch.bool, device=cloud.device)
     return ProposalTargets(positive, offset, cos, cos_mask)
 
 
@@ -401,10 +438,18 @@ def _targets_near_positives(
     near_point = torch.cdist(cloud, first).amin(1) <= visible  # (N,)
     rows = near_point[proposals.contact].nonzero()[:, 0]
     chunk = max(1, max_elements // len(first))
+    pitches = pair_pitches(first, second, cos, MAX_ANGLES)
     for start in range(0, len(rows), chunk):
         r = rows[start : start + chunk]
         t = proposal_targets(
-            cloud, proposals.subset(r), first, second, cos, visible=visible, max_angles=MAX_ANGLES
+            cloud,
+            proposals.subset(r),
+            first,
+            second,
+            cos,
+            visible=visible,
+            max_angles=MAX_ANGLES,
+            pitches=pitches,
         )
         targets.positive[r], targets.offset[r] = t.positive, t.offset
         targets.cos[r], targets.cos_mask[r] = t.cos, t.cos_mask
@@ -444,12 +489,14 @@ class ViewCandidates:
     """Every proposal of one training view with its labels, computed once per view: the cells
     (`training_cells`, drawn once per view from its seed), the proposals within reach
     (`make_proposals`) and, for the positive ones only, their targets (a negative's are 0).
-    positive_index (Q,) long into the candidates, positive_targets their ProposalTargets."""
+    positive_index (Q,) long into the candidates, positive_targets their ProposalTargets;
+    regions the cloud's `region_candidates` (int32: the local regions of each draw)."""
 
     candidates: Proposals
     positive: Tensor
     positive_index: Tensor
     positive_targets: ProposalTargets
+    regions: Tensor
 
     def targets(self, pick: Tensor) -> ProposalTargets:
         """The ProposalTargets of candidates pick (M,) long."""
@@ -502,6 +549,7 @@ def view_candidates(
         positive_targets=ProposalTargets(
             labels.positive[index], labels.offset[index], labels.cos[index], labels.cos_mask[index]
         ),
+        regions=region_candidates(cloud_m).int(),
     )
 
 
@@ -543,6 +591,7 @@ def sample_targets(
             torch.cat([proposals.cell, grasp.cell]),
             torch.cat([proposals.centre, grasp.centre]),
         ),
+        candidates=view.regions,
     )
     p = len(proposals)
     return GPNetTargets(
@@ -656,11 +705,19 @@ def collate_targets(views: list[GPNetTargets]) -> GPNetBatch:
         device = views[0].region_index.device
         return torch.arange(n, device=device)[None] < torch.tensor(lengths, device=device)[:, None]
 
+    region_index, region_valid = trim_regions(
+        _pad_stack([v.region_index for v in views], p),
+        _pad_stack([v.region_valid for v in views], p),
+    )
+    grasp_index, grasp_valid = trim_regions(
+        _pad_stack([v.grasp_index for v in views], s),
+        _pad_stack([v.grasp_valid for v in views], s),
+    )
     return GPNetBatch(
         contact=_pad_stack([v.proposals.contact for v in views], p),
         centre=_pad_stack([v.proposals.centre for v in views], p),
-        region_index=_pad_stack([v.region_index for v in views], p),
-        region_valid=_pad_stack([v.region_valid for v in views], p),
+        region_index=region_index,
+        region_valid=region_valid,
         positive=_pad_stack([v.targets.positive for v in views], p),
         offset=_pad_stack([v.targets.offset for v in views], p),
         cos=_pad_stack([v.targets.cos for v in views], p),
@@ -668,8 +725,8 @@ def collate_targets(views: list[GPNetTargets]) -> GPNetBatch:
         proposal_mask=mask([len(v.proposals) for v in views], p),
         grasp_contact=_pad_stack([v.grasp.contact for v in views], s),
         grasp_centre=_pad_stack([v.grasp.centre for v in views], s),
-        grasp_index=_pad_stack([v.grasp_index for v in views], s),
-        grasp_valid=_pad_stack([v.grasp_valid for v in views], s),
+        grasp_index=grasp_index,
+        grasp_valid=grasp_valid,
         grasp_offset=_pad_stack([v.grasp_offset for v in views], s),
         grasp_cos=_pad_stack([v.grasp_cos for v in views], s),
         grasp_label=_pad_stack([v.grasp_label for v in views], s),
@@ -695,7 +752,7 @@ def region_max(
             idx = index[:, start : start + chunk]  # (B, p, k)
             vals = gather_points(terms, idx)  # (B, p, k, H), rows copied whole
             vals.masked_fill_(~valid[:, start : start + chunk, :, None], float("-inf"))
-            winners.append(torch.gather(idx, 2, vals.argmax(2)))  # (B, p, H) point indices
+            winners.append(torch.gather(idx, 2, vals.max(2).indices))  # (B, p, H) point indices
     point = torch.cat(winners, 1) if winners else index.new_zeros(b, 0, h)
     return torch.gather(terms, 1, point)
 
@@ -861,10 +918,11 @@ class GPNet(nn.Module):
         cloud_b = cloud_m[None]
         features, _ = self.encoder(normalise_points(cloud_b))
         terms = self.region.point_terms(features, cloud_b)
+        regions = region_candidates(cloud_m)
         parts: list[list[Tensor]] = []
         for start in range(0, len(proposals), PREDICT_CHUNK):
             sub = proposals.subset(slice(start, start + PREDICT_CHUNK))
-            index, valid = local_regions(cloud_m, sub)
+            index, valid = trim_regions(*local_regions(cloud_m, sub, candidates=regions))
             z = self._proposal_features(
                 features,
                 terms,
