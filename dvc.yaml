@@ -93,6 +93,7 @@ stages:
     deps:
       - stages/pretrain_deco.py
       - l2g/pretrain.py
+      - l2g/tracking.py
       - l2g/models/deco.py
       - l2g/models/geometry.py
       - l2g/objects/procedural.py
@@ -297,6 +298,28 @@ stages:
           cache: false
       - reports/metrics/${item.model}-${item.seed}-external.json:
           cache: false
+  timing:    # the time-complexity study: every trained model on the same clouds, one process
+    cmd: python stages/timing.py
+    deps:
+      - stages/timing.py
+      - l2g/evaluate.py
+      - l2g/models
+      - l2g/grasp.py
+      - l2g/dataset.py
+      - data/runs
+      - data/synthetic/manifest.json
+      - data/synthetic/views
+    params:
+      - timing
+      - evaluate.score_min
+      - evaluate.max_width
+      - evaluate.seed
+      - train.models
+      - train.deco_models
+      - train.seeds
+    metrics:
+      - reports/timing.json:
+          cache: false
   report:
     cmd: python stages/report.py
     deps:
@@ -305,6 +328,7 @@ stages:
       - reports/metrics
       - reports/train
       - reports/pretrain
+      - reports/timing.json
     params:
       - profile
     outs:

@@ -174,9 +174,8 @@ class GPNetModelConfig:
 
     region_width: the local-region network's and heads' width (128 at the paper's scale).
     train_proposals / grasp_samples: proposals (half positive) and annotated grasps (half
-    successful) per training view (the authors' 4000 and 2000). proposal_cap: at most this
-    many proposals scored per cloud at evaluation, drawn at random and reported in the
-    metrics (0: every proposal, the authors')."""
+    successful) per training view (the authors' 4000 and 2000). How many proposals are
+    scored at test is evaluate.proposal_cap (evaluation) and every one in the timing stage."""
 
     region_width: int = 64
     train_proposals: int = 1000
@@ -184,15 +183,14 @@ class GPNetModelConfig:
     positive_share: float = 0.5
     grasp_positive_share: float = 0.5
     angle_weight: float = 0.01
-    proposal_cap: int = 0
 
     def __post_init__(self) -> None:
         if min(self.region_width, self.train_proposals, self.grasp_samples) < 1:
             raise ConfigError("model.gpnet: region_width, train_proposals, grasp_samples >= 1")
         if not (0 <= self.positive_share <= 1 and 0 <= self.grasp_positive_share <= 1):
             raise ConfigError("model.gpnet: positive_share, grasp_positive_share in [0, 1]")
-        if self.angle_weight < 0 or self.proposal_cap < 0:
-            raise ConfigError("model.gpnet: angle_weight >= 0, proposal_cap >= 0 (0: no cap)")
+        if self.angle_weight < 0:
+            raise ConfigError("model.gpnet: angle_weight >= 0")
 
 
 @dataclass(frozen=True)
@@ -258,17 +256,17 @@ class TrainConfig:
     by epoch 100 in the paper (REFERENCE.md).
     """
 
-    models: tuple[str, ...] = ("l2g",)  # on PointNet++ (DVC stages train, evaluate)
+    models: tuple[str, ...] = ("l2g", "gpnet")  # on PointNet++ (DVC stages train, evaluate)
     # on DeCo (train_deco, evaluate_deco: they also depend on DeCo's code and pretrained weights)
-    deco_models: tuple[str, ...] = ("l2g_deco", "l2g_deco_scratch")
+    deco_models: tuple[str, ...] = ("l2g_deco", "gpnet_deco", "l2g_deco_scratch")
     seeds: tuple[int, ...] = (0,)
-    steps: int = 2000
+    steps: int = 800
     batch_size: int = 8
     lr: float = 1.0e-3
     weight_decay: float = 1.0e-4
-    lr_halve_every: int = 400
-    t_lr: float = 0.004
-    checkpoint_every: int = 250
+    lr_halve_every: int = 160
+    t_lr: float = 0.01
+    checkpoint_every: int = 200
     log_every: int = 10
     classifier_grasps: int = 1000  # annotated grasps per cloud for the classifier
     classifier_positive: float = 0.3  # their positive share
@@ -305,7 +303,11 @@ class TrainConfig:
 class EvaluateConfig:
     """Predictions on the test sets and their metrics (l2g/evaluate.py, REFERENCE.md).
 
-    The test sets are the synthetic set's test split and the whole external set."""
+    The test sets are the synthetic set's test split and the whole external set.
+    views_per_object: the first this many views of each test object (0: every view).
+    proposal_cap: GPNet scores at most this many of a cloud's proposals, drawn at random
+    (0: every one, the authors'); how many were left out is in the metrics. The timing
+    stage always scores every proposal."""
 
     score_min: float = 0.5
     max_width: float = 0.085  # m
@@ -317,14 +319,33 @@ class EvaluateConfig:
     record_views_per_object: int = 1  # views of each object in the Rerun recording
     warmup: int = 3  # untimed predictions before the timed ones
     seed: int = 0
+    views_per_object: int = 2
+    proposal_cap: int = 4000
 
     def __post_init__(self) -> None:
+        if self.views_per_object < 0 or self.proposal_cap < 0:
+            raise ConfigError("evaluate.views_per_object, evaluate.proposal_cap must be >= 0")
         if not self.ks or min(self.ks) < 1 or max(self.ks) > 100:
             raise ConfigError("evaluate.ks must be percentages in [1, 100]")
         if self.sim_per_view < 0 or self.record_views_per_object < 1:
             raise ConfigError(
                 "evaluate.sim_per_view must be >= 0, evaluate.record_views_per_object >= 1"
             )
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    """The time-complexity study (l2g.pipeline.timing_stage): every trained model of the
+    profile (first seed) on the same clouds, in one process, after warm-up, raw cloud to
+    grasps, GPNet scoring every proposal. clouds: the first views of the synthetic test
+    split, at most this many (one per object, then the next view of each)."""
+
+    clouds: int = 20
+    warmup: int = 3
+
+    def __post_init__(self) -> None:
+        if self.clouds < 1 or self.warmup < 0:
+            raise ConfigError("timing.clouds must be >= 1 and timing.warmup >= 0")
 
 
 @dataclass(frozen=True)
@@ -337,6 +358,7 @@ class Config:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
 
 
 def stage_hash(*sections: Any) -> str:

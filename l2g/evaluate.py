@@ -93,8 +93,12 @@ class Predictor:
         score_min: float = 0.5,
         max_width: float = 0.085,
         device: torch.device | str = "cpu",
+        proposal_cap: int | None = None,
     ) -> None:
+        """proposal_cap: GPNet scores at most this many proposals (0: every one; None: its
+        config's, every one unless set)."""
         self.net = net.eval().to(device)
+        self.proposal_cap = proposal_cap
         self.points = model.points
         self.score_min, self.max_width = score_min, max_width
         self.device = torch.device(device)
@@ -107,7 +111,7 @@ class Predictor:
         if isinstance(self.net, GPNet):
             generator = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
             x = torch.from_numpy(cloud.astype(np.float32)).to(self.device)
-            out = self.net.predict(x, generator)
+            out = self.net.predict(x, generator, cap=self.proposal_cap)
             proposals, capped = int(out["n_proposals"]), int(out["n_capped"])
         else:
             x = torch.from_numpy((cloud / _SCALE).astype(np.float32))[None].to(self.device)
@@ -267,14 +271,21 @@ def test_objects(data_root: Path, test_set: str, split: str = "test") -> tuple[D
 
 
 def predict_set(
-    predictor: Predictor, ds: DataSet, objects: Sequence[dict], seed: int, warmup: int
+    predictor: Predictor,
+    ds: DataSet,
+    objects: Sequence[dict],
+    seed: int,
+    warmup: int,
+    views_per_object: int = 0,
 ) -> list[tuple[dict, int, Prediction, np.ndarray]]:
-    """Predictions for every view of every object: (object, view, prediction, cleaned view).
-    `warmup` untimed predictions on the first view come first."""
+    """Predictions for every view of every object (the first views_per_object views of
+    each when > 0): (object, view, prediction, cleaned view). `warmup` untimed predictions
+    on the first view come first."""
     out = []
     for i, obj in enumerate(objects):
         views = read_npz(ds.views(obj["id"]), ("points", "offsets"))
-        for v in range(len(views["offsets"]) - 1):
+        n_views = len(views["offsets"]) - 1
+        for v in range(min(n_views, views_per_object) if views_per_object else n_views):
             raw = view_points(views, v)
             if i == 0 and v == 0:
                 for _ in range(warmup):
@@ -301,7 +312,7 @@ def evaluate_set(
     ds, objects = test_objects(data_root, test_set, split)
     if not objects:
         raise ValueError(f"{ds.root}: no test objects")
-    predictions = predict_set(predictor, ds, objects, cfg.seed, cfg.warmup)
+    predictions = predict_set(predictor, ds, objects, cfg.seed, cfg.warmup, cfg.views_per_object)
     jobs, picks = [], []
     for obj, v, pred, _ in predictions:
         pick = sim_subsample(
@@ -359,6 +370,8 @@ def evaluate_set(
         )
     summary = aggregate(rows, cfg.ks)
     summary["test_set"] = f"synthetic-{split}" if test_set == "synthetic" else test_set
+    summary["views_per_object"] = cfg.views_per_object
+    summary["proposal_cap"] = cfg.proposal_cap
     summary["simulated"] = int(sum(r["simulated"] for r in rows))
     summary["sim_estimated"] = bool(
         sum(r["simulated"] for r in rows) < sum(r["grasps"] for r in rows)

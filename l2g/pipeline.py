@@ -922,7 +922,9 @@ def evaluate_stage(
     device = resolve_device(config.train.device)
     ckpt = Path(data_root) / "runs" / name / "checkpoint.pt"
     net, model_cfg, payload = model_from_checkpoint(ckpt, model, device)
-    predictor = Predictor(net, model_cfg, ecfg.score_min, ecfg.max_width, device)
+    predictor = Predictor(
+        net, model_cfg, ecfg.score_min, ecfg.max_width, device, proposal_cap=ecfg.proposal_cap
+    )
     tracker = Tracker(root=reports_root.resolve().parent)
     tags = {
         "stage": "evaluate",
@@ -988,6 +990,118 @@ def evaluate_stage(
     return out
 
 
+def timing_clouds(data_root: Path, count: int) -> list[tuple[str, int, np.ndarray]]:
+    """The timing study's clouds: (object, view, raw points) of the synthetic test split,
+    the first view of every object, then the second of each, ... at most `count`."""
+    from l2g.evaluate import test_objects
+
+    ds, objects = test_objects(Path(data_root), "synthetic")
+    views = {o["id"]: read_npz(ds.views(o["id"]), ("points", "offsets")) for o in objects}
+    out: list[tuple[str, int, np.ndarray]] = []
+    for v in range(max((len(x["offsets"]) - 1 for x in views.values()), default=0)):
+        for o in objects:
+            if len(out) < count and v < len(views[o["id"]]["offsets"]) - 1:
+                out.append((o["id"], v, view_points(views[o["id"]], v)))
+    if not out:
+        raise ValueError(f"{ds.root}: no test views to time")
+    return out
+
+
+def timing_stage(
+    config: Config, data_root: Path = Path("data"), reports_root: Path = Path("reports")
+) -> dict:
+    """The time-complexity study: every trained model of the profile (its first seed) on the
+    same test clouds, one after the other in this process, each after `timing.warmup`
+    untimed runs; raw cloud to filtered grasps (`l2g.evaluate.Predictor`), GPNet scoring
+    every proposal its algorithm forms. reports/timing.json; one MLflow run per model in
+    the experiment `timing`."""
+    from l2g.config import MODELS
+    from l2g.dataset import view_rng
+    from l2g.evaluate import Predictor
+    from l2g.tracking import Tracker
+    from l2g.train import model_from_checkpoint, resolve_device
+
+    ecfg, tcfg = config.evaluate, config.timing
+    seed = config.train.seeds[0]
+    device = resolve_device(config.train.device)
+    clouds = timing_clouds(Path(data_root), tcfg.clouds)
+    tracker = Tracker(root=reports_root.resolve().parent)
+    results: dict[str, dict] = {}
+    for model in [*config.train.models, *config.train.deco_models]:
+        name = run_name(model, seed)
+        net, model_cfg, payload = model_from_checkpoint(
+            Path(data_root) / "runs" / name / "checkpoint.pt", model, device
+        )
+        predictor = Predictor(
+            net, model_cfg, ecfg.score_min, ecfg.max_width, device, proposal_cap=0
+        )
+        first_id, first_view, first_cloud = clouds[0]
+        for _ in range(tcfg.warmup):
+            predictor(first_cloud, view_rng(ecfg.seed, first_id, first_view))
+        preds = [predictor(raw, view_rng(ecfg.seed, oid, v)) for oid, v, raw in clouds]
+        ms = np.array([1000.0 * p.seconds for p in preds])
+        result = {
+            "encoder": MODELS[model][1],
+            "seed": seed,
+            "points": model_cfg.points,
+            "min_ms": float(ms.min()),
+            "median_ms": float(np.median(ms)),
+            "max_ms": float(ms.max()),
+            "mean_ms": float(ms.mean()),
+            "grasps_per_cloud": float(np.mean([len(p.scores) for p in preds])),
+        }
+        if MODELS[model][0] == "gpnet":
+            n = np.array([p.proposals for p in preds])
+            result["proposals"] = {
+                "mean": float(n.mean()),
+                "min": int(n.min()),
+                "max": int(n.max()),
+            }
+            result["capped"] = int(sum(p.capped for p in preds))  # 0: every proposal scored
+        results[model] = result
+        run_id = tracker.start(
+            "timing",
+            f"timing-{name}",
+            {
+                "stage": "timing",
+                "dvc_stage": "timing",
+                "study": "timing",
+                "model": model,
+                "encoder": MODELS[model][1],
+                "variant": "full",
+                "seed": seed,
+                "fraction": 1.0,
+                "params_hash": payload["run_hash"],
+                "profile": config.profile,
+            },
+            {"timing": asdict(tcfg)},
+        )
+        tracker.log_metrics(
+            run_id,
+            {k: v for k, v in result.items() if k.endswith("_ms") or k == "grasps_per_cloud"},
+        )
+        tracker.finish(run_id)
+    report = {
+        "test_set": "synthetic-test",
+        "clouds": len(clouds),
+        "views": [f"{oid}/view_{v}" for oid, v, _ in clouds],
+        "warmup": tcfg.warmup,
+        "device": str(device),
+        "torch_threads": torch_threads(),
+        "models": results,
+        "profile": config.profile,
+        "commit": git_commit(Path.cwd()),
+    }
+    write_json(Path(reports_root) / "timing.json", report)
+    return report
+
+
+def torch_threads() -> int:
+    import torch
+
+    return int(torch.get_num_threads())
+
+
 def report_stage(config: Config, reports_root: Path = Path("reports")) -> list[dict]:
     """reports/tables.md and tables.csv from reports/metrics, reports/train and
     reports/pretrain."""
@@ -1001,6 +1115,7 @@ def report_stage(config: Config, reports_root: Path = Path("reports")) -> list[d
         config.profile,
         git_commit(reports_root.resolve().parent),
         reports_root / "pretrain" / "deco.json",
+        reports_root / "timing.json",
     )
 
 
@@ -1016,6 +1131,9 @@ def model_stage_main(stage: str, argv: list[str]) -> None:
         return
     if stage == "pretrain_deco":
         pretrain_stage(config)
+        return
+    if stage == "timing":
+        timing_stage(config)
         return
     if len(argv) != 2 or not argv[1].isdigit():
         raise SystemExit(f"usage: python stages/{stage}.py MODEL SEED")

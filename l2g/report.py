@@ -104,20 +104,6 @@ def table_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                                 "seeds": n,
                             }
                         )
-            for metric in ("min", "median", "max"):
-                mean, std, n = _stat([(r.get("inference_ms") or {}).get(metric) for r in runs])
-                rows.append(
-                    {
-                        "table": table,
-                        "test_set": test_set,
-                        "model": model,
-                        "metric": f"inference_ms_{metric}",
-                        "k": "",
-                        "mean": mean,
-                        "std": std,
-                        "seeds": n,
-                    }
-                )
             baseline += [r["random_candidate"]["success"] for r in runs[:1]]
         if baseline:
             mean, _, _ = _stat(baseline)
@@ -150,8 +136,9 @@ def render_markdown(
     profile: str,
     commit: str,
     pretraining: dict[str, Any] | None = None,
+    timing: dict[str, Any] | None = None,
 ) -> str:
-    """reports/tables.md from the long-format rows."""
+    """reports/tables.md from the long-format rows (timing: reports/timing.json)."""
     index = {(r["table"], r["model"], r["metric"], str(r["k"])): r for r in rows}
     lines = [
         "# Results",
@@ -174,7 +161,9 @@ def render_markdown(
         ks = sorted({int(r["k"]) for r in rows if r["table"] == table and r["k"] != ""})
         runs = [m for m in metrics if m["test_set"] == test_set]
         views = runs[0]["views"] if runs else 0
-        lines += [f"## {table}: {title}", "", f"{views} test views, all views."]
+        per_object = runs[0].get("views_per_object", 0) if runs else 0
+        which = f"the first {per_object} of each object" if per_object else "all views"
+        lines += [f"## {table}: {title}", "", f"{views} test views, {which}."]
         for suffix, caption in (
             ("", ""),
             ("_strict", "Authors' strict rule variant (finger orders distinct)."),
@@ -210,7 +199,7 @@ def render_markdown(
         lines += paper_lines(
             paper_figures.TABLE_I if table == "Table I" else paper_figures.TABLE_II
         )
-    lines += timing_lines(rows)
+    lines += timing_lines(timing)
     lines += pretrain_lines(pretraining)
     lines += training_lines(training)
     return "\n".join(lines) + "\n"
@@ -262,31 +251,51 @@ def pretrain_lines(pretraining: dict[str, Any] | None) -> list[str]:
     ]
 
 
-def timing_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
-    """Inference time per shape (raw cloud to grasps) per model and test set."""
-    index = {(r["table"], r["model"], r["metric"]): r for r in rows}
-    models = sorted({r["model"] for r in rows if r["metric"].startswith("inference_ms")})
-    if not models:
+def timing_rows(timing: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """The timing study's figures as long-format rows (table "Timing")."""
+    if not timing:
         return []
-    lines = [
-        "## Inference time per shape",
-        "",
-        "Milliseconds from the raw view to the filtered, sorted grasps (cleaning, resampling, "
-        "sampling and grouping included, nothing cached), one process, after warm-up.",
-        "",
-        "| model | test set | min | median | max |",
-        "|---|---|---|---|---|",
+    return [
+        {
+            "table": "Timing",
+            "test_set": timing["test_set"],
+            "model": model,
+            "metric": f"inference_ms_{s}",
+            "k": "",
+            "mean": r[f"{s}_ms"],
+            "std": None,
+            "seeds": 1,
+        }
+        for model, r in timing["models"].items()
+        for s in ("min", "median", "max")
     ]
-    for table, test_set, _ in TABLES:
-        for model in models:
-            vals = [
-                index.get((table, model, f"inference_ms_{s}")) for s in ("min", "median", "max")
-            ]
-            if all(v and v["mean"] is not None for v in vals):
-                cells = [f"{v['mean']:.1f}" for v in vals]
-                lines.append(
-                    f"| {MODEL_NAMES.get(model, model)} | {test_set} | " + " | ".join(cells) + " |"
-                )
+
+
+def timing_lines(timing: dict[str, Any] | None) -> list[str]:
+    """The time-complexity table: inference time per shape per model (reports/timing.json)."""
+    if not timing:
+        return []
+    models = _model_order(set(timing["models"]))
+    lines = [
+        "## Time complexity: inference time per shape",
+        "",
+        f"Milliseconds from the raw view to the filtered, sorted grasps (cleaning, resampling, "
+        f"sampling, grouping and the encoder included, nothing cached) on the same "
+        f"{timing['clouds']} {timing['test_set']} views, every model in one process "
+        f"({timing['device']}, {timing['torch_threads']} threads) after {timing['warmup']} "
+        "warm-up runs; GPNet scores every proposal its algorithm forms (no cap).",
+        "",
+        "| model | min | median | max | grasps per view | proposals per view (min-max) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for model in models:
+        r = timing["models"][model]
+        prop = r.get("proposals")
+        span = f"{prop['mean']:.0f} ({prop['min']}-{prop['max']})" if prop else "-"
+        lines.append(
+            f"| {MODEL_NAMES.get(model, model)} | {r['min_ms']:.1f} | {r['median_ms']:.1f} | "
+            f"{r['max_ms']:.1f} | {r['grasps_per_cloud']:.1f} | {span} |"
+        )
     ref = paper_figures.TIMING
     lines += [
         "",
@@ -341,6 +350,7 @@ def write_tables(
     profile: str,
     commit: str,
     pretrain_file: Path | None = None,
+    timing_file: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Write out_dir/tables.csv and tables.md; returns the CSV rows."""
     metrics = read_metrics(metrics_dir)
@@ -352,7 +362,12 @@ def write_tables(
         if pretrain_file is not None and Path(pretrain_file).is_file()
         else None
     )
-    rows = table_rows(metrics)
+    timing = (
+        json.loads(Path(timing_file).read_text())
+        if timing_file is not None and Path(timing_file).is_file()
+        else None
+    )
+    rows = table_rows(metrics) + timing_rows(timing)
     buf = io.StringIO()
     fields = ["table", "test_set", "model", "metric", "k", "mean", "std", "seeds"]
     writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
@@ -362,7 +377,7 @@ def write_tables(
     write_text(Path(out_dir) / "tables.csv", buf.getvalue())
     write_text(
         Path(out_dir) / "tables.md",
-        render_markdown(rows, metrics, training, profile, commit, pretraining),
+        render_markdown(rows, metrics, training, profile, commit, pretraining, timing),
     )
     return rows
 

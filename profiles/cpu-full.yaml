@@ -13,8 +13,11 @@ annotate:
   candidates: 3000
 train:
   models: [l2g, gpnet]
-  deco_models: [l2g_deco, l2g_deco_scratch, gpnet_deco]
+  deco_models: [l2g_deco, gpnet_deco, l2g_deco_scratch]
   seeds: [0, 1, 2]
   steps: 4000
   lr_halve_every: 800
   t_lr: 0.0015
+evaluate:
+  views_per_object: 0  # every view of every test object
+  proposal_cap: 0      # GPNet scores every proposal, as the authors' code

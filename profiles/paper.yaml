@@ -39,7 +39,7 @@ pretrain:             # the paper: ShapeNetPart (~16.9k shapes), 2048 points
   batch_size: 16
 train:
   models: [l2g, gpnet]
-  deco_models: [l2g_deco, l2g_deco_scratch, gpnet_deco]
+  deco_models: [l2g_deco, gpnet_deco, l2g_deco_scratch]
   seeds: [0, 1, 2]
   steps: 98000
   lr: 1.0e-4         # the authors'
@@ -49,3 +49,6 @@ train:
   checkpoint_every: 2000
   log_every: 50
   predicted_weight: 0.0  # the authors' code: the classifier learns from annotated grasps only
+evaluate:
+  views_per_object: 0  # every view of every test object
+  proposal_cap: 0      # GPNet scores every proposal, as the authors' code

@@ -32,7 +32,6 @@ model:
     region_width: 16
     train_proposals: 64
     grasp_samples: 32
-    proposal_cap: 2000
 pretrain:
   shapes: 16
   val_shapes: 8
@@ -51,4 +50,9 @@ train:
   classifier_grasps: 64
 evaluate:
   warmup: 1
+  proposal_cap: 2000
+  views_per_object: 0 # every view (the default profile evaluates the first 2)
   score_min: 0.0      # a few steps of training score every grasp below 0.5; keep them all
+timing:
+  clouds: 4
+  warmup: 1

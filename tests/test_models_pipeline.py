@@ -254,3 +254,53 @@ def test_gpnet_models_are_trained_evaluated_and_tabled(smoke_repo: Path):
             assert m["proposals_per_view"]["max"] > 0 and 0.0 <= share < 1.0
     text = (smoke_repo / "reports" / "tables.md").read_text()
     assert "| GPNet |" in text and "| GPNet+DeCo |" in text
+
+
+def test_timing_study_times_every_model_on_the_same_clouds(smoke_repo: Path):
+    timing = json.loads((smoke_repo / "reports" / "timing.json").read_text())
+    models = {"l2g", "gpnet", "l2g_deco", "l2g_deco_scratch", "gpnet_deco"}
+    assert set(timing["models"]) == models and timing["test_set"] == "synthetic-test"
+    ds = DataSet(smoke_repo / "data" / "synthetic")
+    first = {f"{o['id']}/view_0" for o in ds.objects("test")}
+    assert first <= set(timing["views"]) and len(timing["views"]) == timing["clouds"]
+    for model, r in timing["models"].items():
+        assert 0 < r["min_ms"] <= r["median_ms"] <= r["max_ms"], model
+    for model in ("gpnet", "gpnet_deco"):  # every proposal scored: no cap in this study
+        r = timing["models"][model]
+        assert r["capped"] == 0 and r["proposals"]["min"] > 0
+    m = json.loads((smoke_repo / "reports" / "metrics" / "gpnet-0-synthetic.json").read_text())
+    assert m["proposal_cap"] == 2000 and m["views_per_object"] == 0
+    text = (smoke_repo / "reports" / "tables.md").read_text()
+    assert "## Time complexity" in text and "no cap" in text
+    section = text[text.index("## Time complexity") :]
+    assert "| GPNet |" in section and "| L2G |" in section
+    with (smoke_repo / "reports" / "tables.csv").open() as f:
+        keys = {(r["table"], r["model"], r["metric"]) for r in csv.DictReader(f)}
+    assert ("Timing", "gpnet", "inference_ms_max") in keys
+
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{smoke_repo / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("timing")
+    runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
+    assert set(runs) == {f"timing-{m}-0" for m in models}
+    tags = runs["timing-gpnet-0"].data.tags
+    assert tags["study"] == "timing" and tags["model"] == "gpnet" and tags["fraction"] == "1.0"
+    assert "max_ms" in runs["timing-gpnet-0"].data.metrics
+
+
+def test_views_per_object_takes_the_first_views(smoke_repo: Path):
+    from l2g.evaluate import predict_set, test_objects
+
+    ds, objects = test_objects(smoke_repo / "data", "synthetic")
+    calls = []
+
+    def predictor(points: np.ndarray, rng: np.random.Generator) -> str:
+        calls.append(len(points))
+        return "prediction"
+
+    every = predict_set(predictor, ds, objects, seed=0, warmup=0)
+    first = predict_set(predictor, ds, objects, seed=0, warmup=0, views_per_object=1)
+    assert len(every) == 2 * len(objects)  # the smoke profile renders 2 views per object
+    assert [(o["id"], v) for o, v, _, _ in first] == [(o["id"], 0) for o in objects]
+    assert all(p == "prediction" for _, _, p, _ in first)
