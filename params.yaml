@@ -55,7 +55,6 @@ model:                # l2g/models; the paper's sizes are in profiles/paper.yaml
     positive_share: 0.5
     grasp_positive_share: 0.5
     angle_weight: 0.01
-    proposal_cap: 0   # proposals scored per cloud at evaluation (0: every one, the authors')
   deco:               # the +DeCo models' encoder (l2g/models/deco.py)
     width_factor: 0.5 # 64-d point / 576-d global features, as PointNet++ here (paper: 1.0)
     k_local: 8
@@ -73,16 +72,16 @@ pretrain:             # pretrain_deco (l2g/pretrain.py): denoise + contrast on a
   seed: 0
   device: auto
 train:                # l2g/train.py
-  models: [l2g]       # on PointNet++
-  deco_models: [l2g_deco, l2g_deco_scratch]  # on DeCo, pretrained and untrained (the control)
-  seeds: [0]
-  steps: 2000         # optimiser steps
+  models: [l2g, gpnet]  # on PointNet++
+  deco_models: [l2g_deco, gpnet_deco, l2g_deco_scratch]  # on DeCo, pretrained; the control
+  seeds: [0]                                             # untrained (README: the budget)
+  steps: 800          # optimiser steps, the same for every model
   batch_size: 8
   lr: 1.0e-3          # the paper's 1e-4 for a run ~50x shorter (README: deviations)
   weight_decay: 1.0e-4
-  lr_halve_every: 400 # a fifth of the run (paper: every 100 of 500 epochs)
-  t_lr: 0.004         # the temperature's own learning rate: sigma at its floor by ~15%
-  checkpoint_every: 250
+  lr_halve_every: 160 # a fifth of the run (paper: every 100 of 500 epochs)
+  t_lr: 0.01          # the temperature's own learning rate: sigma at its floor by ~20%
+  checkpoint_every: 200
   log_every: 10
   classifier_grasps: 1000
   classifier_positive: 0.3
@@ -103,3 +102,9 @@ evaluate:             # l2g/evaluate.py
   record_views_per_object: 1  # views of each test object in the Rerun recordings
   warmup: 3
   seed: 0
+  views_per_object: 2 # the first 2 of each test object's 5 views (0: all; the budget)
+  proposal_cap: 4000  # GPNet scores at most this many of a cloud's ~10^5 proposals, at
+                      # random, reported in the metrics (0: all, the authors'; timing: all)
+timing:               # the time-complexity study: every model on the same clouds
+  clouds: 20
+  warmup: 3

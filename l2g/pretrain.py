@@ -42,6 +42,7 @@ from torch import Tensor, nn
 
 from l2g.models.deco import DeCoConfig, DeCoEncoder
 from l2g.models.geometry import NORMALISE
+from l2g.tracking import MetricWindow
 
 PRETRAINED_FORMAT = "l2g-exp-deco-pretrained"
 PRETRAINED_VERSION = 1
@@ -320,7 +321,7 @@ def pretrain(
 
     generator = torch.Generator().manual_seed(cfg.seed)
     history: list[dict[str, float]] = []
-    window: dict[str, list[float]] = {}
+    window = MetricWindow()
     train_tick = time.perf_counter()
     encoder.train()
     for step in tqdm(range(cfg.steps), disable=not progress, desc="pretrain deco"):
@@ -330,12 +331,9 @@ def pretrain(
         values = pretrain_step(encoder, heads, optimiser, batch, generator, cfg.noise)
         flush_denormals_(encoder)
         flush_denormals_(heads)
-        for k, v in values.items():
-            window.setdefault(k, []).append(v)
+        window.add(values)
         if (step + 1) % 10 == 0 or step + 1 == cfg.steps:
-            row = {k: float(np.mean(v)) for k, v in window.items()}
-            row["step"] = step + 1
-            window = {}
+            row = {**window.flush(), "step": step + 1}
             history.append(row)
             if tracker is not None:
                 tracker.log_metrics(run_id, {k: v for k, v in row.items() if k != "step"}, step + 1)

@@ -23,6 +23,25 @@ EXPERIMENTS = ("main", "ablation", "robustness", "fractions", "timing")  # one p
 _EXPS_MARKER = os.sep + os.path.join(".dvc", "tmp", "exps") + os.sep
 
 
+class MetricWindow:
+    """Step values averaged over a logging window: `add` each step's, `flush` the window's
+    means (NaN steps skipped, a metric without a finite value left out) and start again."""
+
+    def __init__(self) -> None:
+        self._values: dict[str, list[float]] = {}
+
+    def add(self, values: Mapping[str, float]) -> None:
+        for k, v in values.items():
+            self._values.setdefault(k, []).append(v)
+
+    def flush(self) -> dict[str, float]:
+        import numpy as np
+
+        row = {k: float(np.nanmean(v)) for k, v in self._values.items() if np.isfinite(v).any()}
+        self._values = {}
+        return row
+
+
 def repo_root(start: str | Path | None = None) -> Path:
     """The repository root: the nearest folder above `start` (default: the cwd) holding
     dvc.yaml or .git; inside a DVC temporary experiment copy, the repository it was copied

@@ -74,6 +74,7 @@ from l2g.models.gpnet import (
 from l2g.models.l2g_net import L2GConfig, L2GNet
 from l2g.models.pointnet2 import PointNet2Config, PointNet2Indices
 from l2g.render import visible_contacts
+from l2g.tracking import MetricWindow
 
 CHECKPOINT_FORMAT = "l2g-exp-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -443,15 +444,18 @@ def deco_config(model: ModelConfig) -> DeCoConfig:
     )
 
 
+def encoder_config(model: ModelConfig, encoder: str = "pointnet2") -> PointNet2Config | DeCoConfig:
+    """The encoder of a profile's model section: PointNet++ ("pointnet2") or DeCo ("deco")."""
+    if encoder == "deco":
+        return deco_config(model)
+    return PointNet2Config().scaled(model.encoder.npoint_factor, model.encoder.width_factor)
+
+
 def l2g_config(model: ModelConfig, encoder: str = "pointnet2") -> L2GConfig:
     """The network of a profile's model section, with PointNet++ or DeCo as its encoder."""
-    if encoder == "deco":
-        enc = deco_config(model)
-    else:
-        enc = PointNet2Config().scaled(model.encoder.npoint_factor, model.encoder.width_factor)
     m = model.l2g
     return L2GConfig(
-        encoder=enc,
+        encoder=encoder_config(model, encoder),
         m=m.m,
         nn=m.nn,
         k=m.k,
@@ -463,20 +467,15 @@ def l2g_config(model: ModelConfig, encoder: str = "pointnet2") -> L2GConfig:
 
 def gpnet_config(model: ModelConfig, encoder: str = "pointnet2") -> GPNetConfig:
     """GPNet of a profile's model section, with PointNet++ or DeCo as its encoder."""
-    if encoder == "deco":
-        enc = deco_config(model)
-    else:
-        enc = PointNet2Config().scaled(model.encoder.npoint_factor, model.encoder.width_factor)
     g = model.gpnet
     return GPNetConfig(
-        encoder=enc,
+        encoder=encoder_config(model, encoder),
         region_width=g.region_width,
         train_proposals=g.train_proposals,
         positive_share=g.positive_share,
         grasp_samples=g.grasp_samples,
         grasp_positive_share=g.grasp_positive_share,
         angle_weight=g.angle_weight,
-        proposal_cap=g.proposal_cap,
     )
 
 
@@ -800,7 +799,7 @@ def train(
 
     net.train()
     batches = batch_schedule(train_objs, tc.batch_size, seed, start)
-    window: dict[str, list[float]] = {}
+    window = MetricWindow()
     bar = tqdm(total=tc.steps, initial=start, disable=not progress, desc=f"train {name}")
     for step in range(start, tc.steps):
         tick = time.perf_counter()
@@ -813,16 +812,14 @@ def train(
         optimiser.step()
         flush_denormals_(net)
         seconds += time.perf_counter() - tick
-        for k, v in values.items():
-            window.setdefault(k, []).append(v)
+        window.add(values)
         done = step + 1
         if done % tc.log_every == 0 or done == tc.steps:
-            row = {k: float(np.nanmean(v)) for k, v in window.items() if np.isfinite(v).any()}
+            row = window.flush()
             if is_l2g:
                 row["sigma"] = float(net.projection.sigma().item())
             row["lr"] = optimiser.param_groups[0]["lr"]
             row["step"] = done
-            window = {}
             if done % tc.checkpoint_every == 0 or done == tc.steps:
                 row.update(validate(net, val_objs, tc, device))
             history.append(row)
