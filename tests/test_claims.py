@@ -78,3 +78,54 @@ def test_per_object_reads_the_metrics_files() -> None:
     assert np.isnan(none).all()
     _, rand = per_object([metrics(0, 0.5)], "random_candidate")
     np.testing.assert_allclose(rand, 0.4)
+
+
+def _metrics(model, test_set="synthetic-test", seed=0, values=None, variant="full", fraction=1.0):
+    """A metrics JSON with per-object sim_success / coverage {k: value} from values[obj]."""
+    objects = {
+        obj: {
+            "sim_success": {str(k): v - 0.001 * k for k in (10, 30, 50, 100)},
+            "coverage": {str(k): v / 2 for k in (10, 30, 50, 100)},
+        }
+        for obj, v in values.items()
+    }
+    return {"model": model, "test_set": test_set, "seed": seed, "variant": variant,
+            "fraction": fraction, "objects": objects}  # fmt: skip
+
+
+def test_paper_claims_hold_fail_or_are_not_measured() -> None:
+    from l2g.claims import PAPER_CLAIMS, check_paper_claim
+
+    rng = np.random.default_rng(3)
+    objs = [f"o{i}" for i in range(25)]
+    base = dict(zip(objs, rng.uniform(0.3, 0.5, 25), strict=True))
+    metrics = [
+        _metrics("l2g", seed=s, values={o: v + 0.2 for o, v in base.items()}) for s in (0, 1)
+    ] + [_metrics("gpnet", values=base)]
+    claims = {c.id: c for c in PAPER_CLAIMS}
+    row = check_paper_claim(claims["l2g>gpnet"], metrics)
+    assert row["verdict"] == HOLDS and [r["k"] for r in row["per_k"]] == [10, 30, 50, 100]
+    assert all(r["low"] > 0.15 for r in row["per_k"])
+    swapped = [{**m, "model": {"l2g": "gpnet", "gpnet": "l2g"}[m["model"]]} for m in metrics]
+    assert check_paper_claim(claims["l2g>gpnet"], swapped)["verdict"] == FAILS
+    missing = check_paper_claim(claims["fps<l2g"], metrics)
+    assert missing["verdict"] == "not measured" and "fps" in missing["reason"]
+
+
+def test_same_and_drop_claims() -> None:
+    from l2g.claims import PAPER_CLAIMS, check_paper_claim, combine, same_verdict
+
+    claims = {c.id: c for c in PAPER_CLAIMS}
+    rng = np.random.default_rng(4)
+    objs = {f"o{i}": v for i, v in enumerate(rng.uniform(0.4, 0.6, 30))}
+    noisy = {o: v + rng.normal(0, 0.01) for o, v in objs.items()}
+    metrics = [_metrics("l2g", values=objs), _metrics("l2g", values=noisy, variant="no_proj")]
+    assert check_paper_claim(claims["no_proj=l2g@100"], metrics)["verdict"] == HOLDS
+    # both models lose 0.001 per k point from 10% to k%: the same drop, within the spread
+    metrics += [_metrics("gpnet", values=noisy)]
+    row = check_paper_claim(claims["l2g_keeps_success"], metrics)
+    assert all(abs(r["estimate"]) < 1e-9 for r in row["per_k"])
+    assert same_verdict(-0.01, 0.02) == HOLDS and same_verdict(0.06, 0.1) == FAILS
+    assert same_verdict(0.0, 0.08) == INCONCLUSIVE
+    assert combine([HOLDS, HOLDS]) == HOLDS and combine([HOLDS, FAILS]) == FAILS
+    assert combine([HOLDS, INCONCLUSIVE]) == INCONCLUSIVE
