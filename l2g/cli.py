@@ -362,6 +362,83 @@ def predict_cmd(
         typer.echo(f"recording -> {record_plan(result, rrd)}")
 
 
+def profile_overrides(params: Path, profile: str) -> list[str]:
+    """The profile's keys as `dvc exp run -S` overrides ("train.steps=4000", lists and
+    strings as JSON), after checking that params.yaml with the profile is a valid config."""
+    import yaml
+
+    _config(params, profile)
+    path = Path(profile) if Path(profile).suffix else params.parent / "profiles" / f"{profile}.yaml"
+    overlay = yaml.safe_load(path.read_text()) or {}
+
+    def flat(data: dict, prefix: str = "") -> list[str]:
+        out = []
+        for key, value in data.items():
+            if isinstance(value, dict):
+                out += flat(value, f"{prefix}{key}.")
+            else:
+                out.append(f"{prefix}{key}={json.dumps(value, separators=(',', ':'))}")
+        return out
+
+    return flat(overlay)
+
+
+def repro_command(params: Path, profile: str) -> list[str]:
+    """`dvc repro` for the default profile; `dvc exp run -S ...` with another's keys."""
+    if profile == "default":
+        return ["dvc", "repro"]
+    return [
+        "dvc",
+        "exp",
+        "run",
+        *(a for o in profile_overrides(params, profile) for a in ("-S", o)),
+    ]
+
+
+def where_results_are(root: Path) -> list[str]:
+    """Lines saying where a finished run's tables, figures, recordings and dashboard are."""
+    reports = root / "reports"
+    lines = [f"tables:     {reports / 'tables.md'} (the same numbers: tables.csv)"]
+    figures = sorted((reports / "figures").glob("*.png"))
+    if figures:
+        lines.append(f"figures:    {reports / 'figures'}/ ({len(figures)} PNG)")
+    if (reports / "claims.md").is_file():
+        lines.append(f"claims:     {reports / 'claims.md'}")
+    recordings = sorted((reports / "recordings").glob("*.rrd"))
+    lines.append(
+        f"recordings: {reports / 'recordings'}/ ({len(recordings)} .rrd; l2g-exp view FILE)"
+    )
+    lines.append(f"dashboard:  l2g-exp ui, then http://127.0.0.1:5000 (store {root / 'mlflow.db'})")
+    return lines
+
+
+@app.command("repro")
+def repro_cmd(
+    profile: str = typer.Option(
+        "default", "--profile", help="default, smoke, cpu-full, paper, or a profile's path."
+    ),
+    params: Path = ParamsOpt,
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the DVC command only."),
+) -> None:
+    """Run the whole pipeline on a profile: `dvc repro` for the default; for another, `dvc
+    exp run` with the profile's keys as -S overrides (DVC writes them into params.yaml and
+    keeps the experiment: `dvc exp show` lists it, `git checkout params.yaml` goes back).
+    Prints where the tables, figures, recordings and the dashboard are."""
+    import os
+    import subprocess
+
+    cmd = repro_command(params, profile)
+    typer.echo(" ".join(cmd))
+    if dry_run:
+        return
+    env = dict(os.environ, DVC_NO_ANALYTICS=os.environ.get("DVC_NO_ANALYTICS", "1"))
+    code = subprocess.call(cmd, env=env)
+    if code:
+        raise typer.Exit(code)
+    for line in where_results_are(params.resolve().parent):
+        typer.echo(line)
+
+
 @app.command("ui")
 def ui_cmd(
     port: int = typer.Option(5000, help="Port on 127.0.0.1."),
