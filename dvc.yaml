@@ -329,10 +329,23 @@ stages:
       - reports/train
       - reports/pretrain
       - reports/timing.json
+      - l2g/claims.py
+      - l2g/figures.py
+      - l2g/recording.py
+      - data/eval
+      - data/external/views
+      - data/external/manifest.json
     params:
       - profile
+      - evaluate.ks
     outs:
       - reports/tables.md:
           cache: false
       - reports/tables.csv:
+          cache: false
+      - reports/claims.md:
+          cache: false
+      - reports/figures:
+          cache: false
+      - reports/recordings/qualitative-external.rrd:
           cache: false

@@ -151,6 +151,12 @@ class Runs:
             and (self.nn is None or metrics.get("nn") == self.nn)
         )
 
+    def __str__(self) -> str:
+        what = [f"variant {self.variant}"] if self.variant != "full" else []
+        what += [f"fraction {self.fraction:g}"] if self.fraction != 1.0 else []
+        what += [f"{k} {v}" for k, v in (("M", self.m), ("nn", self.nn)) if v is not None]
+        return f"{self.model}{' (' + ', '.join(what) + ')' if what else ''} on {self.test_set}"
+
 
 @dataclass(frozen=True)
 class Term:
@@ -236,7 +242,7 @@ def term_values(metrics: Sequence[Mapping[str, Any]], term: Term) -> tuple[list[
     """(objects, (S, O)) of one term from every metrics JSON it matches."""
     runs = sorted((m for m in metrics if term.runs.matches(m)), key=lambda m: m.get("seed", 0))
     if not runs:
-        raise LookupError(f"no metrics for {term.runs}")
+        raise LookupError(f"no runs of {term.runs} in the metrics")
     return per_object(runs, term.metric, term.k)
 
 
@@ -339,7 +345,101 @@ NOT_REPRODUCED = (
      "extended form (every view a test sample)"),
     ("Table I, GraspNet row", "GraspNet (a VAE grasp sampler with a refinement network) is "
      "not part of this suite"),
-    ("Table III (right), YCB-76", "YCB meshes cannot be downloaded here; the external set of "
+    ("Table II (right), YCB-76", "YCB meshes cannot be downloaded here; the external set of "
      "pybullet_data meshes stands in for YCB-8 (Table II of reports/tables.md)"),
-    ("Table IV, robot trials", "no robot"),
+    ("Table III, robot trials", "the suite has no robot; its trials are the simulated ones"),
 )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TimingClaim:
+    """`fast` is 10^threshold times faster than `slow`: the mean over the timing study's
+    clouds of log10(slow's time / fast's time), paired by cloud, above threshold."""
+
+    id: str
+    text: str
+    fast: str
+    slow: str
+    threshold: float
+
+
+TIMING_CLAIMS = (
+    TimingClaim("l2g<<gpnet", "L2G is two orders of magnitude faster than GPNet (inference "
+                "per shape, raw cloud to grasps)", "l2g", "gpnet", 2.0),
+)  # fmt: skip
+
+
+def check_timing_claim(
+    claim: TimingClaim, timing: Mapping[str, Any] | None, **kwargs: Any
+) -> dict[str, Any]:
+    """The claims table's row of a timing claim from reports/timing.json (its per-cloud
+    "ms" lists)."""
+    row = {"id": claim.id, "claim": claim.text, "section": "Time complexity", "kind": "ratio"}
+    models = (timing or {}).get("models", {})
+    if claim.fast not in models or claim.slow not in models:
+        return {**row, "verdict": "not measured", "reason": "no timing of both models",
+                "per_k": []}  # fmt: skip
+    fast, slow = (np.asarray(models[m]["ms"], float) for m in (claim.fast, claim.slow))
+    estimate, low, high = bootstrap(fast, slow, "log10_ratio", **kwargs)
+    rule = verdict(low, high, claim.threshold)
+    return {**row, "threshold": claim.threshold, "verdict": rule,
+            "per_k": [{"k": None, "estimate": estimate, "low": low, "high": high,
+                       "verdict": rule}]}  # fmt: skip
+
+
+RULES = (
+    "Each claim is a statistic of per-test-object metrics (a difference of simulation "
+    "success or coverage between runs, in points), with a 95% percentile-bootstrap interval "
+    "over test objects (and over seeds where there are several: each resampled object takes "
+    "a random seed of each run), 2000 resamples from a fixed seed. A 'greater' claim holds "
+    "at a k when the whole interval lies above 0, does not hold when it lies wholly below, "
+    f"and is inconclusive otherwise; a 'same' claim holds when the interval lies within "
+    f"+-{100 * MARGIN:.0f} points, does not hold when it lies wholly outside, and is "
+    "inconclusive otherwise. A claim over several k holds when it holds at every k, does "
+    "not hold when it fails at one, and is inconclusive otherwise. A timing claim compares "
+    "log10 of the time ratio per cloud (the timing study's clouds) with its threshold by the "
+    "'greater' rule. The rules and the claims were written before any run; nothing is "
+    "tuned on the test sets."
+)
+
+
+def claims_markdown(rows: Sequence[Mapping[str, Any]], profile: str, commit: str) -> str:
+    """reports/claims.md: every claim's figures, interval and verdict, then the results this
+    suite does not reproduce."""
+    lines = [
+        "# The paper's claims, checked",
+        "",
+        f"Profile `{profile}`, commit `{commit}`. Written by the `report` stage from "
+        "reports/metrics/*.json and reports/timing.json.",
+        "",
+        RULES,
+        "",
+        "| claim | section | k | ours | 95% interval | at k | verdict |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        if not row["per_k"]:
+            lines.append(f"| {row['claim']} | {row['section']} | | | | | {row['verdict']} "
+                         f"({row.get('reason', '')}) |")  # fmt: skip
+            continue
+        scale, unit = (1.0, "") if row.get("kind") == "ratio" else (100.0, " pts")
+        for i, r in enumerate(row["per_k"]):
+            first = i == 0
+            lines.append(
+                f"| {row['claim'] if first else ''} | {row['section'] if first else ''} | "
+                f"{'' if r['k'] is None else str(r['k']) + '%'} | "
+                f"{scale * r['estimate']:+.2f}{unit} | "
+                f"[{scale * r['low']:+.2f}, {scale * r['high']:+.2f}] | {r['verdict']} | "
+                f"{row['verdict'] if first else ''} |"
+            )
+    lines += ["", "## Not reproduced", ""]
+    lines += [f"- {what}: {why}." for what, why in NOT_REPRODUCED]
+    return "\n".join(lines) + "\n"
+
+
+def all_claims(
+    metrics: Sequence[Mapping[str, Any]], timing: Mapping[str, Any] | None, **kwargs: Any
+) -> list[dict[str, Any]]:
+    """The rows of every paper claim and timing claim."""
+    rows = [check_paper_claim(c, metrics, **kwargs) for c in PAPER_CLAIMS]
+    return rows + [check_timing_claim(c, timing, **kwargs) for c in TIMING_CLAIMS]

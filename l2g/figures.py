@@ -21,23 +21,14 @@ from typing import Any
 import numpy as np
 
 from l2g.io import atomic_path
+from l2g.report import MODEL_NAMES, ORDER
 
 Metrics = Sequence[Mapping[str, Any]]
 
-# what each model and variant is called in the figures (the tables' names)
-NAMES = {
-    "l2g": "L2G",
-    "l2g_deco": "L2G+DeCo",
-    "l2g_deco_scratch": "L2G+DeCo, untrained",
-    "gpnet": "GPNet",
-    "gpnet_deco": "GPNet+DeCo",
-    "full": "L2G",
-    "no_sample": "no sample",
-    "fps": "FPS",
-    "no_proj": "L2G w/o proj",
-}
-VARIANT_ORDER = ("full", "no_sample", "fps", "no_proj")
-MODEL_ORDER = ("l2g", "gpnet", "l2g_deco", "gpnet_deco", "l2g_deco_scratch")
+VARIANT_NAMES = {"full": "L2G", "no_sample": "no sample", "fps": "FPS", "no_proj": "L2G w/o proj"}
+NAMES = {**MODEL_NAMES, **VARIANT_NAMES}  # what the figures call models and variants
+VARIANT_ORDER = tuple(VARIANT_NAMES)
+MODEL_ORDER = ORDER
 
 
 def _ordered(keys: set[str], order: Sequence[str]) -> list[str]:
@@ -275,7 +266,20 @@ def qualitative_rows(
             path = Path(data_root) / "eval" / run / test_set / "predictions" / f"{obj}_v{view}.npz"
             if path.is_file():
                 predictions[model] = read_npz(
-                    path, ("centres", "quaternions_wxyz", "widths", "sim_outcome")
+                    path, ("centres", "quaternions_wxyz", "widths", "scores", "sim_outcome")
                 )
         rows.append({"name": f"{obj}/view_{view}", "points": points, "predictions": predictions})
     return rows
+
+
+def qualitative_objects(data_root: Path, test_set: str, count: int = 5) -> list[str]:
+    """The objects of the qualitative figure, by a rule fixed without looking at results:
+    the first object (by id) of each of the first `count` categories (by name) of the test
+    set's test objects."""
+    from l2g.evaluate import test_objects
+
+    _, objects = test_objects(Path(data_root), test_set)
+    first: dict[str, str] = {}
+    for obj in sorted(objects, key=lambda o: o["id"]):
+        first.setdefault(obj["category"], obj["id"])
+    return [first[c] for c in sorted(first)[:count]]

@@ -42,10 +42,10 @@ TABLE_I = {
     },
 }
 
-# Table III (left), YCB-8: unseen objects from another shape distribution, the analogue of
+# Table II (left), YCB-8: unseen objects from another shape distribution, the analogue of
 # our external set.
 TABLE_II = {
-    "source": "paper Table III, YCB-8 (authors' data and simulator)",
+    "source": "paper Table II (left), YCB-8 (authors' data and simulator)",
     "rows": {
         "GPNet*": (
             "gpnet",

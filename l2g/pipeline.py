@@ -1048,6 +1048,7 @@ def timing_stage(
             "median_ms": float(np.median(ms)),
             "max_ms": float(ms.max()),
             "mean_ms": float(ms.mean()),
+            "ms": [round(float(t), 3) for t in ms],  # per cloud, in the order of "views"
             "grasps_per_cloud": float(np.mean([len(p.scores) for p in preds])),
         }
         if MODELS[model][0] == "gpnet":
@@ -1102,21 +1103,31 @@ def torch_threads() -> int:
     return int(torch.get_num_threads())
 
 
-def report_stage(config: Config, reports_root: Path = Path("reports")) -> list[dict]:
-    """reports/tables.md and tables.csv from reports/metrics, reports/train and
-    reports/pretrain."""
-    from l2g.report import write_tables
+def report_stage(
+    config: Config, reports_root: Path = Path("reports"), data_root: Path = Path("data")
+) -> list[dict]:
+    """reports/tables.md and tables.csv from reports/metrics, reports/train,
+    reports/pretrain and reports/timing.json; reports/claims.md; reports/figures/ (with the
+    qualitative scene's recording, from the predictions under data/eval)."""
+    from l2g.report import read_metrics, write_claims, write_figures, write_tables
 
     reports_root = Path(reports_root)
-    return write_tables(
+    commit = git_commit(reports_root.resolve().parent)
+    timing_file = reports_root / "timing.json"
+    rows = write_tables(
         reports_root / "metrics",
         reports_root / "train",
         reports_root,
         config.profile,
-        git_commit(reports_root.resolve().parent),
+        commit,
         reports_root / "pretrain" / "deco.json",
-        reports_root / "timing.json",
+        timing_file,
     )
+    metrics = read_metrics(reports_root / "metrics")
+    timing = json.loads(timing_file.read_text()) if timing_file.is_file() else None
+    write_claims(metrics, timing, reports_root, config.profile, commit)
+    write_figures(metrics, Path(data_root), reports_root, config.evaluate.ks)
+    return rows
 
 
 def model_stage_main(stage: str, argv: list[str]) -> None:

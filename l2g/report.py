@@ -384,3 +384,67 @@ def write_tables(
 
 def _num(x: float | None) -> str:
     return "" if x is None else f"{x:.6f}"
+
+
+def write_claims(
+    metrics: Sequence[dict[str, Any]],
+    timing: dict[str, Any] | None,
+    out_dir: Path,
+    profile: str,
+    commit: str,
+) -> list[dict[str, Any]]:
+    """reports/claims.md: the paper's claims against these metrics (l2g.claims)."""
+    from l2g.claims import all_claims, claims_markdown
+
+    rows = all_claims(metrics, timing)
+    write_text(Path(out_dir) / "claims.md", claims_markdown(rows, profile, commit))
+    return rows
+
+
+QUALITATIVE = ("gpnet", "l2g")  # the paper's Fig. 5 compares GPNet and L2G
+
+
+def write_figures(
+    metrics: Sequence[dict[str, Any]],
+    data_root: Path,
+    out_dir: Path,
+    ks: Sequence[int] = (10, 30, 50, 100),
+) -> list[Path]:
+    """reports/figures/*.png: the success-coverage curve of each test set and the qualitative
+    figure (the paper's Fig. 5: GPNet and L2G on five objects of the external set, first
+    view, at every k) with the same scene as reports/recordings/qualitative-external.rrd."""
+    from l2g.figures import (
+        qualitative_figure,
+        qualitative_objects,
+        qualitative_rows,
+        success_coverage_figure,
+    )
+    from l2g.recording import record_predictions
+
+    folder = Path(out_dir) / "figures"
+    written = []
+    for table, test_set, title in TABLES:
+        runs = [m for m in metrics if m["test_set"] == test_set and m.get("variant") == "full"]
+        runs = [m for m in runs if float(m.get("fraction", 1.0)) == 1.0]
+        if runs:
+            name = test_set.split("-")[0]
+            path = folder / f"success_coverage-{name}.png"
+            written.append(success_coverage_figure(runs, path, ks, f"{table}: {title}"))
+    seeds = {m["model"]: min(r["seed"] for r in metrics if r["model"] == m["model"])
+             for m in metrics if m["model"] in QUALITATIVE}  # fmt: skip
+    if set(seeds) == set(QUALITATIVE):
+        objects = qualitative_objects(Path(data_root), "external")
+        runs = {model: f"{model}-{seeds[model]}" for model in QUALITATIVE}
+        rows = qualitative_rows(Path(data_root), runs, "external", objects)
+        written.append(
+            qualitative_figure(rows, QUALITATIVE, folder / "qualitative-external.png", ks)
+        )
+        views = [
+            {"name": f"{MODEL_NAMES[model]}: {row['name']}", "points": row["points"],
+             **pred}
+            for row in rows for model in QUALITATIVE
+            if (pred := row["predictions"].get(model)) is not None
+        ]  # fmt: skip
+        if views:
+            record_predictions(Path(out_dir) / "recordings" / "qualitative-external.rrd", views, ks)
+    return written

@@ -304,3 +304,26 @@ def test_views_per_object_takes_the_first_views(smoke_repo: Path):
     assert len(every) == 2 * len(objects)  # the smoke profile renders 2 views per object
     assert [(o["id"], v) for o, v, _, _ in first] == [(o["id"], 0) for o in objects]
     assert all(p == "prediction" for _, _, p, _ in first)
+
+
+def test_claims_and_figures_are_written(smoke_repo: Path):
+    from l2g.claims import NOT_REPRODUCED, PAPER_CLAIMS, TIMING_CLAIMS
+
+    text = (smoke_repo / "reports" / "claims.md").read_text()
+    assert "Profile `smoke`" in text and "## Not reproduced" in text
+    for claim in (*PAPER_CLAIMS, *TIMING_CLAIMS):
+        assert claim.text in text, claim.id
+    for what, _ in NOT_REPRODUCED:
+        assert what in text
+    rows = [line for line in text.splitlines() if line.startswith("| L2G beats GPNet at every")]
+    assert rows and any(v in rows[0] for v in ("holds", "does not hold", "inconclusive"))
+    assert "not measured" in text  # the studies' variants are not in the smoke metrics
+    timing = json.loads((smoke_repo / "reports" / "timing.json").read_text())
+    assert all(len(r["ms"]) == timing["clouds"] for r in timing["models"].values())
+    figures = smoke_repo / "reports" / "figures"
+    names = {p.name for p in figures.glob("*.png")}
+    assert {"success_coverage-synthetic.png", "success_coverage-external.png"} <= names
+    assert "qualitative-external.png" in names
+    for path in figures.glob("*.png"):
+        assert path.read_bytes()[:4] == b"\x89PNG"
+    verify_rrd(smoke_repo / "reports" / "recordings" / "qualitative-external.rrd")
