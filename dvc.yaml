@@ -302,6 +302,7 @@ stages:
     cmd: python stages/timing.py
     deps:
       - stages/timing.py
+      - l2g/pipeline.py   # the stage's code (timing_stage)
       - l2g/evaluate.py
       - l2g/models
       - l2g/grasp.py
