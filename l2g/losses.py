@@ -204,6 +204,7 @@ def l2g_loss(
     label_distance: float = 0.01,
     label_angle: float = 0.2617993877991494,
     label_share: float | None = None,
+    projection: bool = True,
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """The total L2G loss of `L2GNet.forward_train` output and a batch, normalised frame.
 
@@ -215,15 +216,26 @@ def l2g_loss(
     reweighted to the positive share label_share (`classification_loss`).
     Returns (total, parts) with parts cc, sigma, centre, quat, bce (and bce_pred, pred_match:
     the share of predicted grasps labelled positive), detached.
+
+    The sampling ablation (`L2GNet.cfg.variant`): projection False drops L_proj (no_proj;
+    sigma is still reported); an output without "sampled" (fps, no_sample: no learned
+    sampler) has neither L_cc nor L_proj.
     """
-    cc = closeness_coverage_loss(out["sampled"], batch["sample_targets"], batch.get("sample_mask"))
-    sigma = projection_loss(out["sigma"])
     grasps = (out["projected"], out["pred_c2"], out["pred_cos"])
     positives = (batch["pos_c1"], batch["pos_c2"], batch["pos_cos"], batch.get("pos_mask"))
     centre, quat = regression_loss(*grasps, *positives)
     bce = classification_loss(out["cls_logits"], batch["cls_labels"])
-    total = alpha * cc + sigma + (centre + lam * quat) + bce
-    parts = {"cc": cc, "sigma": sigma, "centre": centre, "quat": quat, "bce": bce}
+    parts: dict[str, Tensor] = {}
+    if "sampled" in out:
+        cc = closeness_coverage_loss(
+            out["sampled"], batch["sample_targets"], batch.get("sample_mask")
+        )
+        sigma = projection_loss(out["sigma"])
+        total = alpha * cc + (sigma if projection else 0.0) + (centre + lam * quat) + bce
+        parts.update(cc=cc, sigma=sigma)
+    else:
+        total = (centre + lam * quat) + bce
+    parts.update(centre=centre, quat=quat, bce=bce)
     if "pred_cls_logits" in out:
         labels = prediction_labels(*grasps, *positives, label_distance, label_angle)
         bce_pred = classification_loss(out["pred_cls_logits"], labels, label_share)

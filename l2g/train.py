@@ -72,7 +72,7 @@ from l2g.models.gpnet import (
     view_candidates,
 )
 from l2g.models.l2g_net import L2GConfig, L2GNet
-from l2g.models.pointnet2 import PointNet2Config, PointNet2Indices
+from l2g.models.pointnet2 import PointNet2Config, PointNet2Indices, farthest_point_sample_np
 from l2g.render import visible_contacts
 from l2g.tracking import MetricWindow
 
@@ -280,9 +280,25 @@ def collate(
     rng: np.random.Generator,
     device: torch.device,
     nn_: int,
+    variant: str = "full",
+    m: int = 0,
 ) -> dict[str, Any]:
     """Tensors on `device` for `L2GNet.forward_train` and `l2g_loss`; nn_: the network's
-    neighbourhood size."""
+    neighbourhood size. The ablation variants without a learned sampler get their `m`
+    training contacts here ("contacts", (B, m) long): fps the farthest points from a random
+    start, no_sample a random subset of the cloud's points (each step a new draw, so the
+    regression sees every point over the run)."""
+    contacts = None
+    if variant == "fps":
+        starts = rng.integers(0, len(batch[0].cloud), size=len(batch))
+        contacts = np.stack(
+            [
+                farthest_point_sample_np(ex.cloud, m, int(s))
+                for ex, s in zip(batch, starts, strict=True)
+            ]
+        )
+    elif variant == "no_sample":
+        contacts = np.stack([rng.choice(len(ex.cloud), size=m, replace=False) for ex in batch])
     draws = [
         classifier_draw(ex, cfg.classifier_grasps, cfg.classifier_positive, rng) for ex in batch
     ]
@@ -315,6 +331,7 @@ def collate(
         "encoded": tuple(torch.cat(parts).to(device) for parts in zip(*encoded, strict=True))
         if (encoded := [ex.encoded for ex in batch]) and all(e is not None for e in encoded)
         else None,
+        "contacts": None if contacts is None else t(contacts.astype(np.int64)),
     }
 
 
@@ -373,7 +390,7 @@ def make_batch(
     """The batch the network's step takes (`collate` for L2G, `gpnet_collate` for GPNet)."""
     if isinstance(net, GPNet):
         return gpnet_collate(batch, net.cfg, rng, device)
-    return collate(batch, cfg, rng, device, net.cfg.nn)
+    return collate(batch, cfg, rng, device, net.cfg.nn, net.cfg.variant, net.cfg.m)
 
 
 def precompute_gpnet(examples: Sequence[ViewExample], cfg: GPNetConfig, seed: int) -> None:
@@ -638,6 +655,7 @@ def _step_metrics(
         batch["cls_neighbours"],
         classify_predictions=cfg.predicted_weight > 0,
         encoded=batch["encoded"],
+        contacts=batch.get("contacts"),
     )
     loss, parts = l2g_loss(
         out,
@@ -646,6 +664,7 @@ def _step_metrics(
         label_distance=cfg.predicted_distance,
         label_angle=float(np.deg2rad(cfg.predicted_angle_deg)),
         label_share=cfg.predicted_share or None,
+        projection=net.uses_projection_loss,
     )
     values = {"loss": loss.item(), **{k: v.item() for k, v in parts.items()}}
     values.update(_classifier_stats(out["cls_logits"].detach(), batch["cls_labels"]))

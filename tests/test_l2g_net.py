@@ -88,16 +88,16 @@ def test_hard_project_unique_first_occurrence() -> None:
 
 def test_config_validation() -> None:
     with pytest.raises(ValueError, match="variant"):
-        L2GConfig(variant="fps")
+        L2GConfig(variant="random")
     with pytest.raises(ValueError, match="nn"):
         L2GConfig(nn=0)
 
 
-def tiny_net(seed: int = 0) -> L2GNet:
+def tiny_net(seed: int = 0, variant: str = "full") -> L2GNet:
     """Half-width encoder (quarter width leaves whole 4-unit layers dead at some seeds)."""
     torch.manual_seed(seed)
     enc = PointNet2Config().scaled(npoint_factor=0.125, width_factor=0.5)
-    return L2GNet(L2GConfig(encoder=enc, m=M, nn=NN, k=4))
+    return L2GNet(L2GConfig(encoder=enc, m=M, nn=NN, k=4, variant=variant))
 
 
 def tiny_batch(b: int = 1, seed: int = 0) -> tuple[torch.Tensor, dict]:
@@ -169,3 +169,35 @@ def test_tiny_overfit() -> None:
         opt.step()
         losses.append(total.item())
     assert losses[-1] < losses[0] / 2, losses
+
+
+def test_sampling_ablation_variants_forward_loss_and_predict() -> None:
+    cloud, batch = tiny_batch(b=2)
+    full_total, _ = l2g_loss(run_train(tiny_net(), cloud, batch), batch)
+    # no_proj: the same network and outputs, the loss without its sigma term
+    net = tiny_net(variant="no_proj")
+    out = run_train(net, cloud, batch)
+    total, parts = l2g_loss(out, batch, projection=net.uses_projection_loss)
+    torch.testing.assert_close(total + parts["sigma"], full_total)
+    for variant, count in (("fps", M), ("no_sample", N)):
+        net = tiny_net(variant=variant)
+        assert net.sampler is None and not net.learned
+        contacts = net.fixed_contacts(cloud)
+        assert contacts.shape == (2, count)
+        with pytest.raises(ValueError, match="contacts"):
+            run_train(net, cloud, batch)
+        out = net.forward_train(
+            cloud, batch["cls_c1"], batch["cls_c2"], batch["cls_cos"], contacts=contacts[:, :M]
+        )
+        assert "sampled" not in out and "sigma" not in out
+        torch.testing.assert_close(
+            out["projected"], cloud[torch.arange(2)[:, None], contacts[:, :M]]
+        )
+        total, parts = l2g_loss(out, batch, projection=net.uses_projection_loss)
+        assert set(parts) == {"centre", "quat", "bce"} and torch.isfinite(total)
+        total.backward()
+        for b, p in enumerate(net.predict(cloud)):  # fps: M farthest points; no_sample: all
+            assert p["indices"].tolist() == contacts[b].tolist()
+            torch.testing.assert_close(p["c1"], cloud[b, p["indices"]])
+    fps = tiny_net(variant="fps").fixed_contacts(cloud)
+    assert len(set(fps[0].tolist())) == M and fps[0, 0] == 0  # distinct, from point 0

@@ -20,11 +20,18 @@ from l2g.models.encoders import EncoderSpec, build_encoder
 from l2g.models.pointnet2 import (
     PointNet2Config,
     PointNet2Indices,
+    farthest_point_sample,
     gather_points,
+    sample_centres,
     square_distances,
 )
 
-VARIANTS = ("full",)  # the ablations ("no_sample", "fps", "no_proj") are not built yet
+# The paper's sampling ablation, as variants of the one network (`L2GConfig.variant`):
+# "full" L2G; "no_proj" the same without L_proj (the loss's sigma term; `uses_projection_loss`);
+# "fps" farthest point sampling of m cloud points in place of the learned sampler; "no_sample"
+# a grasp at every cloud point. The last two have no sampler, L_cc or L_proj.
+VARIANTS = ("full", "no_sample", "fps", "no_proj")
+LEARNED = ("full", "no_proj")  # the variants with the learned sampler and soft projection
 
 
 @dataclass(frozen=True)
@@ -35,7 +42,8 @@ class L2GConfig:
     with much smaller clouds than the authors' ~10^4 points keep nn / N and m / N comparable).
     k: cloud points each sampled point is softly projected onto (10, SampleNet's). t_init: the
     projection temperature's initial value (1.0), sigma = max(t^2, sigma_floor) with
-    sigma_floor 0.01, both in squared normalised units. variant: "full" only so far.
+    sigma_floor 0.01, both in squared normalised units. variant: one of VARIANTS (the
+    sampling ablation; "full" is L2G).
 
     neighbour_xyz: append each cloud point's normalised coordinates to its encoder features
     before the regressor and classifier gather them (C + 3 channels). The authors' encoder
@@ -236,10 +244,34 @@ class L2GNet(nn.Module):
         self.cfg = cfg = cfg or L2GConfig()
         c = cfg.encoder.point_dim + (3 if cfg.neighbour_xyz else 0)
         self.encoder = build_encoder(cfg.encoder)
-        self.sampler = ContactSampler(cfg.encoder.global_dim, cfg.m)
+        # fps and no_sample pick their contacts among the cloud points: no sampler (the
+        # temperature stays, unused, so that every variant has the same parameter groups)
+        self.sampler = ContactSampler(cfg.encoder.global_dim, cfg.m) if self.learned else None
         self.projection = SoftProjection(cfg.k, cfg.t_init, cfg.sigma_floor)
         self.regressor = GraspRegressor(c, cfg.nn)
         self.classifier = GraspClassifier(c, cfg.nn)
+
+    @property
+    def learned(self) -> bool:
+        """Whether the contacts come from the learned sampler (full, no_proj)."""
+        return self.cfg.variant in LEARNED
+
+    @property
+    def uses_projection_loss(self) -> bool:
+        """Whether the loss has L_proj (the learned sampler without the no_proj ablation)."""
+        return self.cfg.variant == "full"
+
+    def fixed_contacts(self, cloud: Tensor, start: Tensor | None = None) -> Tensor:
+        """(B, m') long indices of the contacts of the fps / no_sample variants: m farthest
+        points from `start` (B,) (default point 0), or every point of the cloud."""
+        if self.cfg.variant == "fps":
+            if start is None:  # from point 0: compiled on the CPU, the same points
+                return sample_centres(cloud, self.cfg.m)
+            return farthest_point_sample(cloud, self.cfg.m, start)
+        if self.cfg.variant == "no_sample":
+            b, n, _ = cloud.shape
+            return torch.arange(n, device=cloud.device).expand(b, n)
+        raise ValueError(f"variant {self.cfg.variant!r} samples its contacts with the network")
 
     def point_features(
         self,
@@ -265,6 +297,7 @@ class L2GNet(nn.Module):
         gt_neighbours: Tensor | None = None,
         classify_predictions: bool = False,
         encoded: tuple[Tensor, Tensor] | None = None,
+        contacts: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """One training pass; all points in the normalised frame.
 
@@ -279,24 +312,36 @@ class L2GNet(nn.Module):
         and with `classify_predictions` pred_cls_logits (B, M): the classifier on the predicted
         grasps as at test time (their c2 and cos detached, so that its loss shapes the
         features and the classifier, not the regression).
+
+        Variants fps and no_sample take their contacts (B, M') long indices into the cloud
+        (`fixed_contacts`; no_sample trains on a random subset of its points each step, an
+        unbiased estimate of the loss over every point): "projected" holds those points,
+        "sampled" and "sigma" are absent (no L_cc, no L_proj).
         """
         _check_cloud(cloud, max(self.cfg.nn, self.cfg.k), "L2GConfig.nn and k")
         point_features, global_feature = self.point_features(cloud, indices, encoded)
-        sampled = self.sampler(global_feature)
-        projected, sigma = self.projection(sampled, cloud)
+        out: dict[str, Tensor] = {}
+        if self.learned:
+            sampled = self.sampler(global_feature)
+            projected, sigma = self.projection(sampled, cloud)
+            out.update(sampled=sampled, sigma=sigma)
+        else:
+            if contacts is None:
+                raise ValueError(f"variant {self.cfg.variant!r}: pass the contacts")
+            projected = gather_points(cloud, contacts)
         pred_feats = neighbourhood(projected, cloud, point_features, self.cfg.nn)
         pred_c2, pred_cos = self.regressor(pred_feats)
         if gt_neighbours is None:
             gt_neighbours = knn(gt_first_contacts, cloud, self.cfg.nn)
         gt_feats = gather_points(point_features, gt_neighbours)
-        out = {
-            "sampled": sampled,
-            "projected": projected,
-            "sigma": sigma,
-            "pred_c2": pred_c2,
-            "pred_cos": pred_cos,
-            "cls_logits": self.classifier(gt_feats, gt_second, gt_cos),
-        }
+        out.update(
+            {
+                "projected": projected,
+                "pred_c2": pred_c2,
+                "pred_cos": pred_cos,
+                "cls_logits": self.classifier(gt_feats, gt_second, gt_cos),
+            }
+        )
         if classify_predictions:
             out["pred_cls_logits"] = self.classifier(
                 pred_feats, pred_c2.detach(), pred_cos.detach()
@@ -309,12 +354,16 @@ class L2GNet(nn.Module):
     ) -> list[dict[str, Tensor]]:
         """Inference on cloud: (B, N, 3), normalised frame. Per cloud a dict of M_b <= M grasps:
         indices (M_b,) long into the cloud of the hard-projected first contacts (unique), c1
-        and c2 (M_b, 3), cos (M_b,) and scores (M_b,) in [0, 1]. No filtering or sorting."""
+        and c2 (M_b, 3), cos (M_b,) and scores (M_b,) in [0, 1]. No filtering or sorting.
+        Variants fps and no_sample: the m farthest points from point 0, or every point."""
         _check_cloud(cloud, max(self.cfg.nn, self.cfg.k), "L2GConfig.nn and k")
         point_features, global_feature = self.point_features(cloud, indices)
-        sampled = self.sampler(global_feature)
+        if self.learned:
+            picks = SoftProjection.hard_project(self.sampler(global_feature), cloud)
+        else:
+            picks = list(self.fixed_contacts(cloud))
         out = []
-        for b, idx in enumerate(SoftProjection.hard_project(sampled, cloud)):
+        for b, idx in enumerate(picks):
             pts, feats = cloud[b : b + 1], point_features[b : b + 1]
             c1 = pts[:, idx]
             local = neighbourhood(c1, pts, feats, self.cfg.nn)
