@@ -19,6 +19,7 @@ it, so an interrupted stage resumes by skipping the files that are already up to
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -160,3 +161,23 @@ def model_cloud(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndar
     if len(cleaned) == 0:
         raise ValueError("no point left after removing the table and cropping to the workspace")
     return resample(cleaned, n, rng).astype(np.float32)
+
+
+def fraction_subset(objects: list[dict[str, Any]], fraction: float, data_seed: int) -> list[dict]:
+    """The training objects of the sample-complexity study: in every category, the first
+    ceil(fraction x its count) objects (at least one) of one fixed permutation of them drawn
+    from (data_seed, category), so the subsets are stratified by category, nested (0.25
+    within 0.5 within 1) and independent of the training seed. Object order is kept."""
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+    by_category: dict[str, list[dict[str, Any]]] = {}
+    for obj in objects:
+        by_category.setdefault(obj["category"], []).append(obj)
+    from l2g.workers import object_rng
+
+    keep: set[str] = set()
+    for category, members in sorted(by_category.items()):
+        order = object_rng(data_seed, f"fraction/{category}").permutation(len(members))
+        count = max(1, math.ceil(fraction * len(members) - 1e-9))
+        keep.update(members[i]["id"] for i in order[:count])
+    return [obj for obj in objects if obj["id"] in keep]

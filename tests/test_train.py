@@ -347,3 +347,24 @@ def test_dvc_train_params_name_every_key_that_shapes_a_run():
         assert not any(p in ("train", "train.models", "train.deco_models") for p in params)
         assert {"model.points", "model.encoder", "model.l2g", "model.gpnet"} <= params
     assert "model.deco" in stages["train_deco"]["params"]
+
+
+def test_fractions_are_nested_stratified_and_fixed_by_the_data_seed():
+    from l2g.dataset import fraction_subset
+
+    objects = [
+        {"id": f"{c}-{i:03d}", "category": c} for c in ("bowl", "mug", "can") for i in range(8)
+    ]
+    quarter, half, full = (fraction_subset(objects, f, data_seed=0) for f in (0.25, 0.5, 1.0))
+    assert full == objects
+    ids = [{o["id"] for o in s} for s in (quarter, half, full)]
+    assert ids[0] < ids[1] < ids[2]  # nested
+    for subset, per_category in ((quarter, 2), (half, 4)):
+        counts = {c: sum(o["category"] == c for o in subset) for c in ("bowl", "mug", "can")}
+        assert set(counts.values()) == {per_category}  # stratified
+    assert [o["id"] for o in quarter] == sorted(ids[0], key=[o["id"] for o in objects].index)
+    assert fraction_subset(objects, 0.25, data_seed=0) == quarter  # fixed by the data seed
+    assert fraction_subset(objects, 0.25, data_seed=1) != quarter
+    assert len(fraction_subset(objects[:3], 0.25, 0)) == 1  # at least one per category
+    with pytest.raises(ValueError, match="fraction"):
+        fraction_subset(objects, 0.0, 0)
