@@ -183,11 +183,17 @@ def bench_infer(
 
     from l2g.config import load_config
     from l2g.evaluate import Predictor
-    from l2g.train import build_model, model_from_checkpoint, resolve_device
+    from l2g.train import (
+        build_model,
+        flush_denormal_arithmetic,
+        model_from_checkpoint,
+        resolve_device,
+    )
 
     cfg = load_config(params, profile)
     dev = resolve_device(device)
     clouds = bench_clouds(views)
+    flush_denormal_arithmetic()  # after the ray casting: Embree crashes in this mode
     out = {}
     for name, checkpoint in models.items():
         if checkpoint is None:

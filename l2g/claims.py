@@ -261,9 +261,14 @@ def check_paper_claim(
         objects = parts[0][0]
         if any(o != objects for o, _ in parts):
             raise ValueError(f"claim {claim.id}: its terms cover other test objects")
-        estimate, low, high = combination_bootstrap(
-            [(t.coef, v) for t, (_, v) in zip(claim.terms(k), parts, strict=True)], **kwargs
-        )
+        try:
+            estimate, low, high = combination_bootstrap(
+                [(t.coef, v) for t, (_, v) in zip(claim.terms(k), parts, strict=True)], **kwargs
+            )
+        except ValueError:  # no test object where every run has grasps: no evidence at k
+            rows.append({"k": k, "estimate": None, "low": None, "high": None,
+                         "verdict": INCONCLUSIVE})  # fmt: skip
+            continue
         rule = verdict(low, high, 0.0) if claim.kind == "greater" else same_verdict(low, high)
         rows.append({"k": k, "estimate": estimate, "low": low, "high": high, "verdict": rule})
     return {
@@ -425,12 +430,15 @@ def claims_markdown(rows: Sequence[Mapping[str, Any]], profile: str, commit: str
         scale, unit = (1.0, "") if row.get("kind") == "ratio" else (100.0, " pts")
         for i, r in enumerate(row["per_k"]):
             first = i == 0
+            if r["estimate"] is None:
+                ours, interval = "no object with grasps from every run", ""
+            else:
+                ours = f"{scale * r['estimate']:+.2f}{unit}"
+                interval = f"[{scale * r['low']:+.2f}, {scale * r['high']:+.2f}]"
             lines.append(
                 f"| {row['claim'] if first else ''} | {row['section'] if first else ''} | "
-                f"{'' if r['k'] is None else str(r['k']) + '%'} | "
-                f"{scale * r['estimate']:+.2f}{unit} | "
-                f"[{scale * r['low']:+.2f}, {scale * r['high']:+.2f}] | {r['verdict']} | "
-                f"{row['verdict'] if first else ''} |"
+                f"{'' if r['k'] is None else str(r['k']) + '%'} | {ours} | {interval} | "
+                f"{r['verdict']} | {row['verdict'] if first else ''} |"
             )
     lines += ["", "## Not reproduced", ""]
     lines += [f"- {what}: {why}." for what, why in NOT_REPRODUCED]

@@ -915,11 +915,12 @@ def evaluate_stage(
     from l2g.evaluate import Predictor, evaluate_set
     from l2g.recording import record_predictions
     from l2g.tracking import Tracker
-    from l2g.train import model_from_checkpoint, resolve_device
+    from l2g.train import flush_denormal_arithmetic, model_from_checkpoint, resolve_device
 
     name = run_name(model, seed)
     ecfg = config.evaluate
     device = resolve_device(config.train.device)
+    flush_denormal_arithmetic()
     ckpt = Path(data_root) / "runs" / name / "checkpoint.pt"
     net, model_cfg, payload = model_from_checkpoint(ckpt, model, device)
     predictor = Predictor(
@@ -1019,11 +1020,12 @@ def timing_stage(
     from l2g.dataset import view_rng
     from l2g.evaluate import Predictor
     from l2g.tracking import Tracker
-    from l2g.train import model_from_checkpoint, resolve_device
+    from l2g.train import flush_denormal_arithmetic, model_from_checkpoint, resolve_device
 
     ecfg, tcfg = config.evaluate, config.timing
     seed = config.train.seeds[0]
     device = resolve_device(config.train.device)
+    flush_denormal_arithmetic()
     clouds = timing_clouds(Path(data_root), tcfg.clouds)
     tracker = Tracker(root=reports_root.resolve().parent)
     results: dict[str, dict] = {}

@@ -537,6 +537,16 @@ def flush_denormals_(module: torch.nn.Module) -> None:
         p.masked_fill_(p.abs() < DENORMAL, 0.0)
 
 
+def flush_denormal_arithmetic() -> None:
+    """Flush float32 denormals to zero in this process's CPU arithmetic (activations and
+    gradients). GPNet's backward pass slowed from 0.25 s to 1.7 s a step once trained
+    weights made denormal intermediates (measured at step 400 of the default profile: the
+    same batch, fresh weights 0.2-0.4 s); values below 1.2e-38 become 0. Every training,
+    evaluation and timing process sets it, for every model alike. Embree's ray casting
+    (trimesh, embreex) crashes in this mode: set it only where no rendering follows."""
+    torch.set_flush_denormal(True)
+
+
 def resolve_device(spec: str) -> torch.device:
     """ "auto": CUDA when present, else the CPU; or an explicit torch device string."""
     if spec == "auto":
@@ -721,6 +731,7 @@ def train(
 
     tc = cfg.train
     device = resolve_device(tc.device)
+    flush_denormal_arithmetic()
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = run_dir / "checkpoint.pt"
     root = Path(data_root) / "synthetic"

@@ -129,3 +129,16 @@ def test_same_and_drop_claims() -> None:
     assert same_verdict(0.0, 0.08) == INCONCLUSIVE
     assert combine([HOLDS, HOLDS]) == HOLDS and combine([HOLDS, FAILS]) == FAILS
     assert combine([HOLDS, INCONCLUSIVE]) == INCONCLUSIVE
+
+
+def test_a_claim_without_a_common_object_is_inconclusive() -> None:
+    from l2g.claims import PAPER_CLAIMS, check_paper_claim, claims_markdown
+
+    claims = {c.id: c for c in PAPER_CLAIMS}
+    a = _metrics("l2g", values={"o1": 0.5, "o2": 0.6})
+    b = _metrics("gpnet", values={"o1": 0.5, "o2": 0.6})
+    for obj in b["objects"].values():  # GPNet left every view without a grasp
+        obj["sim_success"] = {k: None for k in obj["sim_success"]}
+    row = check_paper_claim(claims["l2g>gpnet"], [a, b])
+    assert row["verdict"] == INCONCLUSIVE and row["per_k"][0]["estimate"] is None
+    assert "no object with grasps from every run" in claims_markdown([row], "p", "c")
