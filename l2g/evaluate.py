@@ -113,11 +113,13 @@ class Predictor:
             x = torch.from_numpy(cloud.astype(np.float32)).to(self.device)
             out = self.net.predict(x, generator, cap=self.proposal_cap)
             proposals, capped = int(out["n_proposals"]), int(out["n_capped"])
+            scale = np.ones(3)  # GPNet works in metres
         else:
             x = torch.from_numpy((cloud / _SCALE).astype(np.float32))[None].to(self.device)
             out = self.net.predict(x)[0]
-        c1 = out["c1"].double().cpu().numpy() * _SCALE
-        c2 = out["c2"].double().cpu().numpy() * _SCALE
+            scale = _SCALE  # L2G in the normalised frame
+        c1 = out["c1"].double().cpu().numpy() * scale
+        c2 = out["c2"].double().cpu().numpy() * scale
         scores = out["scores"].double().cpu().numpy()
         contacts = np.stack([c1, c2], axis=1)
         cos = ordered_to_canonical_cos(contacts, out["cos"].double().cpu().numpy())

@@ -183,3 +183,21 @@ def test_predictor_rejects_an_empty_workspace():
     far = np.full((100, 3), 0.5)
     with pytest.raises(ValueError, match="no point left"):
         Predictor(net, ModelConfig(points=64))(far, np.random.default_rng(0))
+
+
+def test_predictor_keeps_gpnet_grasps_in_metres():
+    from l2g.models.gpnet import GPNet, GPNetConfig
+    from l2g.models.pointnet2 import PointNet2Config
+
+    torch.manual_seed(0)
+    enc = PointNet2Config().scaled(npoint_factor=0.125, width_factor=0.25)
+    net = GPNet(GPNetConfig(encoder=enc, region_width=8, score_min=0.0))
+    rng = np.random.default_rng(1)
+    cloud = rng.uniform([-0.04, -0.03, 0.0], [0.04, 0.03, 0.12], (2000, 3))  # a box, metres
+    predictor = Predictor(net, ModelConfig(points=512), score_min=0.0, proposal_cap=500)
+    pred = predictor(cloud, np.random.default_rng(0))
+    assert len(pred.scores) > 0 and pred.proposals > 500 and pred.capped == pred.proposals - 500
+    # each first contact is a point of the cloud the model saw, in the table frame (metres)
+    gap = np.linalg.norm(pred.contacts[:, 0, None] - pred.cloud[None], axis=-1).min(1)
+    assert gap.max() < 1e-6
+    assert (pred.centres[:, 2] > 0).all() and (pred.widths < 0.085).all()
