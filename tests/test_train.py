@@ -368,3 +368,23 @@ def test_fractions_are_nested_stratified_and_fixed_by_the_data_seed():
     assert len(fraction_subset(objects[:3], 0.25, 0)) == 1  # at least one per category
     with pytest.raises(ValueError, match="fraction"):
         fraction_subset(objects, 0.0, 0)
+
+
+def test_collate_draws_the_contacts_of_the_unlearned_variants():
+    from l2g.models.pointnet2 import farthest_point_sample_np
+
+    rng = np.random.default_rng(2)
+    views = [T.view_example("box", v, box_view(rng), box_grasps(rng), 256, 0, 0.0035)
+             for v in range(2)]  # fmt: skip
+    assert T.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8)["contacts"] is None
+    for variant in ("fps", "no_sample"):
+        batch = T.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8, variant, 16)
+        again = T.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8, variant, 16)
+        contacts = batch["contacts"].numpy()
+        assert contacts.shape == (2, 16) and np.array_equal(contacts, again["contacts"].numpy())
+        assert all(len(set(row)) == 16 and row.max() < 256 for row in contacts)
+        other = T.collate(views, TINY_TRAIN, np.random.default_rng(1), "cpu", 8, variant, 16)
+        assert not np.array_equal(contacts, other["contacts"].numpy())  # a new draw a step
+    fps = T.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8, "fps", 16)["contacts"]
+    start = int(fps[0, 0])  # farthest points from a random start, as the compiled FPS
+    assert fps[0].tolist() == farthest_point_sample_np(views[0].cloud, 16, start).tolist()
