@@ -124,7 +124,6 @@ def check(claim: Claim, a: np.ndarray, b: np.ndarray, **kwargs: Any) -> dict[str
 
 # ---------------------------------------------------------------- the paper's claims
 
-EQUIVALENT, NOT_EQUIVALENT = "holds", "does not hold"
 MARGIN = 0.05  # "the same" / "robust": within 5 points of success, fixed before any run
 
 

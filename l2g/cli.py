@@ -9,7 +9,7 @@ from pathlib import Path
 
 import typer
 
-from l2g.config import ConfigError, load_config
+from l2g.config import ConfigError, load_config, profile_path
 from l2g.workers import default_workers
 
 app = typer.Typer(
@@ -368,8 +368,7 @@ def profile_overrides(params: Path, profile: str) -> list[str]:
     import yaml
 
     _config(params, profile)
-    path = Path(profile) if Path(profile).suffix else params.parent / "profiles" / f"{profile}.yaml"
-    overlay = yaml.safe_load(path.read_text()) or {}
+    overlay = yaml.safe_load(profile_path(params, profile).read_text()) or {}
 
     def flat(data: dict, prefix: str = "") -> list[str]:
         out = []

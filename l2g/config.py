@@ -456,11 +456,15 @@ def load_params(params: str | Path = "params.yaml", profile: str | Path | None =
     params = Path(params)
     data = _read_yaml(params)
     if profile is not None:
-        path = Path(profile)
-        if not path.suffix:
-            path = params.parent / "profiles" / f"{profile}.yaml"
+        path = profile_path(params, profile)
         data = deep_merge(data, _read_yaml(path), str(path))
     return data
+
+
+def profile_path(params: str | Path, profile: str | Path) -> Path:
+    """A profile's file: a path as given, or a name in profiles/ beside params.yaml."""
+    path = Path(profile)
+    return path if path.suffix else Path(params).parent / "profiles" / f"{profile}.yaml"
 
 
 def load_config(params: str | Path = "params.yaml", profile: str | Path | None = None) -> Config:

@@ -64,25 +64,28 @@ def series(
     return dict(out)
 
 
-def _figure(ncols: int, width: float = 3.2, height: float = 3.0) -> tuple[Any, Any]:
+def _pyplot() -> Any:
+    """matplotlib.pyplot on the offscreen Agg backend."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, ncols, figsize=(width * ncols, height), squeeze=False)
+    return plt
+
+
+def _figure(ncols: int, width: float = 3.2, height: float = 3.0) -> tuple[Any, Any]:
+    fig, axes = _pyplot().subplots(1, ncols, figsize=(width * ncols, height), squeeze=False)
     return fig, axes[0]
 
 
 def _save(fig: Any, path: Path) -> Path:
-    import matplotlib.pyplot as plt
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=120)
-    plt.close(fig)
+    _pyplot().close(fig)
     return path
 
 
@@ -207,13 +210,7 @@ def qualitative_figure(
     from l2g.grasp import top_count
     from l2g.recording import STRIPS_PER_GRASP, gripper_lines
 
-    fig_w, fig_h = 1.6 * len(models) * len(ks), 1.7 * len(rows)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig = plt.figure(figsize=(fig_w, fig_h))
+    fig = _pyplot().figure(figsize=(1.6 * len(models) * len(ks), 1.7 * len(rows)))
     for r, row in enumerate(rows):
         points = np.asarray(row["points"])
         if len(points) > max_points:  # a fixed thinning, the same for every panel
