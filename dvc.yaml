@@ -127,6 +127,7 @@ stages:
       - l2g/render.py
       - l2g/tracking.py
       - l2g/recording.py
+      - l2g/studies.py
       - data/synthetic/manifest.json
       - data/synthetic/views
       - data/synthetic/grasps
@@ -148,9 +149,13 @@ stages:
       - train.predicted_distance
       - train.predicted_angle_deg
       - train.predicted_share
+      - train.fraction
+      - train.data_seed
       - train.device
       - train.checkpoint_every
       - train.log_every
+      - studies.steps     # the checkpoint kept at this step (the studies' reference)
+      - studies.models
     outs:
       - data/runs/${item.model}-${item.seed}:
           persist: true    # the checkpoint: an interrupted run resumes from it
@@ -182,6 +187,7 @@ stages:
       - l2g/render.py
       - l2g/tracking.py
       - l2g/recording.py
+      - l2g/studies.py
       - data/synthetic/manifest.json
       - data/synthetic/views
       - data/synthetic/grasps
@@ -204,9 +210,13 @@ stages:
       - train.predicted_distance
       - train.predicted_angle_deg
       - train.predicted_share
+      - train.fraction
+      - train.data_seed
       - train.device
       - train.checkpoint_every
       - train.log_every
+      - studies.steps     # the checkpoint kept at this step (the studies' reference)
+      - studies.models
     outs:
       - data/runs/${item.model}-${item.seed}:
           persist: true    # the checkpoint: an interrupted run resumes from it
@@ -298,6 +308,305 @@ stages:
           cache: false
       - reports/metrics/${item.model}-${item.seed}-external.json:
           cache: false
+  # The studies (l2g/studies.py): every run trains (data/runs/<key>-<seed>) and is evaluated
+  # like the main runs on the synthetic test split; MLflow experiment = the study.
+  reference:   # the ablation's and sweeps' reference: the main run's checkpoint at studies.steps
+    matrix:
+      model: ${studies.models}
+      seed: ${train.seeds}
+    cmd: python stages/study.py ${item.model}.ref ${item.seed}
+    deps:
+      - stages/study.py
+      - l2g/studies.py
+      - l2g/train.py
+      - l2g/losses.py
+      - l2g/evaluate.py
+      - l2g/models/__init__.py
+      - l2g/models/geometry.py
+      - l2g/models/pointnet2.py
+      - l2g/models/l2g_net.py
+      - l2g/models/encoders.py
+      - l2g/models/gpnet.py
+      - l2g/models/deco.py
+      - l2g/pretrain.py
+      - data/pretrain/deco.pt
+      - l2g/dataset.py
+      - l2g/grasp.py
+      - l2g/render.py
+      - l2g/tracking.py
+      - l2g/sim
+      - data/synthetic/manifest.json
+      - data/synthetic/views
+      - data/synthetic/grasps
+      - data/synthetic/urdf
+      - data/runs/${item.model}-${item.seed}
+    params:
+      - evaluate
+      - studies.steps
+    outs:
+      - data/eval/${item.model}.ref-${item.seed}
+    metrics:
+      - reports/metrics/${item.model}.ref-${item.seed}-synthetic.json:
+          cache: false
+  ablation:    # L2G's sampler variants, studies.steps
+    matrix:
+      variant: ${studies.ablation}
+      seed: ${train.seeds}
+    cmd: python stages/study.py l2g.${item.variant} ${item.seed}
+    deps:
+      - stages/study.py
+      - l2g/studies.py
+      - l2g/train.py
+      - l2g/losses.py
+      - l2g/evaluate.py
+      - l2g/models/__init__.py
+      - l2g/models/geometry.py
+      - l2g/models/pointnet2.py
+      - l2g/models/l2g_net.py
+      - l2g/models/encoders.py
+      - l2g/models/gpnet.py
+      - l2g/models/deco.py
+      - l2g/pretrain.py
+      - data/pretrain/deco.pt
+      - l2g/dataset.py
+      - l2g/grasp.py
+      - l2g/render.py
+      - l2g/tracking.py
+      - l2g/sim
+      - data/synthetic/manifest.json
+      - data/synthetic/views
+      - data/synthetic/grasps
+      - data/synthetic/urdf
+    params:
+      - model.points
+      - model.encoder
+      - model.l2g
+      - model.gpnet
+      - model.deco
+      - train.steps
+      - train.batch_size
+      - train.lr
+      - train.weight_decay
+      - train.lr_halve_every
+      - train.t_lr
+      - train.classifier_grasps
+      - train.classifier_positive
+      - train.visible_radius
+      - train.predicted_weight
+      - train.predicted_distance
+      - train.predicted_angle_deg
+      - train.predicted_share
+      - train.fraction
+      - train.data_seed
+      - train.device
+      - train.checkpoint_every
+      - train.log_every
+      - evaluate
+      - studies.steps
+    outs:
+      - data/runs/l2g.${item.variant}-${item.seed}:
+          persist: true
+      - data/eval/l2g.${item.variant}-${item.seed}
+    metrics:
+      - reports/train/l2g.${item.variant}-${item.seed}.json:
+          cache: false
+      - reports/metrics/l2g.${item.variant}-${item.seed}-synthetic.json:
+          cache: false
+  robustness_m:
+    matrix:
+      model: ${studies.models}
+      m: ${studies.m}
+      seed: ${train.seeds}
+    cmd: python stages/study.py ${item.model}.m${item.m} ${item.seed}
+    deps:
+      - stages/study.py
+      - l2g/studies.py
+      - l2g/train.py
+      - l2g/losses.py
+      - l2g/evaluate.py
+      - l2g/models/__init__.py
+      - l2g/models/geometry.py
+      - l2g/models/pointnet2.py
+      - l2g/models/l2g_net.py
+      - l2g/models/encoders.py
+      - l2g/models/gpnet.py
+      - l2g/models/deco.py
+      - l2g/pretrain.py
+      - data/pretrain/deco.pt
+      - l2g/dataset.py
+      - l2g/grasp.py
+      - l2g/render.py
+      - l2g/tracking.py
+      - l2g/sim
+      - data/synthetic/manifest.json
+      - data/synthetic/views
+      - data/synthetic/grasps
+      - data/synthetic/urdf
+    params:
+      - model.points
+      - model.encoder
+      - model.l2g
+      - model.gpnet
+      - model.deco
+      - train.steps
+      - train.batch_size
+      - train.lr
+      - train.weight_decay
+      - train.lr_halve_every
+      - train.t_lr
+      - train.classifier_grasps
+      - train.classifier_positive
+      - train.visible_radius
+      - train.predicted_weight
+      - train.predicted_distance
+      - train.predicted_angle_deg
+      - train.predicted_share
+      - train.fraction
+      - train.data_seed
+      - train.device
+      - train.checkpoint_every
+      - train.log_every
+      - evaluate
+      - studies.steps
+    outs:
+      - data/runs/${item.model}.m${item.m}-${item.seed}:
+          persist: true
+      - data/eval/${item.model}.m${item.m}-${item.seed}
+    metrics:
+      - reports/train/${item.model}.m${item.m}-${item.seed}.json:
+          cache: false
+      - reports/metrics/${item.model}.m${item.m}-${item.seed}-synthetic.json:
+          cache: false
+  robustness_nn:
+    matrix:
+      model: ${studies.models}
+      nn: ${studies.nn}
+      seed: ${train.seeds}
+    cmd: python stages/study.py ${item.model}.nn${item.nn} ${item.seed}
+    deps:
+      - stages/study.py
+      - l2g/studies.py
+      - l2g/train.py
+      - l2g/losses.py
+      - l2g/evaluate.py
+      - l2g/models/__init__.py
+      - l2g/models/geometry.py
+      - l2g/models/pointnet2.py
+      - l2g/models/l2g_net.py
+      - l2g/models/encoders.py
+      - l2g/models/gpnet.py
+      - l2g/models/deco.py
+      - l2g/pretrain.py
+      - data/pretrain/deco.pt
+      - l2g/dataset.py
+      - l2g/grasp.py
+      - l2g/render.py
+      - l2g/tracking.py
+      - l2g/sim
+      - data/synthetic/manifest.json
+      - data/synthetic/views
+      - data/synthetic/grasps
+      - data/synthetic/urdf
+    params:
+      - model.points
+      - model.encoder
+      - model.l2g
+      - model.gpnet
+      - model.deco
+      - train.steps
+      - train.batch_size
+      - train.lr
+      - train.weight_decay
+      - train.lr_halve_every
+      - train.t_lr
+      - train.classifier_grasps
+      - train.classifier_positive
+      - train.visible_radius
+      - train.predicted_weight
+      - train.predicted_distance
+      - train.predicted_angle_deg
+      - train.predicted_share
+      - train.fraction
+      - train.data_seed
+      - train.device
+      - train.checkpoint_every
+      - train.log_every
+      - evaluate
+      - studies.steps
+    outs:
+      - data/runs/${item.model}.nn${item.nn}-${item.seed}:
+          persist: true
+      - data/eval/${item.model}.nn${item.nn}-${item.seed}
+    metrics:
+      - reports/train/${item.model}.nn${item.nn}-${item.seed}.json:
+          cache: false
+      - reports/metrics/${item.model}.nn${item.nn}-${item.seed}-synthetic.json:
+          cache: false
+  fractions:   # fraction x train.steps steps on that share of the training objects
+    matrix:
+      model: ${studies.fraction_models}
+      fraction: ${studies.fractions}
+      seed: ${train.seeds}
+    cmd: python stages/study.py ${item.model}.f${item.fraction} ${item.seed}
+    deps:
+      - stages/study.py
+      - l2g/studies.py
+      - l2g/train.py
+      - l2g/losses.py
+      - l2g/evaluate.py
+      - l2g/models/__init__.py
+      - l2g/models/geometry.py
+      - l2g/models/pointnet2.py
+      - l2g/models/l2g_net.py
+      - l2g/models/encoders.py
+      - l2g/models/gpnet.py
+      - l2g/models/deco.py
+      - l2g/pretrain.py
+      - data/pretrain/deco.pt
+      - l2g/dataset.py
+      - l2g/grasp.py
+      - l2g/render.py
+      - l2g/tracking.py
+      - l2g/sim
+      - data/synthetic/manifest.json
+      - data/synthetic/views
+      - data/synthetic/grasps
+      - data/synthetic/urdf
+    params:
+      - model.points
+      - model.encoder
+      - model.l2g
+      - model.gpnet
+      - model.deco
+      - train.steps
+      - train.batch_size
+      - train.lr
+      - train.weight_decay
+      - train.lr_halve_every
+      - train.t_lr
+      - train.classifier_grasps
+      - train.classifier_positive
+      - train.visible_radius
+      - train.predicted_weight
+      - train.predicted_distance
+      - train.predicted_angle_deg
+      - train.predicted_share
+      - train.fraction
+      - train.data_seed
+      - train.device
+      - train.checkpoint_every
+      - train.log_every
+      - evaluate
+      - studies.data_seed
+    outs:
+      - data/runs/${item.model}.f${item.fraction}-${item.seed}:
+          persist: true
+      - data/eval/${item.model}.f${item.fraction}-${item.seed}
+    metrics:
+      - reports/train/${item.model}.f${item.fraction}-${item.seed}.json:
+          cache: false
+      - reports/metrics/${item.model}.f${item.fraction}-${item.seed}-synthetic.json:
+          cache: false
   timing:    # the time-complexity study: every trained model on the same clouds, one process
     cmd: python stages/timing.py
     deps:
@@ -318,6 +627,7 @@ stages:
       - train.models
       - train.deco_models
       - train.seeds
+      - studies.ablation
     metrics:
       - reports/timing.json:
           cache: false

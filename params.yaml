@@ -48,6 +48,7 @@ model:                # l2g/models; the paper's sizes are in profiles/paper.yaml
     t_init: 1.0
     sigma_floor: 0.01
     neighbour_xyz: true  # coordinates beside the gathered features (l2g_net.L2GConfig; paper: false)
+    variant: full     # the sampling ablation's variants are the ablation study's (studies.ablation)
   gpnet:              # GPNet's heads and sampling (l2g/models/gpnet.py)
     region_width: 64  # local-region network and heads (paper scale: 128)
     train_proposals: 1000  # per training view, half positive (authors: 4000)
@@ -73,8 +74,8 @@ pretrain:             # pretrain_deco (l2g/pretrain.py): denoise + contrast on a
   device: auto
 train:                # l2g/train.py
   models: [l2g, gpnet]  # on PointNet++
-  deco_models: [l2g_deco, gpnet_deco, l2g_deco_scratch]  # on DeCo, pretrained; the control
-  seeds: [0]                                             # untrained (README: the budget)
+  deco_models: [l2g_deco, gpnet_deco]  # on DeCo, pretrained (cpu-full adds the control,
+  seeds: [0]                            # l2g_deco_scratch, an untrained DeCo: the budget)
   steps: 800          # optimiser steps, the same for every model
   batch_size: 8
   lr: 1.0e-3          # the paper's 1e-4 for a run ~50x shorter (README: deviations)
@@ -90,6 +91,8 @@ train:                # l2g/train.py
   predicted_distance: 0.01  # 0: the authors' code), positive within 10 mm and 15 degrees of
   predicted_angle_deg: 15.0 # a positive annotation (README: deviations)
   predicted_share: 0.0      # > 0: those labels reweighted to this positive share
+  fraction: 1.0       # training objects per category kept (the fractions study sets it)
+  data_seed: 0        # which objects a fraction keeps (nested, stratified; not the seed)
   device: auto
 evaluate:             # l2g/evaluate.py
   score_min: 0.5
@@ -108,3 +111,13 @@ evaluate:             # l2g/evaluate.py
 timing:               # the time-complexity study: every model on the same clouds
   clouds: 20
   warmup: 3
+studies:              # the paper's Fig. 4 (l2g/studies.py), on the synthetic test split
+  steps: 300          # the ablation and M / nn runs' budget; their L2G / L2G+DeCo reference is
+                      # the main run's checkpoint at this step (README: the budget)
+  ablation: [no_sample, fps, no_proj]
+  models: [l2g, l2g_deco]   # swept over m and nn (the profile's own values: the reference)
+  m: [50, 200]
+  nn: [10, 40]
+  fraction_models: [l2g, gpnet, l2g_deco, gpnet_deco]
+  fractions: [0.25, 0.5]    # fraction x train.steps steps each (equal epochs); 1: the main runs
+  data_seed: 0

@@ -145,6 +145,8 @@ class L2GModelConfig:
     t_init: float = 1.0
     sigma_floor: float = 0.01  # squared normalised units
     neighbour_xyz: bool = True  # coordinates beside the features the heads gather (deviation)
+    # the sampling ablation (l2g.models.l2g_net.VARIANTS); "full" is L2G, set by the ablation study
+    variant: Literal["full", "no_sample", "fps", "no_proj"] = "full"
 
 
 @dataclass(frozen=True)
@@ -258,7 +260,7 @@ class TrainConfig:
 
     models: tuple[str, ...] = ("l2g", "gpnet")  # on PointNet++ (DVC stages train, evaluate)
     # on DeCo (train_deco, evaluate_deco: they also depend on DeCo's code and pretrained weights)
-    deco_models: tuple[str, ...] = ("l2g_deco", "gpnet_deco", "l2g_deco_scratch")
+    deco_models: tuple[str, ...] = ("l2g_deco", "gpnet_deco")
     seeds: tuple[int, ...] = (0,)
     steps: int = 800
     batch_size: int = 8
@@ -277,6 +279,10 @@ class TrainConfig:
     predicted_distance: float = 0.01  # m
     predicted_angle_deg: float = 15.0
     predicted_share: float = 0.0  # > 0: those labels reweighted to this positive share
+    # the training objects: this share of each category (l2g.dataset.fraction_subset, nested,
+    # drawn from data_seed, not the training seed); set by the sample-complexity study
+    fraction: float = 1.0
+    data_seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
 
     def __post_init__(self) -> None:
@@ -297,6 +303,8 @@ class TrainConfig:
             raise ConfigError("train.predicted_share must be in [0, 1)")
         if not 0.0 < self.predicted_angle_deg <= 180.0:
             raise ConfigError("train.predicted_angle_deg must be in (0, 180]")
+        if not 0.0 < self.fraction <= 1.0:
+            raise ConfigError("train.fraction must be in (0, 1]")
 
 
 @dataclass(frozen=True)
@@ -349,6 +357,40 @@ class TimingConfig:
 
 
 @dataclass(frozen=True)
+class StudiesConfig:
+    """The paper's studies (l2g/studies.py; its Fig. 4), each run evaluated like the main runs
+    on the synthetic test split.
+
+    steps: the budget of the ablation and robustness runs; their reference (L2G, L2G+DeCo at
+    the profile's m and nn) is the main run's own checkpoint at this step (the schedule is
+    per step, so it is the run a `steps`-step training makes). ablation: L2G's sampler
+    variants. models: the networks swept over m and nn. fractions (of the training objects,
+    per category) for fraction_models, each trained for fraction x train.steps steps (equal
+    epochs, as the authors' fixed 500); their subsets are drawn from data_seed."""
+
+    steps: int = 300
+    ablation: tuple[Literal["no_sample", "fps", "no_proj"], ...] = ("no_sample", "fps", "no_proj")
+    models: tuple[str, ...] = ("l2g", "l2g_deco")
+    m: tuple[int, ...] = (50, 200)
+    nn: tuple[int, ...] = (10, 40)
+    fraction_models: tuple[str, ...] = ("l2g", "gpnet", "l2g_deco", "gpnet_deco")
+    fractions: tuple[float, ...] = (0.25, 0.5)
+    data_seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or min((*self.m, *self.nn), default=1) < 1:
+            raise ConfigError("studies.steps, studies.m and studies.nn must be >= 1")
+        if any(not 0.0 < f < 1.0 for f in self.fractions):
+            raise ConfigError("studies.fractions must lie in (0, 1) (1 is the main run)")
+        l2g_nets = {name for name, spec in MODELS.items() if spec[0] == "l2g"}
+        if not set(self.models) <= l2g_nets or not set(self.fraction_models) <= set(MODELS):
+            raise ConfigError(
+                f"studies.models must be L2G networks ({sorted(l2g_nets)}); "
+                f"studies.fraction_models any of {sorted(MODELS)}"
+            )
+
+
+@dataclass(frozen=True)
 class Config:
     profile: str = "default"  # each profile sets its own name; reports say which made them
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
@@ -359,6 +401,7 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
+    studies: StudiesConfig = field(default_factory=StudiesConfig)
 
 
 def stage_hash(*sections: Any) -> str:
@@ -467,9 +510,28 @@ def profile_path(params: str | Path, profile: str | Path) -> Path:
     return path if path.suffix else Path(params).parent / "profiles" / f"{profile}.yaml"
 
 
+def check_studies(config: Config, source: str = "<config>") -> Config:
+    """A profile's studies against its main runs: studies.steps within train.steps (the
+    reference is the main run's checkpoint at that step) and a main run of every model the
+    studies compare with."""
+    if config.studies.steps > config.train.steps:
+        raise ConfigError(
+            f"{source}: studies.steps ({config.studies.steps}) must be <= train.steps "
+            f"({config.train.steps}): the reference is the main run's checkpoint at that step"
+        )
+    trained = {*config.train.models, *config.train.deco_models}
+    missing = sorted({*config.studies.models, *config.studies.fraction_models} - trained)
+    if missing:
+        raise ConfigError(
+            f"{source}: studies: {missing} have no main run (train.models / "
+            "train.deco_models): the studies compare against them"
+        )
+    return config
+
+
 def load_config(params: str | Path = "params.yaml", profile: str | Path | None = None) -> Config:
     source = str(params) if profile is None else f"{params} + {profile}"
-    return config_from_dict(load_params(params, profile), source)
+    return check_studies(config_from_dict(load_params(params, profile), source), source)
 
 
 def _read_yaml(path: Path) -> dict:

@@ -845,6 +845,11 @@ def pretrain_stage(
     return report
 
 
+def cache_folder(data_root: Path = Path("data")) -> Path:
+    """The per-view precomputation cache of the training runs (`l2g.train.cached`)."""
+    return Path(data_root) / "cache"
+
+
 def train_stage(
     config: Config,
     model: str,
@@ -855,15 +860,49 @@ def train_stage(
 ) -> dict:
     """Train one (model, seed) into data/runs/<run>/checkpoint.pt (resuming an interrupted
     run), log it to MLflow, write reports/train/<run>.json and the training curves as
-    reports/recordings/train-<run>.rrd."""
+    reports/recordings/train-<run>.rrd. The models the robustness study sweeps also keep
+    their checkpoint at step studies.steps (the studies' reference)."""
+    from l2g.studies import main_fields
+
+    name = run_name(model, seed)
+    keep = config.studies.steps < config.train.steps and model in config.studies.models
+    return _train_run(
+        config,
+        model,
+        seed,
+        name,
+        main_fields(config),
+        f"{dvc_stage_family('train', model)}@{name}",
+        data_root,
+        reports_root,
+        progress,
+        snapshots=(config.studies.steps,) if keep else (),
+        recording=True,
+    )
+
+
+def _train_run(
+    config: Config,
+    model: str,
+    seed: int,
+    name: str,
+    fields: dict,
+    dvc_stage: str,
+    data_root: Path,
+    reports_root: Path,
+    progress: bool,
+    snapshots: tuple[int, ...] = (),
+    recording: bool = False,
+) -> dict:
+    """One training run into data/runs/<name>/: MLflow (experiment fields["study"]), its
+    report reports/train/<name>.json with the study fields and, with recording, the training
+    curves as reports/recordings/train-<name>.rrd."""
     from l2g.config import MODELS
     from l2g.recording import record_scalars
     from l2g.tracking import Tracker
     from l2g.train import train
 
-    name = run_name(model, seed)
     tracker = Tracker(root=reports_root.resolve().parent)
-    family = dvc_stage_family("train", model)
     result = train(
         config,
         model,
@@ -871,16 +910,27 @@ def train_stage(
         Path(data_root),
         Path(data_root) / "runs" / name,
         tracker,
-        tags={"dvc_stage": f"{family}@{name}"},
+        tags={"dvc_stage": dvc_stage},
         progress=progress,
         pretrained=pretrained_path(data_root) if MODELS[model][2] == "pretrained" else None,
+        experiment=str(fields["study"]),
+        label=name,
+        snapshots=snapshots,
+        cache=cache_folder(data_root),
     )
-    report = {**result.report, "mlflow_run_id": result.run_id, "commit": git_commit(Path.cwd())}
+    report = {
+        **result.report,
+        **fields,
+        "run": name,
+        "mlflow_run_id": result.run_id,
+        "commit": git_commit(Path.cwd()),
+    }
     write_json(Path(reports_root) / "train" / f"{name}.json", report)
-    recording = Path(reports_root) / "recordings" / f"train-{name}.rrd"
-    record_scalars(recording, result.history)
-    if result.run_id:
-        tracker.log_artifact(result.run_id, recording, "recording")
+    if recording:
+        path = Path(reports_root) / "recordings" / f"train-{name}.rrd"
+        record_scalars(path, result.history)
+        if result.run_id:
+            tracker.log_artifact(result.run_id, path, "recording")
     return report
 
 
@@ -907,42 +957,81 @@ def evaluate_stage(
     workers: int = 1,
     progress: bool = True,
 ) -> dict[str, dict]:
-    """Evaluate one trained run on every test set: predictions per view under
-    data/eval/<run>/<set>/, per-view rows there as views.json, the metrics JSON as
-    reports/metrics/<run>-<set>.json, a Rerun recording reports/recordings/<run>-<set>.rrd,
-    all logged to one MLflow run."""
+    """Evaluate one trained main run on every test set (`evaluate_run`, with recordings)."""
+    from l2g.studies import main_fields
+
+    name = run_name(model, seed)
+    return evaluate_run(
+        config,
+        model,
+        seed,
+        name,
+        Path(data_root) / "runs" / name / "checkpoint.pt",
+        main_fields(config),
+        f"{dvc_stage_family('evaluate', model)}@{name}",
+        TEST_SETS,
+        data_root,
+        reports_root,
+        workers,
+        progress,
+        record=True,
+    )
+
+
+def evaluate_run(
+    config: Config,
+    model: str,
+    seed: int,
+    name: str,
+    checkpoint: Path,
+    fields: dict,
+    dvc_stage: str,
+    test_sets: tuple[str, ...],
+    data_root: Path = Path("data"),
+    reports_root: Path = Path("reports"),
+    workers: int = 1,
+    progress: bool = True,
+    record: bool = False,
+) -> dict[str, dict]:
+    """Evaluate a checkpoint on `test_sets` (evaluate section of config): predictions per
+    view under data/eval/<name>/<set>/, per-view rows there as views.json, the metrics JSON
+    (with the study `fields`) as reports/metrics/<name>-<set>.json and, with record, a Rerun
+    recording reports/recordings/<name>-<set>.rrd; one MLflow run in each experiment of the
+    study (`study_experiments`)."""
     from l2g.config import MODELS
     from l2g.evaluate import Predictor, evaluate_set
     from l2g.recording import record_predictions
     from l2g.tracking import Tracker
     from l2g.train import flush_denormal_arithmetic, model_from_checkpoint, resolve_device
 
-    name = run_name(model, seed)
     ecfg = config.evaluate
     device = resolve_device(config.train.device)
     flush_denormal_arithmetic()
-    ckpt = Path(data_root) / "runs" / name / "checkpoint.pt"
-    net, model_cfg, payload = model_from_checkpoint(ckpt, model, device)
+    net, model_cfg, payload = model_from_checkpoint(checkpoint, model, device)
     predictor = Predictor(
         net, model_cfg, ecfg.score_min, ecfg.max_width, device, proposal_cap=ecfg.proposal_cap
     )
     tracker = Tracker(root=reports_root.resolve().parent)
-    tags = {
-        "stage": "evaluate",
-        "dvc_stage": f"{dvc_stage_family('evaluate', model)}@{name}",
-        "study": "main",
+    described = {
         "model": model,
         "encoder": MODELS[model][1],
         "encoder_init": MODELS[model][2],
-        "variant": "full",
         "seed": seed,
-        "fraction": 1.0,
+        **fields,
+    }
+    tags = {
+        "stage": "evaluate",
+        "dvc_stage": dvc_stage,
+        **described,
         "params_hash": payload["run_hash"],
         "profile": config.profile,
     }
-    run_id = tracker.start("main", f"evaluate-{name}", tags, {"evaluate": asdict(ecfg)})
+    run_ids = [
+        tracker.start(experiment, f"evaluate-{name}", tags, {"evaluate": asdict(ecfg)})
+        for experiment in study_experiments(str(fields["study"]))
+    ]
     out: dict[str, dict] = {}
-    for test_set in TEST_SETS:
+    for test_set in test_sets:
         summary, rows, records = evaluate_set(
             predictor,
             Path(data_root),
@@ -953,12 +1042,8 @@ def evaluate_stage(
             progress=progress,
         )
         summary = {
-            "model": model,
-            "encoder": MODELS[model][1],
-            "encoder_init": MODELS[model][2],
-            "variant": "full",
-            "seed": seed,
-            "fraction": 1.0,
+            **described,
+            "run": name,
             **summary,
             "profile": config.profile,
             "commit": git_commit(Path.cwd()),
@@ -980,15 +1065,81 @@ def evaluate_stage(
         write_json(folder / "views.json", rows)
         metrics_path = Path(reports_root) / "metrics" / f"{name}-{test_set}.json"
         write_json(metrics_path, summary)
-        shown = [r for r in records if r["view"] < ecfg.record_views_per_object]
-        recording = Path(reports_root) / "recordings" / f"{name}-{test_set}.rrd"
-        record_predictions(recording, shown, ecfg.ks)
-        tracker.log_artifact(run_id, recording, "recording")
-        tracker.log_metrics(run_id, _flat_metrics(summary, test_set))
-        tracker.log_artifact(run_id, metrics_path, "metrics")
+        if record:
+            shown = [r for r in records if r["view"] < ecfg.record_views_per_object]
+            recording = Path(reports_root) / "recordings" / f"{name}-{test_set}.rrd"
+            record_predictions(recording, shown, ecfg.ks)
+            for run_id in run_ids:
+                tracker.log_artifact(run_id, recording, "recording")
+        for run_id in run_ids:
+            tracker.log_metrics(run_id, _flat_metrics(summary, test_set))
+            tracker.log_artifact(run_id, metrics_path, "metrics")
         out[test_set] = summary
-    tracker.finish(run_id)
+    for run_id in run_ids:
+        tracker.finish(run_id)
     return out
+
+
+def study_experiments(study: str) -> tuple[str, ...]:
+    """The MLflow experiments a study's runs are logged to: its own, and for the reference
+    (the main run at the study budget, which the ablation and the sweeps compare with)
+    both of those, so that each experiment's compare view holds the whole study."""
+    return ("ablation", "robustness") if study == "reference" else (study,)
+
+
+def study_dvc_stage(key: str, seed: int) -> str:
+    """The DVC stage (as its matrix names it) of a study run: ablation@fps-0, robustness_m@
+    l2g-50-0, robustness_nn@l2g_deco-40-0, fractions@gpnet-0.25-0, reference@l2g-0."""
+    from l2g.studies import parse_key
+
+    run = parse_key(key)
+    if run.study == "reference":
+        return f"reference@{run.model}-{seed}"
+    if run.study == "ablation":
+        return f"ablation@{run.variant}-{seed}"
+    if run.study == "fractions":
+        return f"fractions@{run.model}-{run.fraction:g}-{seed}"
+    swept, value = ("m", run.m) if run.m is not None else ("nn", run.nn)
+    return f"robustness_{swept}@{run.model}-{value}-{seed}"
+
+
+def study_stage(
+    config: Config,
+    key: str,
+    seed: int,
+    data_root: Path = Path("data"),
+    reports_root: Path = Path("reports"),
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, dict]:
+    """One run of a study (`l2g.studies`, key e.g. l2g.fps): trained into data/runs/<key>-<seed>
+    (the reference: the main run's checkpoint at studies.steps, not retrained), then
+    evaluated like the main runs on the synthetic test split (`evaluate_run`); MLflow
+    experiment = the study."""
+    from l2g.studies import parse_key, reference_checkpoint
+
+    run = parse_key(key)
+    name = run.name(seed)
+    fields = run.fields(config)
+    dvc_stage = study_dvc_stage(key, seed)
+    if run.study == "reference":
+        main_dir = Path(data_root) / "runs" / run_name(run.model, seed)
+        checkpoint = reference_checkpoint(main_dir, config.studies.steps, config.train.steps)
+        if not checkpoint.is_file():
+            raise FileNotFoundError(
+                f"{checkpoint}: the main {run.model} run has no checkpoint at step "
+                f"{config.studies.steps}; run `dvc repro` (its train stage keeps it)"
+            )
+    else:
+        _train_run(
+            run.config(config), run.model, seed, name, fields, dvc_stage, data_root,
+            reports_root, progress,
+        )  # fmt: skip
+        checkpoint = Path(data_root) / "runs" / name / "checkpoint.pt"
+    return evaluate_run(
+        config, run.model, seed, name, checkpoint, fields, dvc_stage, ("synthetic",),
+        data_root, reports_root, workers, progress,
+    )  # fmt: skip
 
 
 def timing_clouds(data_root: Path, count: int) -> list[tuple[str, int, np.ndarray]]:
@@ -1011,11 +1162,11 @@ def timing_clouds(data_root: Path, count: int) -> list[tuple[str, int, np.ndarra
 def timing_stage(
     config: Config, data_root: Path = Path("data"), reports_root: Path = Path("reports")
 ) -> dict:
-    """The time-complexity study: every trained model of the profile (its first seed) on the
-    same test clouds, one after the other in this process, each after `timing.warmup`
-    untimed runs; raw cloud to filtered grasps (`l2g.evaluate.Predictor`), GPNet scoring
-    every proposal its algorithm forms. reports/timing.json; one MLflow run per model in
-    the experiment `timing`."""
+    """The time-complexity study: every trained model of the profile (its first seed) and the
+    ablation's L2G variants (keys l2g.<variant>) on the same test clouds, one after the other
+    in this process, each after `timing.warmup` untimed runs; raw cloud to filtered grasps
+    (`l2g.evaluate.Predictor`), GPNet scoring every proposal its algorithm forms.
+    reports/timing.json; one MLflow run per model in the experiment `timing`."""
     from l2g.config import MODELS
     from l2g.dataset import view_rng
     from l2g.evaluate import Predictor
@@ -1029,8 +1180,10 @@ def timing_stage(
     clouds = timing_clouds(Path(data_root), tcfg.clouds)
     tracker = Tracker(root=reports_root.resolve().parent)
     results: dict[str, dict] = {}
-    for model in [*config.train.models, *config.train.deco_models]:
-        name = run_name(model, seed)
+    timed = [(model, model, run_name(model, seed), "full")
+             for model in [*config.train.models, *config.train.deco_models]]  # fmt: skip
+    timed += [(f"l2g.{v}", "l2g", f"l2g.{v}-{seed}", v) for v in config.studies.ablation]
+    for key, model, name, variant in timed:
         net, model_cfg, payload = model_from_checkpoint(
             Path(data_root) / "runs" / name / "checkpoint.pt", model, device
         )
@@ -1043,6 +1196,9 @@ def timing_stage(
         preds = [predictor(raw, view_rng(ecfg.seed, oid, v)) for oid, v, raw in clouds]
         ms = np.array([1000.0 * p.seconds for p in preds])
         result = {
+            "model": model,
+            "variant": variant,
+            "steps": int(payload["step"]),
             "encoder": MODELS[model][1],
             "seed": seed,
             "points": model_cfg.points,
@@ -1061,7 +1217,7 @@ def timing_stage(
                 "max": int(n.max()),
             }
             result["capped"] = int(sum(p.capped for p in preds))  # 0: every proposal scored
-        results[model] = result
+        results[key] = result
         run_id = tracker.start(
             "timing",
             f"timing-{name}",
@@ -1071,9 +1227,10 @@ def timing_stage(
                 "study": "timing",
                 "model": model,
                 "encoder": MODELS[model][1],
-                "variant": "full",
+                "variant": variant,
                 "seed": seed,
                 "fraction": 1.0,
+                "steps": int(payload["step"]),
                 "params_hash": payload["run_hash"],
                 "profile": config.profile,
             },
@@ -1147,6 +1304,11 @@ def model_stage_main(stage: str, argv: list[str]) -> None:
         return
     if stage == "timing":
         timing_stage(config)
+        return
+    if stage == "study":
+        if len(argv) != 2 or not argv[1].isdigit():
+            raise SystemExit("usage: python stages/study.py KEY SEED (e.g. l2g.fps 0)")
+        study_stage(config, argv[0], int(argv[1]), workers=default_workers())
         return
     if len(argv) != 2 or not argv[1].isdigit():
         raise SystemExit(f"usage: python stages/{stage}.py MODEL SEED")

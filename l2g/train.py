@@ -43,7 +43,9 @@ a different hash starts over. Loaded with torch.load(weights_only=True).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import shutil
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -55,8 +57,8 @@ import torch
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-from l2g.config import MODELS, Config, ModelConfig, TrainConfig, config_from_dict
-from l2g.dataset import DataSet, model_cloud, read_npz, view_points, view_rng
+from l2g.config import MODELS, Config, ModelConfig, TrainConfig, config_from_dict, deep_merge
+from l2g.dataset import DataSet, fraction_subset, model_cloud, read_npz, view_points, view_rng
 from l2g.grasp import ordered_to_canonical_cos
 from l2g.io import atomic_path, source_hash
 from l2g.losses import l2g_loss
@@ -65,6 +67,8 @@ from l2g.models.geometry import NORMALISE
 from l2g.models.gpnet import (
     GPNet,
     GPNetConfig,
+    Proposals,
+    ProposalTargets,
     ViewCandidates,
     collate_targets,
     gpnet_loss,
@@ -188,14 +192,25 @@ def mesh_box(path: Path) -> np.ndarray:
 
 
 def load_examples(
-    root: Path, split: str, n_points: int, seed: int, radius: float, boxes: bool = False
+    root: Path,
+    split: str,
+    n_points: int,
+    seed: int,
+    radius: float,
+    boxes: bool = False,
+    fraction: float = 1.0,
+    data_seed: int = 0,
 ) -> tuple[list[list[ViewExample]], int]:
     """Per object of `split` of the set at root, the examples of its views (objects without
     any usable view are left out); and the number of views left out. boxes: also read each
-    object's mesh bounding box (GPNet's training cells)."""
+    object's mesh bounding box (GPNet's training cells). fraction < 1: only the objects of
+    `l2g.dataset.fraction_subset(objects, fraction, data_seed)`."""
     ds = DataSet(Path(root))
+    objects = ds.objects(split)
+    if fraction < 1.0:
+        objects = fraction_subset(objects, fraction, data_seed)
     per_object, dropped = [], 0
-    for obj in ds.objects(split):
+    for obj in objects:
         views = read_npz(ds.views(obj["id"]), ("points", "offsets"))
         grasps = read_npz(ds.grasps(obj["id"]), ("contacts", "cos", "success"))
         box = mesh_box(ds.mesh(obj["id"])) if boxes else None
@@ -451,6 +466,95 @@ def precompute_features(
             ex.encoded = (points[j : j + 1].cpu(), glob[j : j + 1].cpu())
 
 
+# ------------------------------------------------------------------ precomputation cache
+# What is computed once per training view and depends only on the view and a few settings
+# (the encoder's sampling indices, a frozen encoder's features, GPNet's labelled proposals)
+# is the same in every run that sees the view: the main runs, the study runs, every seed of
+# a fixed resampling. It is kept under data/cache/, one file per kind and settings, keyed per
+# view by a digest of the arrays it is computed from, so that a run on a subset (a training
+# fraction) finds its views and a changed view is recomputed. Deleting the folder is safe.
+
+_CACHED_TYPES = {
+    t.__name__: t for t in (PointNet2Indices, ViewCandidates, Proposals, ProposalTargets)
+}
+
+
+def _pack(value: Any) -> Any:
+    """A dataclass of tensors (nested) as plain dicts and tuples, for torch.save(weights_only)."""
+    if dataclasses.is_dataclass(value):
+        fields = {f.name: _pack(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        return {"__type__": type(value).__name__, **fields}
+    if isinstance(value, (tuple, list)):
+        return tuple(_pack(v) for v in value)
+    return value
+
+
+def _unpack(value: Any) -> Any:
+    if isinstance(value, dict) and "__type__" in value:
+        fields = {k: _unpack(v) for k, v in value.items() if k != "__type__"}
+        return _CACHED_TYPES[value["__type__"]](**fields)
+    if isinstance(value, tuple):
+        return tuple(_unpack(v) for v in value)
+    return value
+
+
+def example_digest(ex: ViewExample, *arrays: np.ndarray | None) -> str:
+    """A view's cache key: its object, view and the bytes of its cloud and `arrays`."""
+    digest = hashlib.sha256(f"{ex.obj_id}/{ex.view}".encode())
+    for a in (ex.cloud, *arrays):
+        if a is not None:
+            digest.update(np.ascontiguousarray(a).tobytes())
+    return digest.hexdigest()[:24]
+
+
+def cached(
+    examples: Sequence[ViewExample],
+    attribute: str,
+    folder: Path | None,
+    settings: Any,
+    compute: Any,  # Callable[[list[ViewExample]], None]: sets `attribute` of each example
+    inputs: Any = lambda ex: (),  # Callable[[ViewExample], tuple]: the arrays besides the cloud
+) -> int:
+    """Set `attribute` of every example from the cache file of (attribute, settings) under
+    folder, computing (and adding) the views it lacks; folder None: compute them all.
+    Returns how many were computed. An unreadable cache file is recomputed, not an error."""
+    from l2g.tracking import params_hash
+
+    if folder is None:
+        compute(list(examples))
+        return len(examples)
+    path = Path(folder) / f"{attribute}-{params_hash({'settings': settings})}.pt"
+    stored: dict[str, Any] = {}
+    if path.is_file():
+        try:
+            stored = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception:
+            stored = {}
+    keys = [example_digest(ex, *inputs(ex)) for ex in examples]
+    todo = []
+    for ex, key in zip(examples, keys, strict=True):
+        if key in stored:
+            setattr(ex, attribute, _unpack(stored[key]))
+        else:
+            todo.append((ex, key))
+    if todo:
+        compute([ex for ex, _ in todo])
+        stored.update({key: _pack(getattr(ex, attribute)) for ex, key in todo})
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path) as tmp:
+            torch.save(stored, tmp)
+    return len(todo)
+
+
+def state_digest(module: torch.nn.Module) -> str:
+    """A digest of a module's weights (the frozen encoder a features cache belongs to)."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(module.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:24]
+
+
 # ------------------------------------------------------------------------------ models
 
 
@@ -470,30 +574,12 @@ def encoder_config(model: ModelConfig, encoder: str = "pointnet2") -> PointNet2C
 
 def l2g_config(model: ModelConfig, encoder: str = "pointnet2") -> L2GConfig:
     """The network of a profile's model section, with PointNet++ or DeCo as its encoder."""
-    m = model.l2g
-    return L2GConfig(
-        encoder=encoder_config(model, encoder),
-        m=m.m,
-        nn=m.nn,
-        k=m.k,
-        t_init=m.t_init,
-        sigma_floor=m.sigma_floor,
-        neighbour_xyz=m.neighbour_xyz,
-    )
+    return L2GConfig(encoder=encoder_config(model, encoder), **dataclasses.asdict(model.l2g))
 
 
 def gpnet_config(model: ModelConfig, encoder: str = "pointnet2") -> GPNetConfig:
     """GPNet of a profile's model section, with PointNet++ or DeCo as its encoder."""
-    g = model.gpnet
-    return GPNetConfig(
-        encoder=encoder_config(model, encoder),
-        region_width=g.region_width,
-        train_proposals=g.train_proposals,
-        positive_share=g.positive_share,
-        grasp_samples=g.grasp_samples,
-        grasp_positive_share=g.grasp_positive_share,
-        angle_weight=g.angle_weight,
-    )
+    return GPNetConfig(encoder=encoder_config(model, encoder), **dataclasses.asdict(model.gpnet))
 
 
 def build_model(name: str, model: ModelConfig) -> L2GNet | GPNet:
@@ -620,9 +706,11 @@ def model_from_checkpoint(
     if model not in MODELS:
         raise CheckpointError(f"{path}: a checkpoint of an unknown model {model!r}")
     try:
-        model_cfg = config_from_dict(
-            {**dataclasses.asdict(Config()), "model": payload["model_config"]}, str(path)
-        ).model
+        # keys this code added since the checkpoint was written take their defaults
+        # (model.l2g.variant: "full", the only network before the ablation)
+        defaults = json.loads(json.dumps(dataclasses.asdict(Config())))
+        merged = deep_merge(defaults, {"model": payload["model_config"]}, str(path))
+        model_cfg = config_from_dict(merged, str(path)).model
     except (KeyError, ValueError) as err:
         raise CheckpointError(f"{path}: incompatible model config ({err})") from None
     net = build_model(model, model_cfg)
@@ -713,6 +801,11 @@ class TrainResult:
     run_id: str | None
 
 
+def snapshot_path(run_dir: Path, step: int) -> Path:
+    """The copy of a run's checkpoint kept at `step` (the studies' reference)."""
+    return Path(run_dir) / f"step-{step}.pt"
+
+
 def train(
     cfg: Config,
     name: str,
@@ -720,13 +813,20 @@ def train(
     data_root: Path,
     run_dir: Path,
     tracker: Any | None = None,
-    tags: dict[str, str] | None = None,
+    tags: dict[str, Any] | None = None,
     progress: bool = True,
     pretrained: Path | None = None,
+    experiment: str = "main",
+    label: str | None = None,
+    snapshots: Sequence[int] = (),
+    cache: Path | None = None,
 ) -> TrainResult:
-    """Train model `name` with `seed` on the synthetic set's train split (validation on its
-    val split), resuming from run_dir/checkpoint.pt when it belongs to the same run.
-    pretrained: the pretrain_deco stage's weights, needed by the models that start from them."""
+    """Train model `name` with `seed` on the synthetic set's train split (train.fraction of
+    its objects; validation on its val split), resuming from run_dir/checkpoint.pt when it
+    belongs to the same run. pretrained: the pretrain_deco stage's weights, needed by the
+    models that start from them. experiment, label, tags: the MLflow experiment, run name
+    (train-<label>) and extra tags. snapshots: steps at which a copy of the checkpoint is kept
+    (`snapshot_path`). cache: the folder of the per-view precomputation cache (None: none)."""
     from tqdm import tqdm
 
     tc = cfg.train
@@ -749,6 +849,7 @@ def train(
     if frozen:
         net.encoder.requires_grad_(False)
     is_l2g = isinstance(net, L2GNet)
+    encoder_digest = state_digest(net.encoder) if frozen else None  # before any training step
     others = [p for n, p in net.named_parameters() if n != "projection.t" and p.requires_grad]
     groups = [{"params": others, "lr": tc.lr}]
     if is_l2g:  # the projection temperature's own learning rate
@@ -760,7 +861,11 @@ def train(
             payload = load_checkpoint(ckpt_path, name)
         except CheckpointError:
             payload = None
-        if payload is not None and payload.get("run_hash") == key:
+        lost = payload is not None and any(
+            step <= payload["step"] and not snapshot_path(run_dir, step).is_file()
+            for step in snapshots
+        )  # a finished run without a snapshot it should keep: trained again to make it
+        if payload is not None and payload.get("run_hash") == key and not lost:
             net.load_state_dict(payload["state_dict"])
             optimiser.load_state_dict(payload["optimiser"])
             start, history = payload["step"], payload["history"]
@@ -768,42 +873,71 @@ def train(
     net.to(device)
 
     boxes = not is_l2g
-    train_objs, dropped = load_examples(root, "train", cfg.model.points, seed, radius, boxes)
+    train_objs, dropped = load_examples(
+        root, "train", cfg.model.points, seed, radius, boxes, tc.fraction, tc.data_seed
+    )
     val_objs, val_dropped = load_examples(root, "val", cfg.model.points, seed, radius, boxes)
     if not train_objs:
         raise ValueError(f"{root}: no training view has a visible positive grasp")
     all_examples = [ex for views in train_objs + val_objs for ex in views]
+    feature_tick = time.perf_counter()
     if frozen:
-        feature_tick = time.perf_counter()
-        precompute_features(net, all_examples, device)
-        feature_seconds = time.perf_counter() - feature_tick
+        cached(
+            all_examples,
+            "encoded",
+            cache,
+            {"encoder": encoder_digest, "code": source_hash(*DECO_CODE, "models/encoders.py")},
+            lambda todo: precompute_features(net, todo, device),
+        )
     else:
-        precompute_indices(net, all_examples)
-        feature_seconds = 0.0
+        cached(
+            all_examples,
+            "indices",
+            cache,
+            {"encoder": dataclasses.asdict(net.cfg.encoder), "code": source_hash(*MODEL_CODE)},
+            lambda todo: precompute_indices(net, todo),
+        )
+    feature_seconds = time.perf_counter() - feature_tick if frozen else 0.0
     proposal_seconds = 0.0
     if not is_l2g:
         proposal_tick = time.perf_counter()
-        precompute_gpnet(all_examples, net.cfg, seed)
+        gpnet_settings = {k: v for k, v in dataclasses.asdict(net.cfg).items() if k != "encoder"}
+        cached(
+            all_examples,
+            "gpnet",
+            cache,
+            {
+                "gpnet": gpnet_settings,
+                "seed": seed,
+                "code": source_hash("models/gpnet.py", "models/geometry.py"),
+            },  # fmt: skip
+            lambda todo: precompute_gpnet(todo, net.cfg, seed),
+            lambda ex: (ex.box, ex.pos_c1, ex.pos_c2, ex.pos_cos),
+        )
         proposal_seconds = time.perf_counter() - proposal_tick
 
+    l2g_cfg = cfg.model.l2g
+    run_tags = {
+        "stage": "train",
+        "study": experiment,
+        "model": name,
+        "encoder": MODELS[name][1],
+        "encoder_init": init,
+        "encoder_frozen": frozen,
+        "variant": l2g_cfg.variant if is_l2g else "full",
+        "seed": seed,
+        "fraction": tc.fraction,
+        "steps": tc.steps,
+        **({"m": l2g_cfg.m, "nn": l2g_cfg.nn} if is_l2g else {}),
+        "params_hash": key,
+        "profile": cfg.profile,
+        **(tags or {}),
+    }
     if tracker is not None:
         run_id = tracker.start(
-            "main",
-            f"train-{name}-{seed}",
-            {
-                "stage": "train",
-                "study": "main",
-                "model": name,
-                "encoder": MODELS[name][1],
-                "encoder_init": init,
-                "encoder_frozen": frozen,
-                "variant": "full",
-                "seed": seed,
-                "fraction": 1.0,
-                "params_hash": key,
-                "profile": cfg.profile,
-                **(tags or {}),
-            },
+            experiment,
+            f"train-{label or f'{name}-{seed}'}",
+            run_tags,
             {"model": dataclasses.asdict(cfg.model), "train": dataclasses.asdict(tc)},
             run_id=run_id,
         )
@@ -856,13 +990,18 @@ def train(
             if tracker is not None:
                 tracker.log_metrics(run_id, {k: v for k, v in row.items() if k != "step"}, done)
             bar.set_postfix(loss=f"{row['loss']:.3f}")
-        if done % tc.checkpoint_every == 0 or done == tc.steps:
+        if done % tc.checkpoint_every == 0 or done == tc.steps or done in snapshots:
             checkpoint(done)
+        if done in snapshots:
+            shutil.copyfile(ckpt_path, snapshot_path(run_dir, done))
         bar.update(1)
     bar.close()
 
     report = training_report(name, seed, cfg, history, seconds, train_objs, dropped, val_dropped)
     report["device"] = str(device)
+    report["fraction"] = tc.fraction
+    if is_l2g:
+        report.update(variant=l2g_cfg.variant, m=l2g_cfg.m, nn=l2g_cfg.nn)
     report["encoder"] = {
         "kind": MODELS[name][1],
         "init": init,

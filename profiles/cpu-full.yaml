@@ -21,3 +21,5 @@ train:
 evaluate:
   views_per_object: 0  # every view of every test object
   proposal_cap: 0      # GPNet scores every proposal, as the authors' code
+studies:
+  steps: 4000          # the ablation and sweeps at the main runs' budget (reference: their end)

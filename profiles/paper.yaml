@@ -52,3 +52,7 @@ train:
 evaluate:
   views_per_object: 0  # every view of every test object
   proposal_cap: 0      # GPNet scores every proposal, as the authors' code
+studies:
+  steps: 98000         # every study run at the main runs' budget, as the paper
+  m: [250, 1000]       # around the paper's 500 (its Fig. 4 sweeps M and nn)
+  nn: [50, 200]        # around the paper's 100

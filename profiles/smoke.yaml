@@ -56,3 +56,8 @@ evaluate:
 timing:
   clouds: 4
   warmup: 1
+studies:
+  steps: 6
+  m: [12]
+  nn: [4]
+  fractions: [0.5]
