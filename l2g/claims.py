@@ -19,7 +19,7 @@ Verdict rule, written down before any number is seen:
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -127,11 +127,19 @@ def check(claim: Claim, a: np.ndarray, b: np.ndarray, **kwargs: Any) -> dict[str
 MARGIN = 0.05  # "the same" / "robust": within 5 points of success, fixed before any run
 
 
+STUDIES = ("main", "reference", "ablation", "robustness", "fractions")
+
+
+def study_of(metrics: Mapping[str, Any]) -> str:
+    """The study a metrics JSON belongs to; files written before the studies are "main"."""
+    return metrics.get("study", "main")
+
+
 @dataclass(frozen=True)
 class Runs:
     """Which runs a term reads: the metrics JSONs of `model` (every seed) on `test_set`
-    ("synthetic-test" or "external") with these study fields (m, nn: None for the
-    profile's own values, i.e. any)."""
+    ("synthetic-test" or "external") of `study` (STUDIES) with these study fields (m, nn:
+    None for any, e.g. the profile's own values)."""
 
     model: str
     test_set: str = "synthetic-test"
@@ -139,11 +147,13 @@ class Runs:
     fraction: float = 1.0
     m: int | None = None
     nn: int | None = None
+    study: str = "main"
 
     def matches(self, metrics: Mapping[str, Any]) -> bool:
         return (
             metrics.get("model") == self.model
             and metrics.get("test_set") == self.test_set
+            and study_of(metrics) == self.study
             and metrics.get("variant", "full") == self.variant
             and float(metrics.get("fraction", 1.0)) == self.fraction
             and (self.m is None or metrics.get("m") == self.m)
@@ -151,10 +161,44 @@ class Runs:
         )
 
     def __str__(self) -> str:
-        what = [f"variant {self.variant}"] if self.variant != "full" else []
+        what = [f"{self.study} study"] if self.study != "main" else []
+        what += [f"variant {self.variant}"] if self.variant != "full" else []
         what += [f"fraction {self.fraction:g}"] if self.fraction != 1.0 else []
         what += [f"{k} {v}" for k, v in (("M", self.m), ("nn", self.nn)) if v is not None]
         return f"{self.model}{' (' + ', '.join(what) + ')' if what else ''} on {self.test_set}"
+
+
+SWEPT = {"m": "M", "nn": "nn"}  # the robustness study's keys and how the paper names them
+
+
+def sweep_defaults(
+    metrics: Sequence[Mapping[str, Any]], model: str, test_set: str = "synthetic-test"
+) -> dict[str, int]:
+    """{"m": ..., "nn": ...} of `model`'s reference runs: the default values the robustness
+    study sweeps away from, one at a time."""
+    ref = Runs(model, test_set, study="reference")
+    runs = [m for m in metrics if ref.matches(m)]
+    if not runs:
+        raise LookupError(f"no runs of {ref} in the metrics")
+    values = {(r.get("m"), r.get("nn")) for r in runs}
+    if len(values) != 1 or None in next(iter(values)):
+        raise LookupError(f"the runs of {ref} do not name one m and nn: {values}")
+    ((m, nn),) = values
+    return {"m": int(m), "nn": int(nn)}
+
+
+def swept_values(
+    metrics: Sequence[Mapping[str, Any]], model: str, key: str, test_set: str = "synthetic-test"
+) -> list[int]:
+    """The values of `key` ("m" or "nn") that `model`'s robustness runs sweep (the other key
+    at its default, `sweep_defaults`), sorted, the default left out."""
+    defaults = sweep_defaults(metrics, model, test_set)
+    other = {k: v for k, v in defaults.items() if k != key}
+    runs = Runs(model, test_set, study="robustness", **other)
+    values = sorted({int(m[key]) for m in metrics if runs.matches(m)} - {defaults[key]})
+    if not values:
+        raise LookupError(f"no runs of {runs} sweeping {SWEPT[key]}")
+    return values
 
 
 @dataclass(frozen=True)
@@ -168,6 +212,16 @@ class Term:
 
 
 @dataclass(frozen=True)
+class Point:
+    """One setting a claim is checked at: `label` names it in the claims table ("" for a
+    claim at one setting, "M 50", "fraction 0.25" ... for one over swept values) and
+    terms(k) gives its terms at top-k%."""
+
+    label: str
+    terms: Any  # Callable[[int], tuple[Term, ...]]
+
+
+@dataclass(frozen=True)
 class PaperClaim:
     """A claim of the paper's experiments section, checked at each k of `ks`.
 
@@ -175,18 +229,30 @@ class PaperClaim:
     statistic. kind "greater": the claim holds at k when the statistic's 95% interval lies
     above 0 (`verdict`); "same": when it lies within +- MARGIN, does not hold when it lies
     wholly outside, inconclusive otherwise. Over its ks (`combine`): holds when it holds at
-    every k, does not hold when it fails at one, inconclusive otherwise."""
+    every k, does not hold when it fails at one, inconclusive otherwise.
+
+    A claim over swept values (M, nn, training fraction) has `over` in place of `terms`:
+    over(metrics) gives its Points, one per value present in the metrics (which values a
+    study sweeps is the profile's choice), or raises LookupError when the study has no runs;
+    the claim is checked at every point and k, and `combine` goes over all of them."""
 
     id: str
     text: str
     section: str
-    terms: Any  # Callable[[int], tuple[Term, ...]]
+    terms: Any = None  # Callable[[int], tuple[Term, ...]]
     ks: tuple[int, ...] = (10, 30, 50, 100)
     kind: str = "greater"
+    over: Any = None  # Callable[[Sequence[Mapping[str, Any]]], list[Point]]
 
     def __post_init__(self) -> None:
         if self.kind not in ("greater", "same"):
             raise ValueError(f"claim {self.id}: kind must be 'greater' or 'same'")
+        if (self.terms is None) == (self.over is None):
+            raise ValueError(f"claim {self.id}: give either terms or over")
+
+    def points(self, metrics: Sequence[Mapping[str, Any]]) -> list[Point]:
+        """The settings the claim is checked at, given the metrics."""
+        return self.over(metrics) if self.over is not None else [Point("", self.terms)]
 
 
 def same_verdict(low: float, high: float, margin: float = MARGIN) -> str:
@@ -245,31 +311,46 @@ def term_values(metrics: Sequence[Mapping[str, Any]], term: Term) -> tuple[list[
     return per_object(runs, term.metric, term.k)
 
 
+def _not_measured(claim: PaperClaim, reason: str) -> dict[str, Any]:
+    return {"id": claim.id, "claim": claim.text, "section": claim.section, "kind": claim.kind,
+            "verdict": "not measured", "reason": reason, "per_k": []}  # fmt: skip
+
+
 def check_paper_claim(
     claim: PaperClaim, metrics: Sequence[Mapping[str, Any]], **kwargs: Any
 ) -> dict[str, Any]:
-    """The claims table's row of one claim: per k the estimate, its interval and verdict,
-    and the combined verdict; "not measured" (with the reason) when a term has no runs."""
+    """The claims table's row of one claim: per point and k ("at": the point's label) the
+    estimate, its interval and verdict, and the combined verdict; "not measured" (with the
+    reason) when the claim has no point or a term has no runs."""
+    try:
+        points = claim.points(metrics)
+    except LookupError as err:
+        return _not_measured(claim, str(err))
     rows = []
-    for k in claim.ks:
-        try:
-            parts = [term_values(metrics, t) for t in claim.terms(k)]
-        except LookupError as err:
-            return {"id": claim.id, "claim": claim.text, "section": claim.section,
-                    "verdict": "not measured", "reason": str(err), "per_k": []}  # fmt: skip
-        objects = parts[0][0]
-        if any(o != objects for o, _ in parts):
-            raise ValueError(f"claim {claim.id}: its terms cover other test objects")
-        try:
-            estimate, low, high = combination_bootstrap(
-                [(t.coef, v) for t, (_, v) in zip(claim.terms(k), parts, strict=True)], **kwargs
-            )
-        except ValueError:  # no test object where every run has grasps: no evidence at k
-            rows.append({"k": k, "estimate": None, "low": None, "high": None,
-                         "verdict": INCONCLUSIVE})  # fmt: skip
-            continue
-        rule = verdict(low, high, 0.0) if claim.kind == "greater" else same_verdict(low, high)
-        rows.append({"k": k, "estimate": estimate, "low": low, "high": high, "verdict": rule})
+    for point in points:
+        for k in claim.ks:
+            terms, parts, missing = point.terms(k), [], []
+            for term in terms:
+                try:
+                    parts.append(term_values(metrics, term))
+                except LookupError as err:
+                    missing.append(str(err))
+            if missing:
+                return _not_measured(claim, "; ".join(dict.fromkeys(missing)))
+            objects = parts[0][0]
+            if any(o != objects for o, _ in parts):
+                raise ValueError(f"claim {claim.id}: its terms cover other test objects")
+            row = {"at": point.label, "k": k}
+            try:
+                estimate, low, high = combination_bootstrap(
+                    [(t.coef, v) for t, (_, v) in zip(terms, parts, strict=True)], **kwargs
+                )
+            except ValueError:  # no test object where every run has grasps: no evidence at k
+                rows.append({**row, "estimate": None, "low": None, "high": None,
+                             "verdict": INCONCLUSIVE})  # fmt: skip
+                continue
+            rule = verdict(low, high, 0.0) if claim.kind == "greater" else same_verdict(low, high)
+            rows.append({**row, "estimate": estimate, "low": low, "high": high, "verdict": rule})
     return {
         "id": claim.id,
         "claim": claim.text,
@@ -299,11 +380,57 @@ def _drop_minus_drop(a: Runs, b: Runs) -> Any:
 PROC, EXT = "synthetic-test", "external"
 L2G, GPNET = Runs("l2g"), Runs("gpnet")
 L2G_DECO, GPNET_DECO = Runs("l2g_deco"), Runs("gpnet_deco")
+L2G_REF = Runs("l2g", study="reference")  # the ablation's reference: L2G at the study budget
 
 
 def _on(r: Runs, test_set: str = PROC, **kw: Any) -> Runs:
-    return Runs(r.model, test_set, kw.get("variant", "full"), kw.get("fraction", 1.0))
+    return replace(r, test_set=test_set, **kw)
 
+
+def _ablation(variant: str) -> Runs:
+    return Runs("l2g", variant=variant, study="ablation")
+
+
+def _sweep(model: str, key: str, baseline: Runs | None = None) -> Any:
+    """`over` of a claim across the robustness study's values of `key` ("m" or "nn") for
+    `model`, read from the metrics: each swept run against the model's reference run
+    (baseline None), or the reference and each swept run against `baseline`."""
+
+    def points(metrics: Sequence[Mapping[str, Any]]) -> list[Point]:
+        defaults = sweep_defaults(metrics, model)
+        ref, name = Runs(model, study="reference"), SWEPT[key]
+        out = []
+        if baseline is not None:
+            out.append(Point(f"{name} {defaults[key]} (reference)", _beats(ref, baseline)))
+        for value in swept_values(metrics, model, key):
+            runs = Runs(model, study="robustness", **{**defaults, key: value})
+            out.append(Point(f"{name} {value}", _beats(runs, baseline or ref)))
+        return out
+
+    return points
+
+
+def _fractions(a: Runs, b: Runs) -> Any:
+    """`over` of a claim across the training fractions: a's and b's fractions-study runs at
+    each fraction present in the metrics, then their main runs at fraction 1."""
+
+    def points(metrics: Sequence[Mapping[str, Any]]) -> list[Point]:
+        studied = sorted({float(m.get("fraction", 1.0)) for m in metrics
+                          if study_of(m) == "fractions" and m.get("test_set") == a.test_set
+                          and m.get("model") in (a.model, b.model)})  # fmt: skip
+        if not studied:
+            raise LookupError(f"no fractions-study runs of {a.model} or {b.model}")
+        at = [(f, replace(a, study="fractions", fraction=f), replace(b, study="fractions",
+               fraction=f)) for f in studied]  # fmt: skip
+        return [Point(f"fraction {f:g}", _beats(ra, rb)) for f, ra, rb in at] + [
+            Point("fraction 1 (main runs)", _beats(a, b))
+        ]
+
+    return points
+
+
+STUDY_BUDGET = ("a conservative comparison: the sweep at the study budget, studies.steps, "
+                "{0}'s main run at the full train.steps")  # fmt: skip
 
 PAPER_CLAIMS: tuple[PaperClaim, ...] = (
     PaperClaim("l2g>gpnet", "L2G beats GPNet at every k (simulation success)", "Table I",
@@ -319,21 +446,53 @@ PAPER_CLAIMS: tuple[PaperClaim, ...] = (
     PaperClaim("l2g_keeps_success", "as k grows GPNet's success drops more than L2G's "
                "(from the top 10% to the top k%)", "Table I", _drop_minus_drop(L2G, GPNET),
                ks=(30, 50, 100)),
-    PaperClaim("fps<l2g", "FPS in place of the learned sampler is below L2G at every k",
-               "Sampling ablation", _beats(L2G, _on(L2G, variant="fps"))),
-    PaperClaim("no_proj<l2g", "L2G w/o proj is below L2G at the top 10, 30 and 50%",
-               "Sampling ablation", _beats(L2G, _on(L2G, variant="no_proj")), ks=(10, 30, 50)),
-    PaperClaim("no_proj=l2g@100", "L2G w/o proj equals L2G on all grasps (100%)",
-               "Sampling ablation", _beats(L2G, _on(L2G, variant="no_proj")), ks=(100,),
-               kind="same"),
+    PaperClaim("fps<l2g", "FPS in place of the learned sampler is below L2G at every k (both "
+               "at the study budget)", "Sampling ablation", _beats(L2G_REF, _ablation("fps"))),
+    PaperClaim("no_proj<l2g", "L2G w/o proj is below L2G at the top 10, 30 and 50% (both at "
+               "the study budget)", "Sampling ablation", _beats(L2G_REF, _ablation("no_proj")),
+               ks=(10, 30, 50)),
+    PaperClaim("no_proj=l2g@100", "L2G w/o proj equals L2G on all grasps (100%; both at the "
+               "study budget)", "Sampling ablation", _beats(L2G_REF, _ablation("no_proj")),
+               ks=(100,), kind="same"),
     PaperClaim("l2g>=no_sample", "L2G is equal to or better than no-sample at the top 50% "
-               "and 100%", "Sampling ablation", _beats(L2G, _on(L2G, variant="no_sample")),
-               ks=(50, 100)),
+               "and 100% (both at the study budget)", "Sampling ablation",
+               _beats(L2G_REF, _ablation("no_sample")), ks=(50, 100)),
+    PaperClaim("l2g@M=l2g", "L2G has a mild dependence on M: at every swept M its success is "
+               "the same as at the default M (the reference run, both at the study budget; "
+               "the paper sees a decrease for very high M)", "Robustness", kind="same",
+               over=_sweep("l2g", "m")),
+    PaperClaim("l2g@nn=l2g", "L2G is robust to nn: at every swept nn its success is the same "
+               "as at the default nn (the reference run, both at the study budget)",
+               "Robustness", kind="same", over=_sweep("l2g", "nn")),
+    PaperClaim("l2g_deco@M=l2g_deco", "the trend is similar with the DeCo encoder: at every "
+               "swept M L2G+DeCo's success is the same as at the default M (the reference "
+               "run, both at the study budget)", "Robustness", kind="same",
+               over=_sweep("l2g_deco", "m")),
+    PaperClaim("l2g_deco@nn=l2g_deco", "the trend is similar with the DeCo encoder: at every "
+               "swept nn L2G+DeCo's success is the same as at the default nn (the reference "
+               "run, both at the study budget)", "Robustness", kind="same",
+               over=_sweep("l2g_deco", "nn")),
+    PaperClaim("l2g@M>gpnet", "L2G keeps its advantage over GPNet at every M of the sweep ("
+               + STUDY_BUDGET.format("GPNet") + ")", "Robustness",
+               over=_sweep("l2g", "m", GPNET)),
+    PaperClaim("l2g@nn>gpnet", "L2G keeps its advantage over GPNet at every nn of the sweep ("
+               + STUDY_BUDGET.format("GPNet") + ")", "Robustness",
+               over=_sweep("l2g", "nn", GPNET)),
+    PaperClaim("l2g_deco@M>gpnet_deco", "L2G+DeCo keeps its advantage over GPNet+DeCo at "
+               "every M of the sweep (" + STUDY_BUDGET.format("GPNet+DeCo") + ")",
+               "Robustness", over=_sweep("l2g_deco", "m", GPNET_DECO)),
+    PaperClaim("l2g_deco@nn>gpnet_deco", "L2G+DeCo keeps its advantage over GPNet+DeCo at "
+               "every nn of the sweep (" + STUDY_BUDGET.format("GPNet+DeCo") + ")",
+               "Robustness", over=_sweep("l2g_deco", "nn", GPNET_DECO)),
+    PaperClaim("l2g@fraction>gpnet@fraction", "L2G outperforms GPNet at every training "
+               "fraction (the fractions study's, each trained for equal epochs, and 1: the "
+               "main runs)", "Sample complexity", over=_fractions(L2G, GPNET)),
     PaperClaim("l2g@0.25>gpnet@1", "L2G trained on 0.25 of the data beats GPNet on all of "
-               "it", "Sample complexity", _beats(_on(L2G, fraction=0.25), GPNET)),
+               "it", "Sample complexity", _beats(_on(L2G, study="fractions", fraction=0.25),
+                                                 GPNET)),
     PaperClaim("l2g_deco@0.5>gpnet_deco@1", "L2G+DeCo on 0.5 of the data beats GPNet+DeCo "
                "on all of it", "Sample complexity",
-               _beats(_on(L2G_DECO, fraction=0.5), GPNET_DECO)),
+               _beats(_on(L2G_DECO, study="fractions", fraction=0.5), GPNET_DECO)),
     PaperClaim("l2g>gpnet_unseen", "L2G beats GPNet on the unseen set at every k",
                "Generalization", _beats(_on(L2G, EXT), _on(GPNET, EXT))),
     PaperClaim("l2g_deco>gpnet_deco_unseen", "L2G+DeCo beats GPNet+DeCo on the unseen set "
@@ -400,7 +559,9 @@ RULES = (
     f"and is inconclusive otherwise; a 'same' claim holds when the interval lies within "
     f"+-{100 * MARGIN:.0f} points, does not hold when it lies wholly outside, and is "
     "inconclusive otherwise. A claim over several k holds when it holds at every k, does "
-    "not hold when it fails at one, and is inconclusive otherwise. A timing claim compares "
+    "not hold when it fails at one, and is inconclusive otherwise; a claim over swept values "
+    "(M, nn, training fraction: every value with runs in the metrics) is checked at every "
+    "value and k and combined by the same rule. A timing claim compares "
     "log10 of the time ratio per cloud (the timing study's clouds) with its threshold by the "
     "'greater' rule. The rules and the claims were written before any run; nothing is "
     "tuned on the test sets."
@@ -418,7 +579,7 @@ def claims_markdown(rows: Sequence[Mapping[str, Any]], profile: str, commit: str
         "",
         RULES,
         "",
-        "| claim | section | k | ours | 95% interval | at k | verdict |",
+        "| claim | section | setting, k | ours | 95% interval | verdict there | verdict |",
         "|---|---|---|---|---|---|---|",
     ]
     for row in rows:
@@ -434,10 +595,12 @@ def claims_markdown(rows: Sequence[Mapping[str, Any]], profile: str, commit: str
             else:
                 ours = f"{scale * r['estimate']:+.2f}{unit}"
                 interval = f"[{scale * r['low']:+.2f}, {scale * r['high']:+.2f}]"
+            at = ", ".join(
+                ([r["at"]] if r.get("at") else []) + ([f"{r['k']}%"] if r["k"] is not None else [])
+            )
             lines.append(
                 f"| {row['claim'] if first else ''} | {row['section'] if first else ''} | "
-                f"{'' if r['k'] is None else str(r['k']) + '%'} | {ours} | {interval} | "
-                f"{r['verdict']} | {row['verdict'] if first else ''} |"
+                f"{at} | {ours} | {interval} | {r['verdict']} | {row['verdict'] if first else ''} |"
             )
     lines += ["", "## Not reproduced", ""]
     lines += [f"- {what}: {why}." for what, why in NOT_REPRODUCED]

@@ -2,11 +2,13 @@
 
 Fig. 4 of the paper has four plots, each one figure here: the sampling ablation at every
 k (`ablation_figure`), the robustness sweeps over M and nn (`sweep_figure`), the sample
-complexity over training fractions (`sweep_figure` with "fraction"); beside Table I, the
-success-coverage curve (`success_coverage_figure`). Every point is the mean over seeds,
-with the seeds' standard deviation as an error bar where there are several.
+complexity over training fractions (`sweep_figure` with "fraction"); `study_figures` picks
+each plot's runs from the studies' metrics (ablation.png, sweep-m.png, sweep-nn.png,
+fractions.png). Beside Table I, the success-coverage curve (`success_coverage_figure`); the
+qualitative Fig. 5 (`qualitative_figure`). Every point is the mean over seeds, with the
+seeds' standard deviation as an error bar where there are several.
 
-The functions take the metrics JSONs (DESIGN.md, "Contracts": model, variant, seed,
+The functions take the metrics JSONs (DESIGN.md, "Contracts": model, study, variant, seed,
 fraction, sim_success, coverage ...; the sweeps also read the swept key, "m" or "nn") of one
 test set and write one PNG atomically; `series` is the reduction they share.
 """
@@ -20,15 +22,19 @@ from typing import Any
 
 import numpy as np
 
+from l2g.claims import SWEPT, Runs, study_of, sweep_defaults
 from l2g.io import atomic_path
-from l2g.report import MODEL_NAMES, ORDER
+from l2g.report import ORDER, VARIANT_NAMES, model_name
 
 Metrics = Sequence[Mapping[str, Any]]
 
-VARIANT_NAMES = {"full": "L2G", "no_sample": "no sample", "fps": "FPS", "no_proj": "L2G w/o proj"}
-NAMES = {**MODEL_NAMES, **VARIANT_NAMES}  # what the figures call models and variants
 VARIANT_ORDER = tuple(VARIANT_NAMES)
 MODEL_ORDER = ORDER
+COLOURS = {model: f"C{i}" for i, model in enumerate(MODEL_ORDER)}  # one colour per model
+SWEEP_MODELS = ("l2g", "l2g_deco")  # the M and nn sweeps of the paper's Fig. 4
+BASELINES = {"l2g": "gpnet", "l2g_deco": "gpnet_deco"}  # each one's GPNet counterpart
+SWEPT_AXES = {"m": "sampled contacts", "nn": "neighbourhood size"}
+FRACTION_MODELS = ("l2g", "l2g_deco", "gpnet", "gpnet_deco")
 
 
 def _ordered(keys: set[str], order: Sequence[str]) -> list[str]:
@@ -108,13 +114,14 @@ def ablation_figure(
             width,
             yerr=stds,
             capsize=2,
-            label=NAMES.get(variant, variant),
+            label=model_name("l2g", variant),
         )
     ax.set_xticks(np.arange(len(ks)), [f"{k}%" for k in ks])
     ax.set_xlabel("top-k% of the grasps")
     ax.set_ylabel("simulation success (%)")
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    ax.set_ylim(0, 1.3 * ax.get_ylim()[1])  # headroom for the legend above the bars
+    ax.legend(fontsize=7, ncol=2, loc="upper center")
     return _save(fig, path)
 
 
@@ -125,11 +132,14 @@ def sweep_figure(
     ks: Sequence[int],
     xlabel: str | None = None,
     title: str | None = None,
+    baselines: Metrics = (),
 ) -> Path:
     """Simulation success@k against the runs' value of `key` ("m", "nn", "fraction"), one
-    line per model, one panel per k, the seeds' std as error bars."""
+    line per model, one panel per k, the seeds' std as error bars; each model of `baselines`
+    (runs without the key, e.g. GPNet's main runs) a dashed horizontal line at its mean."""
     fig, axes = _figure(len(ks))
     models = _ordered({m["model"] for m in metrics}, MODEL_ORDER)
+    fixed = _ordered({m["model"] for m in baselines}, MODEL_ORDER)
     for ax, k in zip(axes, ks, strict=True):
         lines = series(metrics, lambda m: m["model"], lambda m: m[key], "sim_success", k)
         for model in models:
@@ -138,8 +148,25 @@ def sweep_figure(
                 continue
             xs, means, stds, _ = (np.asarray(c) for c in zip(*pts, strict=True))
             ax.errorbar(
-                xs, 100 * means, yerr=100 * stds, marker="o", capsize=2, label=NAMES.get(model)
+                xs,
+                100 * means,
+                yerr=100 * stds,
+                marker="o",
+                capsize=2,
+                color=COLOURS.get(model),
+                label=model_name(model),
             )
+        levels = series(baselines, lambda m: m["model"], lambda m: 0.0, "sim_success", k)
+        for model in fixed:
+            for _, mean, _, _ in levels.get(model, []):
+                ax.axhline(
+                    100 * mean,
+                    linestyle="--",
+                    linewidth=1,
+                    color=COLOURS.get(model),
+                    label=f"{model_name(model)} (main run, full budget)",
+                )
+        ax.set_xticks(sorted({float(m[key]) for m in metrics}))
         ax.set_title(f"top {k}%")
         ax.set_xlabel(xlabel or key)
         ax.grid(alpha=0.3)
@@ -148,6 +175,77 @@ def sweep_figure(
     if title:
         fig.suptitle(title)
     return _save(fig, path)
+
+
+def study_figures(
+    metrics: Metrics, folder: Path, ks: Sequence[int], test_set: str = "synthetic-test"
+) -> list[Path]:
+    """The paper's Fig. 4 from the study runs on `test_set`, one PNG per plot in folder:
+    ablation.png (the L2G reference and the ablation's variants, at the study budget),
+    sweep-m.png and sweep-nn.png (L2G and L2G+DeCo over the robustness study's values, each
+    model's reference run at its default; their GPNet counterparts' main runs as dashed
+    full-budget lines), fractions.png (the four models' fractions-study runs, fraction 1
+    their main runs). A plot whose study has no runs is not drawn."""
+    runs = [m for m in metrics if m.get("test_set") == test_set]
+    folder = Path(folder)
+    written = []
+
+    def reference(model: str) -> list[Mapping[str, Any]]:
+        return [m for m in runs if Runs(model, test_set, study="reference").matches(m)]
+
+    ablation = [m for m in runs if study_of(m) == "ablation" and m["model"] == "l2g"]
+    if ablation:
+        written.append(
+            ablation_figure(
+                reference("l2g") + ablation,
+                folder / "ablation.png",
+                ks,
+                "Sampling ablation (study budget)",
+            )
+        )
+    for key, name in SWEPT.items():
+        sweep: list[Mapping[str, Any]] = []
+        for model in SWEEP_MODELS:
+            try:
+                defaults = sweep_defaults(runs, model, test_set)
+            except LookupError:  # no reference run: no default value to sweep away from
+                continue
+            other = {k: v for k, v in defaults.items() if k != key}
+            along = Runs(model, test_set, study="robustness", **other)
+            swept = [m for m in runs if along.matches(m)]
+            if swept:
+                sweep += reference(model) + swept
+        if sweep:
+            against = {BASELINES[m["model"]] for m in sweep}
+            base = [m for m in runs if study_of(m) == "main" and m["model"] in against]
+            written.append(
+                sweep_figure(
+                    sweep,
+                    key,
+                    folder / f"sweep-{key}.png",
+                    ks,
+                    f"{name} ({SWEPT_AXES[key]})",
+                    f"Robustness to {name} (study budget)",
+                    base,
+                )
+            )
+    fractions = [m for m in runs if study_of(m) == "fractions" and m["model"] in FRACTION_MODELS]
+    if fractions:
+        models = {m["model"] for m in fractions}
+        main = [
+            {**m, "fraction": 1.0} for m in runs if study_of(m) == "main" and m["model"] in models
+        ]
+        written.append(
+            sweep_figure(
+                fractions + main,
+                "fraction",
+                folder / "fractions.png",
+                ks,
+                "fraction of the training data",
+                "Sample complexity (equal epochs; 1: the main runs)",
+            )
+        )
+    return written
 
 
 def success_coverage_figure(
@@ -168,7 +266,7 @@ def success_coverage_figure(
         if not pts:
             continue
         ks_, cov, succ = zip(*pts, strict=True)
-        ax.plot(cov, succ, marker="o", label=NAMES.get(model, model))
+        ax.plot(cov, succ, marker="o", color=COLOURS.get(model), label=model_name(model))
         for k, cx, sy in pts:
             ax.annotate(f"{k}", (cx, sy), fontsize=6, xytext=(2, 2), textcoords="offset points")
     ax.set_xlabel("coverage (%)")
@@ -239,7 +337,7 @@ def qualitative_figure(
             ax.view_init(elev=30, azim=-60)
             ax.set_axis_off()
             if r == 0:
-                ax.set_title(f"{NAMES.get(model, model)} {k}%", fontsize=7)
+                ax.set_title(f"{model_name(model)} {k}%", fontsize=7)
             if c == 0:
                 ax.text2D(0.0, 0.5, row["name"], transform=ax.transAxes, fontsize=6, rotation=90)
     return _save(fig, path)

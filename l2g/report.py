@@ -6,7 +6,9 @@ numbers as percentages, shaped like the paper's Table I (procedural test set) an
 (external unseen set): simulation success@k, rule-based success@k and coverage@k, each
 followed by the paper's own figures for reference (l2g.paper_figures, measured by the authors
 on their data); the time-complexity table; DeCo's pretraining (reports/pretrain/deco.json);
-the training runs.
+the training runs. Those tables read the main runs only (study "main"); the runs of the
+paper's studies (Fig. 4: the reference runs at the study budget, the sampling ablation, the M /
+nn sweeps, the training fractions) are listed in the Studies table, one row per run and k.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from typing import Any
 import numpy as np
 
 from l2g import paper_figures
+from l2g.claims import STUDIES, SWEPT, all_claims, claims_markdown, study_of, sweep_defaults
+from l2g.config import MODELS
 from l2g.io import write_text
 
 MODEL_NAMES = {
@@ -32,7 +36,19 @@ MODEL_NAMES = {
     "gpnet_deco": "GPNet+DeCo",
 }
 ORDER = tuple(MODEL_NAMES)
+VARIANT_NAMES = {"full": "full", "fps": "FPS", "no_sample": "no sample", "no_proj": "w/o proj"}
 RANDOM = "random candidates"
+
+
+def model_name(model: str, variant: str = "full") -> str:
+    """How the tables and figures name a model and its sampling variant: "L2G (FPS)"."""
+    name = MODEL_NAMES.get(model, model)
+    return name if variant == "full" else f"{name} ({VARIANT_NAMES.get(variant, variant)})"
+
+
+def main_runs(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The metrics of the main runs (study "main"), the only ones Tables I and II read."""
+    return [m for m in metrics if study_of(m) == "main"]
 
 
 def _model_order(models: set[str]) -> list[str]:
@@ -73,9 +89,10 @@ def _stat(values: Sequence[float | None]) -> tuple[float | None, float | None, i
 
 
 def table_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The long-format rows of tables.csv, including the random-candidate baseline."""
+    """The long-format rows of Tables I and II in tables.csv (the main runs), including the
+    random-candidate baseline."""
     groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    for m in metrics:
+    for m in main_runs(metrics):
         groups[(m["test_set"], m["model"])].append(m)
     rows = []
     for table, test_set, _ in TABLES:
@@ -159,7 +176,7 @@ def render_markdown(
         if not models:
             continue
         ks = sorted({int(r["k"]) for r in rows if r["table"] == table and r["k"] != ""})
-        runs = [m for m in metrics if m["test_set"] == test_set]
+        runs = [m for m in main_runs(metrics) if m["test_set"] == test_set]
         views = runs[0]["views"] if runs else 0
         per_object = runs[0].get("views_per_object", 0) if runs else 0
         which = f"the first {per_object} of each object" if per_object else "all views"
@@ -199,10 +216,123 @@ def render_markdown(
         lines += paper_lines(
             paper_figures.TABLE_I if table == "Table I" else paper_figures.TABLE_II
         )
+    lines += study_lines(metrics)
     lines += timing_lines(timing)
     lines += pretrain_lines(pretraining)
     lines += training_lines(training)
     return "\n".join(lines) + "\n"
+
+
+STUDY_FIELDS = ("study", "test_set", "model", "variant", "m", "nn", "fraction", "steps")
+
+
+def _rank(value: Any, order: Sequence[Any]) -> int:
+    return order.index(value) if value in order else len(order)
+
+
+def study_groups(
+    metrics: Sequence[dict[str, Any]],
+) -> list[tuple[dict[str, Any], list[dict[str, Any]]]]:
+    """The study runs (every study but "main"), one (fields, runs) per run with its seeds
+    together: fields are STUDY_FIELDS (m and nn None for GPNet models, which do not use
+    them; steps None when a file does not say), in the order of STUDIES, then model,
+    variant, m, nn and fraction."""
+    groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+    for m in metrics:
+        if study_of(m) == "main":
+            continue
+        l2g_net = MODELS.get(m["model"], ("l2g",))[0] == "l2g"
+        key = (study_of(m), m["test_set"], m["model"], m.get("variant", "full"),
+               m.get("m") if l2g_net else None, m.get("nn") if l2g_net else None,
+               float(m.get("fraction", 1.0)), m.get("steps"))  # fmt: skip
+        groups[key].append(m)
+
+    def order(fields: dict[str, Any]) -> tuple:
+        return (
+            _rank(fields["study"], STUDIES),
+            fields["test_set"],
+            _rank(fields["model"], ORDER),
+            fields["model"],
+            _rank(fields["variant"], tuple(VARIANT_NAMES)),
+            *(fields[k] or 0 for k in ("m", "nn", "fraction", "steps")),
+        )
+
+    out = [(dict(zip(STUDY_FIELDS, key, strict=True)), runs) for key, runs in groups.items()]
+    return sorted(out, key=lambda group: order(group[0]))
+
+
+def study_label(fields: dict[str, Any], defaults: dict[str, int] | None) -> str:
+    """A study run's name in the model column of tables.csv: "l2g (reference)", "l2g (fps)",
+    "l2g (M 50)" (the swept key: the one off the model's reference, `defaults`; both without
+    one), "gpnet (fraction 0.25)"."""
+    what = [fields["variant"]] if fields["variant"] != "full" else []
+    if fields["study"] == "robustness":
+        changed = [k for k in SWEPT if defaults is None or fields[k] != defaults[k]]
+        what += [f"{SWEPT[k]} {fields[k]}" for k in changed or SWEPT]
+    what += [f"fraction {fields['fraction']:g}"] if fields["fraction"] != 1.0 else []
+    return f"{fields['model']} ({', '.join(what or [fields['study']])})"
+
+
+def _defaults(metrics: Sequence[dict[str, Any]], model: str, test_set: str) -> dict | None:
+    try:
+        return sweep_defaults(metrics, model, test_set)
+    except LookupError:
+        return None
+
+
+def _ks(runs: Sequence[dict[str, Any]]) -> list[str]:
+    return sorted({k for r in runs for k in r["sim_success"]}, key=int)
+
+
+def study_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The Studies table's long-format rows of tables.csv: each study run's simulation
+    success@k over its seeds, the run named by `study_label` in the model column."""
+    rows = []
+    for fields, runs in study_groups(metrics):
+        defaults = _defaults(metrics, fields["model"], fields["test_set"])
+        label = study_label(fields, defaults)
+        for k in _ks(runs):
+            mean, std, n = _stat([r["sim_success"].get(k) for r in runs])
+            rows.append({"table": "Studies", "test_set": fields["test_set"], "model": label,
+                         "metric": "sim_success", "k": int(k), "mean": mean, "std": std,
+                         "seeds": n})  # fmt: skip
+    return rows
+
+
+def study_lines(metrics: Sequence[dict[str, Any]]) -> list[str]:
+    """The Studies section of tables.md: every study run's fields and simulation success@k."""
+    groups = study_groups(metrics)
+    if not groups:
+        return []
+    lines = [
+        "## Studies: the runs of the paper's Fig. 4",
+        "",
+        "Simulation success@k of every study run. The reference runs are the main L2G and "
+        "L2G+DeCo runs' own checkpoints at the study budget (default M and nn): the point "
+        "the sampling ablation and the M / nn sweeps compare with, at the same budget. "
+        "Fraction 1 of the fractions study is the main runs (Table I); each fraction is "
+        "trained for that fraction of the main runs' steps (equal epochs). M and nn do not "
+        "apply to GPNet. Plots: reports/figures/ablation.png, sweep-m.png, sweep-nn.png, "
+        "fractions.png; the claims they bear on: reports/claims.md.",
+    ]
+    for _, test_set, title in TABLES:
+        rows = [(f, runs) for f, runs in groups if f["test_set"] == test_set]
+        if not rows:
+            continue
+        ks = sorted({int(k) for _, runs in rows for k in _ks(runs)})
+        header = ["study", "model", "variant", "M", "nn", "fraction", "steps"]
+        header += [f"simulation success @{k}" for k in ks] + ["seeds"]
+        lines += ["", f"On the {title}.", ""]
+        lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+        for f, runs in rows:
+            cells = [f["study"], MODEL_NAMES.get(f["model"], f["model"]),
+                     VARIANT_NAMES.get(f["variant"], f["variant"])]  # fmt: skip
+            cells += ["-" if f[key] is None else str(f[key]) for key in ("m", "nn")]
+            cells += [f"{f['fraction']:g}", "-" if f["steps"] is None else str(f["steps"])]
+            for k in ks:
+                cells.append(_pct(*_stat([r["sim_success"].get(str(k)) for r in runs])))
+            lines.append("| " + " | ".join(cells + [str(len(runs))]) + " |")
+    return lines + [""]
 
 
 def paper_lines(ref: dict[str, Any]) -> list[str]:
@@ -251,31 +381,45 @@ def pretrain_lines(pretraining: dict[str, Any] | None) -> list[str]:
     ]
 
 
+def timing_order(models: dict[str, Any]) -> list[str]:
+    """The timing study's entries (keys "l2g", "l2g.fps" ...; each says its "model" and
+    "variant", older files only by the key) in the tables' model order, variants after."""
+    return sorted(
+        models,
+        key=lambda key: (
+            _rank(models[key].get("model", key), ORDER),
+            _rank(models[key].get("variant", "full"), tuple(VARIANT_NAMES)),
+            key,
+        ),
+    )
+
+
 def timing_rows(timing: dict[str, Any] | None) -> list[dict[str, Any]]:
-    """The timing study's figures as long-format rows (table "Timing")."""
+    """The timing study's figures as long-format rows (table "Timing"; the model column is
+    the entry's key: "l2g", "l2g.fps" ...)."""
     if not timing:
         return []
     return [
         {
             "table": "Timing",
             "test_set": timing["test_set"],
-            "model": model,
+            "model": key,
             "metric": f"inference_ms_{s}",
             "k": "",
-            "mean": r[f"{s}_ms"],
+            "mean": timing["models"][key][f"{s}_ms"],
             "std": None,
             "seeds": 1,
         }
-        for model, r in timing["models"].items()
+        for key in timing_order(timing["models"])
         for s in ("min", "median", "max")
     ]
 
 
 def timing_lines(timing: dict[str, Any] | None) -> list[str]:
-    """The time-complexity table: inference time per shape per model (reports/timing.json)."""
+    """The time-complexity table: inference time per shape per model and sampling variant
+    (reports/timing.json)."""
     if not timing:
         return []
-    models = _model_order(set(timing["models"]))
     lines = [
         "## Time complexity: inference time per shape",
         "",
@@ -283,17 +427,20 @@ def timing_lines(timing: dict[str, Any] | None) -> list[str]:
         f"sampling, grouping and the encoder included, nothing cached) on the same "
         f"{timing['clouds']} {timing['test_set']} views, every model in one process "
         f"({timing['device']}, {timing['torch_threads']} threads) after {timing['warmup']} "
-        "warm-up runs; GPNet scores every proposal its algorithm forms (no cap).",
+        "warm-up runs; GPNet scores every proposal its algorithm forms (no cap). The sampling "
+        "variants are the ablation's checkpoints (training steps: their budget).",
         "",
-        "| model | min | median | max | grasps per view | proposals per view (min-max) |",
-        "|---|---|---|---|---|---|",
+        "| model | training steps | min | median | max | grasps per view | "
+        "proposals per view (min-max) |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for model in models:
-        r = timing["models"][model]
+    for key in timing_order(timing["models"]):
+        r = timing["models"][key]
         prop = r.get("proposals")
         span = f"{prop['mean']:.0f} ({prop['min']}-{prop['max']})" if prop else "-"
+        name = model_name(r.get("model", key), r.get("variant", "full"))
         lines.append(
-            f"| {MODEL_NAMES.get(model, model)} | {r['min_ms']:.1f} | {r['median_ms']:.1f} | "
+            f"| {name} | {r.get('steps', '-')} | {r['min_ms']:.1f} | {r['median_ms']:.1f} | "
             f"{r['max_ms']:.1f} | {r['grasps_per_cloud']:.1f} | {span} |"
         )
     ref = paper_figures.TIMING
@@ -367,7 +514,7 @@ def write_tables(
         if timing_file is not None and Path(timing_file).is_file()
         else None
     )
-    rows = table_rows(metrics) + timing_rows(timing)
+    rows = table_rows(metrics) + study_rows(metrics) + timing_rows(timing)
     buf = io.StringIO()
     fields = ["table", "test_set", "model", "metric", "k", "mean", "std", "seeds"]
     writer = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
@@ -394,8 +541,6 @@ def write_claims(
     commit: str,
 ) -> list[dict[str, Any]]:
     """reports/claims.md: the paper's claims against these metrics (l2g.claims)."""
-    from l2g.claims import all_claims, claims_markdown
-
     rows = all_claims(metrics, timing)
     write_text(Path(out_dir) / "claims.md", claims_markdown(rows, profile, commit))
     return rows
@@ -412,26 +557,31 @@ def write_figures(
 ) -> list[Path]:
     """reports/figures/*.png: the success-coverage curve of each test set and the qualitative
     figure (the paper's Fig. 5: GPNet and L2G on five objects of the external set, first
-    view, at every k) with the same scene as reports/recordings/qualitative-external.rrd."""
+    view, at every k) with the same scene as reports/recordings/qualitative-external.rrd,
+    both from the main runs; the paper's Fig. 4 from the study runs, each plot whose runs
+    exist (l2g.figures.study_figures: ablation.png, sweep-m.png, sweep-nn.png,
+    fractions.png)."""
     from l2g.figures import (
         qualitative_figure,
         qualitative_objects,
         qualitative_rows,
+        study_figures,
         success_coverage_figure,
     )
     from l2g.recording import record_predictions
 
     folder = Path(out_dir) / "figures"
     written = []
+    main = main_runs(metrics)
     for table, test_set, title in TABLES:
-        runs = [m for m in metrics if m["test_set"] == test_set and m.get("variant") == "full"]
-        runs = [m for m in runs if float(m.get("fraction", 1.0)) == 1.0]
+        runs = [m for m in main if m["test_set"] == test_set]
         if runs:
             name = test_set.split("-")[0]
             path = folder / f"success_coverage-{name}.png"
             written.append(success_coverage_figure(runs, path, ks, f"{table}: {title}"))
-    seeds = {m["model"]: min(r["seed"] for r in metrics if r["model"] == m["model"])
-             for m in metrics if m["model"] in QUALITATIVE}  # fmt: skip
+    written += study_figures(metrics, folder, ks)
+    seeds = {m["model"]: min(r["seed"] for r in main if r["model"] == m["model"])
+             for m in main if m["model"] in QUALITATIVE}  # fmt: skip
     if set(seeds) == set(QUALITATIVE):
         objects = qualitative_objects(Path(data_root), "external")
         runs = {model: f"{model}-{seeds[model]}" for model in QUALITATIVE}

@@ -1,5 +1,6 @@
 """The claims evaluator on hand-made per-object metrics: a claim that holds, one that fails,
-one within the spread; seeds; the timing ratio; reading per-object metrics."""
+one within the spread; seeds; the timing ratio; reading per-object metrics; the study claims
+(ablation against the reference run, the M / nn sweeps, the training fractions)."""
 
 from __future__ import annotations
 
@@ -80,8 +81,11 @@ def test_per_object_reads_the_metrics_files() -> None:
     np.testing.assert_allclose(rand, 0.4)
 
 
-def _metrics(model, test_set="synthetic-test", seed=0, values=None, variant="full", fraction=1.0):
-    """A metrics JSON with per-object sim_success / coverage {k: value} from values[obj]."""
+def _metrics(
+    model, test_set="synthetic-test", seed=0, values=None, variant="full", fraction=1.0, **study
+):
+    """A metrics JSON with per-object sim_success / coverage {k: value} from values[obj];
+    `study`: the study fields (study, m, nn, steps) of a study run."""
     objects = {
         obj: {
             "sim_success": {str(k): v - 0.001 * k for k in (10, 30, 50, 100)},
@@ -90,7 +94,7 @@ def _metrics(model, test_set="synthetic-test", seed=0, values=None, variant="ful
         for obj, v in values.items()
     }
     return {"model": model, "test_set": test_set, "seed": seed, "variant": variant,
-            "fraction": fraction, "objects": objects}  # fmt: skip
+            "fraction": fraction, "objects": objects, **study}  # fmt: skip
 
 
 def test_paper_claims_hold_fail_or_are_not_measured() -> None:
@@ -119,7 +123,10 @@ def test_same_and_drop_claims() -> None:
     rng = np.random.default_rng(4)
     objs = {f"o{i}": v for i, v in enumerate(rng.uniform(0.4, 0.6, 30))}
     noisy = {o: v + rng.normal(0, 0.01) for o, v in objs.items()}
-    metrics = [_metrics("l2g", values=objs), _metrics("l2g", values=noisy, variant="no_proj")]
+    metrics = [
+        _metrics("l2g", values=objs, study="reference"),
+        _metrics("l2g", values=noisy, variant="no_proj", study="ablation"),
+    ]
     assert check_paper_claim(claims["no_proj=l2g@100"], metrics)["verdict"] == HOLDS
     # both models lose 0.001 per k point from 10% to k%: the same drop, within the spread
     metrics += [_metrics("gpnet", values=noisy)]
@@ -142,3 +149,125 @@ def test_a_claim_without_a_common_object_is_inconclusive() -> None:
     row = check_paper_claim(claims["l2g>gpnet"], [a, b])
     assert row["verdict"] == INCONCLUSIVE and row["per_k"][0]["estimate"] is None
     assert "no object with grasps from every run" in claims_markdown([row], "p", "c")
+
+
+def _objects(seed: int, n: int = 30) -> dict[str, float]:
+    rng = np.random.default_rng(seed)
+    return {f"o{i}": v for i, v in enumerate(rng.uniform(0.3, 0.6, n))}
+
+
+def _shifted(values: dict[str, float], shift: float, noise: float = 0.0, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    return {o: v + shift + rng.normal(0, noise) for o, v in values.items()}
+
+
+def test_ablation_claims_compare_the_variant_with_the_reference_run() -> None:
+    from l2g.claims import PAPER_CLAIMS, Runs, check_paper_claim
+
+    claims = {c.id: c for c in PAPER_CLAIMS}
+    base = _objects(5)
+    reference = _metrics("l2g", values=base, study="reference", m=100, nn=20, steps=400)
+    fps = _metrics("l2g", values=_shifted(base, -0.2), variant="fps", study="ablation")
+    main = _metrics("l2g", values=_shifted(base, -0.4))  # the full-budget run: not the reference
+    row = check_paper_claim(claims["fps<l2g"], [main, reference, fps])
+    assert row["verdict"] == HOLDS
+    assert all(r["estimate"] == pytest.approx(0.2) for r in row["per_k"])
+    missing = check_paper_claim(claims["fps<l2g"], [main, fps])
+    assert missing["verdict"] == "not measured" and "reference study" in missing["reason"]
+    # an fps run of the main study (older files said only the variant) is not the ablation's
+    old = check_paper_claim(claims["fps<l2g"], [reference, {**fps, "study": "main"}])
+    assert old["verdict"] == "not measured" and "ablation study, variant fps" in old["reason"]
+    assert str(Runs("l2g", study="ablation", variant="fps")) == (
+        "l2g (ablation study, variant fps) on synthetic-test"
+    )
+
+
+def _sweep(model: str, base: dict, shifts: dict, key: str = "m", noise: float = 0.0) -> list:
+    """A reference run (m 100, nn 20) of `model` on `base` and one robustness run per swept
+    value of `key`, shifted by shifts[value] (per-object noise `noise`)."""
+    defaults = {"m": 100, "nn": 20}
+    runs = [_metrics(model, values=base, study="reference", steps=400, **defaults)]
+    for i, (value, shift) in enumerate(shifts.items()):
+        fields = {**defaults, key: value}
+        runs.append(_metrics(model, values=_shifted(base, shift, noise, seed=i),
+                             study="robustness", steps=400, **fields))  # fmt: skip
+    return runs
+
+
+def test_robustness_claim_holds_fails_or_is_inconclusive() -> None:
+    from l2g.claims import PAPER_CLAIMS, check_paper_claim, claims_markdown
+
+    claims = {c.id: c for c in PAPER_CLAIMS}
+    base = _objects(6)
+    robust = _sweep("l2g", base, {50: 0.01, 200: -0.02}, noise=0.005)
+    row = check_paper_claim(claims["l2g@M=l2g"], robust)
+    assert row["verdict"] == HOLDS and row["kind"] == "same"
+    assert [(r["at"], r["k"]) for r in row["per_k"]] == [
+        (f"M {m}", k) for m in (50, 200) for k in (10, 30, 50, 100)
+    ]
+    assert "| M 50, 10% |" in claims_markdown([row], "p", "c")
+    # a decrease of 20 points at one swept value: the claim over every value does not hold
+    row = check_paper_claim(claims["l2g@M=l2g"], _sweep("l2g", base, {50: 0.0, 200: -0.2}))
+    assert row["verdict"] == FAILS
+    assert {r["at"]: r["verdict"] for r in row["per_k"]} == {"M 50": HOLDS, "M 200": FAILS}
+    # 5 points off with a noisy run: the interval lies across the margin
+    noisy = _sweep("l2g", base, {50: 0.05}, noise=0.05)
+    assert check_paper_claim(claims["l2g@M=l2g"], noisy)["verdict"] == INCONCLUSIVE
+    # the nn sweep and the DeCo sweeps have no runs here
+    nn = check_paper_claim(claims["l2g@nn=l2g"], robust)
+    assert nn["verdict"] == "not measured" and "sweeping nn" in nn["reason"]
+    deco = check_paper_claim(claims["l2g_deco@M=l2g_deco"], robust)
+    assert deco["verdict"] == "not measured" and "l2g_deco" in deco["reason"]
+    swept_nn = _sweep("l2g_deco", base, {10: 0.0, 40: 0.01}, key="nn", noise=0.005)
+    row = check_paper_claim(claims["l2g_deco@nn=l2g_deco"], swept_nn)
+    assert row["verdict"] == HOLDS and {r["at"] for r in row["per_k"]} == {"nn 10", "nn 40"}
+
+
+def test_sweep_advantage_covers_the_reference_and_every_swept_value() -> None:
+    from l2g.claims import PAPER_CLAIMS, PaperClaim, check_paper_claim
+
+    claims = {c.id: c for c in PAPER_CLAIMS}
+    base = _objects(7)
+    gpnet = _metrics("gpnet", values=_shifted(base, -0.15))
+    metrics = _sweep("l2g", base, {50: -0.05, 200: -0.1}) + [gpnet]
+    row = check_paper_claim(claims["l2g@M>gpnet"], metrics)
+    assert row["verdict"] == HOLDS
+    assert [r["at"] for r in row["per_k"][::4]] == ["M 100 (reference)", "M 50", "M 200"]
+    assert [r["estimate"] for r in row["per_k"][::4]] == pytest.approx([0.15, 0.1, 0.05])
+    worse = _sweep("l2g", base, {50: -0.05, 200: -0.3}) + [gpnet]
+    assert check_paper_claim(claims["l2g@M>gpnet"], worse)["verdict"] == FAILS
+    # no GPNet main run: not measured, whatever the sweep
+    assert check_paper_claim(claims["l2g@M>gpnet"], metrics[:-1])["verdict"] == "not measured"
+    with pytest.raises(ValueError):  # a claim has either fixed terms or swept points
+        PaperClaim("x", "y", "z")
+
+
+def test_fraction_claim_covers_every_studied_fraction_and_the_main_runs() -> None:
+    from l2g.claims import PAPER_CLAIMS, all_claims, check_paper_claim
+
+    claims = {c.id: c for c in PAPER_CLAIMS}
+    base = _objects(8)
+    metrics = [
+        _metrics("l2g", values=_shifted(base, 0.1)),
+        _metrics("gpnet", values=base),
+        *(_metrics("l2g", values=_shifted(base, 0.1 - f / 10), fraction=f, study="fractions")
+          for f in (0.25, 0.5)),
+        *(_metrics("gpnet", values=_shifted(base, -f / 5), fraction=f, study="fractions")
+          for f in (0.25, 0.5)),
+    ]  # fmt: skip
+    row = check_paper_claim(claims["l2g@fraction>gpnet@fraction"], metrics)
+    assert row["verdict"] == HOLDS
+    assert [r["at"] for r in row["per_k"][::4]] == [
+        "fraction 0.25",
+        "fraction 0.5",
+        "fraction 1 (main runs)",
+    ]
+    assert check_paper_claim(claims["l2g@0.25>gpnet@1"], metrics)["verdict"] == HOLDS
+    missing = check_paper_claim(claims["l2g@fraction>gpnet@fraction"], metrics[:-1])
+    assert missing["verdict"] == "not measured" and "fraction 0.5" in missing["reason"]
+    # the main runs alone: every study claim is not measured, the main ones are checked
+    rows = {r["id"]: r for r in all_claims(metrics[:2], None, n_boot=200)}
+    assert rows["l2g>gpnet"]["verdict"] == HOLDS
+    studies = ("Sampling ablation", "Robustness", "Sample complexity")
+    assert all(r["verdict"] == "not measured" for r in rows.values() if r["section"] in studies)
+    assert rows["l2g<<gpnet"]["verdict"] == "not measured"

@@ -1,0 +1,147 @@
+"""The tables from hand-made metrics files: Tables I and II read the main runs only, the
+Studies table lists every study run, the timing table names the sampling variants."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from l2g import report
+
+KS = ("10", "30", "50", "100")
+
+
+def metrics(model: str, success: float, seed: int = 0, **study) -> dict:
+    """A metrics JSON of the evaluate stage's shape, every metric `success` at every k;
+    `study`: the study fields (study, variant, m, nn, fraction, steps) of a study run."""
+    at_k = {k: success for k in KS}
+    blocks = ("sim_success", "rule_success", "rule_success_strict", "coverage", "coverage_strict")
+    return {
+        "model": model,
+        "test_set": "synthetic-test",
+        "seed": seed,
+        "views": 8,
+        "views_per_object": 2,
+        "views_without_grasps": 0,
+        **{b: dict(at_k) for b in blocks},
+        "counted_as_zero": {b: dict(at_k) for b in blocks},
+        "random_candidate": {"success": 0.3, "views": 8},
+        **study,
+    }
+
+
+STUDY = {"steps": 400, "m": 100, "nn": 20}
+RUNS = [
+    metrics("l2g", 0.6, seed=0),
+    metrics("l2g", 0.8, seed=1),
+    metrics("gpnet", 0.5, m=100, nn=20),
+    metrics("l2g", 0.9, study="reference", variant="full", **STUDY),
+    metrics("l2g", 0.9, seed=1, study="reference", variant="full", **STUDY),
+    metrics("l2g", 0.1, study="ablation", variant="fps", **STUDY),
+    metrics("l2g", 0.2, study="robustness", variant="full", **{**STUDY, "m": 50}),
+    metrics("l2g", 0.3, study="robustness", variant="full", **{**STUDY, "nn": 40}),
+    metrics("gpnet", 0.05, study="fractions", fraction=0.25, steps=250, m=100, nn=20),
+]
+
+
+def test_tables_read_only_the_main_runs() -> None:
+    rows = report.table_rows(RUNS)
+    models = {(r["model"], r["metric"], r["k"]): r for r in rows if r["table"] == "Table I"}
+    l2g = models[("l2g", "sim_success", 10)]
+    assert l2g["mean"] == pytest.approx(0.7) and l2g["seeds"] == 2  # the two main seeds only
+    assert models[("gpnet", "sim_success", 10)]["seeds"] == 1
+    assert {r["table"] for r in rows} == {"Table I"}
+    assert report.table_rows(RUNS[:3]) == rows
+
+
+def test_the_studies_table_lists_every_study_run() -> None:
+    rows = report.study_rows(RUNS)
+    labels = list(dict.fromkeys(r["model"] for r in rows))
+    assert labels == [
+        "l2g (reference)",
+        "l2g (fps)",
+        "l2g (M 50)",
+        "l2g (nn 40)",
+        "gpnet (fraction 0.25)",
+    ]
+    assert all(r["table"] == "Studies" and r["metric"] == "sim_success" for r in rows)
+    ref = next(r for r in rows if r["model"] == "l2g (reference)" and r["k"] == 10)
+    assert ref["mean"] == pytest.approx(0.9) and ref["seeds"] == 2
+    assert report.study_rows(RUNS[:3]) == [] and report.study_lines(RUNS[:3]) == []
+    lines = "\n".join(report.study_lines(RUNS))
+    assert "## Studies" in lines
+    assert "| reference | L2G | full | 100 | 20 | 1 | 400 | 90.0 ± 0.0 |" in lines
+    assert "| robustness | L2G | full | 50 | 20 | 1 | 400 | 20.0 |" in lines
+    assert "| fractions | GPNet | full | - | - | 0.25 | 250 | 5.0 |" in lines  # no M, nn
+    # without the reference run, the robustness label names both keys
+    orphan = [m for m in RUNS if m.get("study") != "reference"]
+    assert "l2g (M 50, nn 20)" in {r["model"] for r in report.study_rows(orphan)}
+
+
+TIMING = {
+    "test_set": "synthetic-test",
+    "clouds": 2,
+    "device": "cpu",
+    "torch_threads": 2,
+    "warmup": 1,
+    "models": {
+        key: {"min_ms": ms, "median_ms": ms, "max_ms": ms, "grasps_per_cloud": 3.0, **fields}
+        for key, ms, fields in (
+            ("gpnet", 900.0, {"model": "gpnet", "variant": "full", "steps": 1000}),
+            ("l2g.no_proj", 30.0, {"model": "l2g", "variant": "no_proj", "steps": 400}),
+            ("l2g.fps", 20.0, {"model": "l2g", "variant": "fps", "steps": 400}),
+            ("l2g", 10.0, {"model": "l2g", "variant": "full", "steps": 1000}),
+            ("l2g_deco", 40.0, {}),  # a file written before the variants: the key says all
+        )
+    },
+}
+
+
+def test_the_timing_table_names_the_sampling_variants() -> None:
+    assert report.timing_order(TIMING["models"]) == [
+        "l2g",
+        "l2g.fps",
+        "l2g.no_proj",
+        "l2g_deco",
+        "gpnet",
+    ]
+    lines = report.timing_lines(TIMING)
+    body = [
+        line.split(" | ")[:2] for line in lines if line.startswith("| L2G") or "GPNet |" in line
+    ]
+    assert body[:5] == [
+        ["| L2G", "1000"],
+        ["| L2G (FPS)", "400"],
+        ["| L2G (w/o proj)", "400"],
+        ["| L2G+DeCo", "-"],
+        ["| GPNet", "1000"],
+    ]
+    keys = {(r["model"], r["metric"]) for r in report.timing_rows(TIMING)}
+    assert ("l2g.fps", "inference_ms_max") in keys and ("gpnet", "inference_ms_min") in keys
+
+
+def test_write_tables_puts_the_studies_beside_the_main_tables(tmp_path: Path) -> None:
+    folder = tmp_path / "metrics"
+    folder.mkdir()
+    for i, m in enumerate(RUNS):
+        (folder / f"run{i}-synthetic.json").write_text(json.dumps(m))
+    (tmp_path / "train").mkdir()
+    timing = tmp_path / "timing.json"
+    timing.write_text(json.dumps(TIMING))
+    report.write_tables(folder, tmp_path / "train", tmp_path, "p", "c", None, timing)
+    with (tmp_path / "tables.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["table", "test_set", "model", "metric", "k", "mean", "std", "seeds"]
+    keys = {(r["table"], r["model"], r["metric"], r["k"]) for r in rows}
+    assert ("Table I", "l2g", "sim_success", "10") in keys
+    assert ("Studies", "l2g (fps)", "sim_success", "10") in keys
+    assert ("Timing", "l2g.fps", "inference_ms_max", "") in keys
+    assert not any(r["table"] == "Table I" and "(" in r["model"] for r in rows)
+    text = (tmp_path / "tables.md").read_text()
+    assert text.index("## Table I") < text.index("## Studies") < text.index("## Time complexity")
+    table_i = text[text.index("## Table I") : text.index("## Studies")]
+    l2g = next(line for line in table_i.splitlines() if line.startswith("| L2G |"))
+    assert l2g.startswith("| L2G | 70.0 ± 10.0 |")  # the main seeds, not the reference's 90
