@@ -259,7 +259,11 @@ def test_gpnet_models_are_trained_evaluated_and_tabled(smoke_repo: Path):
 def test_timing_study_times_every_model_on_the_same_clouds(smoke_repo: Path):
     timing = json.loads((smoke_repo / "reports" / "timing.json").read_text())
     models = {"l2g", "gpnet", "l2g_deco", "l2g_deco_scratch", "gpnet_deco"}
-    assert set(timing["models"]) == models and timing["test_set"] == "synthetic-test"
+    variants = {"l2g.no_sample", "l2g.fps", "l2g.no_proj"}  # the ablation's, at its budget
+    assert set(timing["models"]) == models | variants and timing["test_set"] == "synthetic-test"
+    for key in variants:
+        entry = timing["models"][key]
+        assert (entry["model"], entry["variant"], entry["steps"]) == ("l2g", key[4:], 6)
     ds = DataSet(smoke_repo / "data" / "synthetic")
     first = {f"{o['id']}/view_0" for o in ds.objects("test")}
     assert first <= set(timing["views"]) and len(timing["views"]) == timing["clouds"]
@@ -283,7 +287,7 @@ def test_timing_study_times_every_model_on_the_same_clouds(smoke_repo: Path):
     client = MlflowClient(tracking_uri=f"sqlite:///{smoke_repo / 'mlflow.db'}")
     exp = client.get_experiment_by_name("timing")
     runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
-    assert set(runs) == {f"timing-{m}-0" for m in models}
+    assert set(runs) == {f"timing-{m}-0" for m in models | variants}
     tags = runs["timing-gpnet-0"].data.tags
     assert tags["study"] == "timing" and tags["model"] == "gpnet" and tags["fraction"] == "1.0"
     assert "max_ms" in runs["timing-gpnet-0"].data.metrics
@@ -317,7 +321,8 @@ def test_claims_and_figures_are_written(smoke_repo: Path):
         assert what in text
     rows = [line for line in text.splitlines() if line.startswith("| L2G beats GPNet at every")]
     assert rows and any(v in rows[0] for v in ("holds", "does not hold", "inconclusive"))
-    assert "not measured" in text  # the studies' variants are not in the smoke metrics
+    quarter = next(line for line in text.splitlines() if "0.25 of the data" in line)
+    assert "not measured" in quarter  # the smoke profile's only fraction is 0.5
     timing = json.loads((smoke_repo / "reports" / "timing.json").read_text())
     assert all(len(r["ms"]) == timing["clouds"] for r in timing["models"].values())
     figures = smoke_repo / "reports" / "figures"
@@ -327,3 +332,46 @@ def test_claims_and_figures_are_written(smoke_repo: Path):
     for path in figures.glob("*.png"):
         assert path.read_bytes()[:4] == b"\x89PNG"
     verify_rrd(smoke_repo / "reports" / "recordings" / "qualitative-external.rrd")
+
+
+def test_every_study_is_trained_evaluated_tracked_and_drawn(smoke_repo: Path):
+    from mlflow.tracking import MlflowClient
+
+    from l2g.config import load_config
+    from l2g.studies import study_runs
+    from l2g.train import load_checkpoint
+
+    config = load_config(smoke_repo / "params.yaml")
+    runs = study_runs(config)
+    assert {r.study for r in runs} == {"reference", "ablation", "robustness", "fractions"}
+    client = MlflowClient(tracking_uri=f"sqlite:///{smoke_repo / 'mlflow.db'}")
+    for study_run in runs:
+        name = study_run.name(0)
+        m = json.loads((smoke_repo / "reports" / "metrics" / f"{name}-synthetic.json").read_text())
+        want = study_run.fields(config)
+        assert {k: m[k] for k in want} == want and m["test_set"] == "synthetic-test", name
+        assert not (smoke_repo / "reports" / "metrics" / f"{name}-external.json").exists()
+        if study_run.study != "reference":  # the main run's checkpoint at that step
+            t = json.loads((smoke_repo / "reports" / "train" / f"{name}.json").read_text())
+            assert t["steps"] == want["steps"] and t["study"] == study_run.study, name
+    ref = load_checkpoint(smoke_repo / "data" / "runs" / "l2g-0" / "step-6.pt")
+    assert ref["step"] == config.studies.steps == 6
+    half = json.loads((smoke_repo / "reports" / "train" / "gpnet.f0.5-0.json").read_text())
+    assert half["steps"] == 6 and half["fraction"] == 0.5  # equal epochs: half of 12
+
+    for study in ("ablation", "robustness", "fractions"):
+        exp = client.get_experiment_by_name(study)
+        found = {r.info.run_name: r.data.tags for r in client.search_runs([exp.experiment_id])}
+        keys = {r.key for r in runs if r.study == study}
+        keys |= {r.key for r in runs if r.study == "reference"} if study != "fractions" else set()
+        assert {f"evaluate-{k}-0" for k in keys} <= set(found), study
+        for tags in found.values():
+            assert tags["study"] in (study, "reference"), study
+            assert {"model", "variant", "seed", "fraction"} <= set(tags), study
+    figures = smoke_repo / "reports" / "figures"
+    for name in ("ablation", "sweep-m", "sweep-nn", "fractions"):
+        assert (figures / f"{name}.png").stat().st_size > 10_000, name
+    text = (smoke_repo / "reports" / "tables.md").read_text()
+    assert "## Studies" in text and "L2G (FPS)" in text
+    claims = (smoke_repo / "reports" / "claims.md").read_text()
+    assert "FPS in place of the learned sampler" in claims and "M 12" in claims
