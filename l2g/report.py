@@ -457,27 +457,31 @@ def timing_lines(timing: dict[str, Any] | None) -> list[str]:
 
 
 def training_lines(training: Sequence[dict[str, Any]]) -> list[str]:
+    """The Training table: every run (main and study), its budget and final losses; seconds
+    are the optimiser steps', precomputed the once-per-view encoder features and GPNet
+    labels (0 when the per-view cache already held them)."""
     if not training:
         return []
     lines = [
         "## Training",
         "",
-        "| run | encoder | steps | batch | points | seconds | s/step | sigma at floor from step | "
-        "final loss | val loss | val classifier acc / recall | "
+        "| run | encoder | steps | batch | points | seconds | precomputed (s) | s/step | "
+        "sigma at floor from step | final loss | val loss | val classifier acc / recall | "
         "val predictions within 10 mm / 15 deg of a positive |",
-        "|---" * 12 + "|",
+        "|---" * 13 + "|",
     ]
     nan = float("nan")
     for t in training:
         val = t.get("val", {})
         enc = t.get("encoder", {"kind": "pointnet2", "init": "scratch", "frozen": False})
         cells = [
-            f"{t['model']}-{t['seed']}",
+            t.get("run", f"{t['model']}-{t['seed']}"),
             f"{enc['kind']}, {enc['init']}" + (", frozen" if enc["frozen"] else ""),
             str(t["steps"]),
             str(t["batch_size"]),
             str(t["points"]),
             f"{t['seconds']:.0f}",
+            f"{enc.get('feature_seconds', 0.0) + enc.get('proposal_seconds', 0.0):.0f}",
             f"{t['seconds_per_step']:.3f}",
             str(t.get("sigma_floor_step") or "-"),
             f"{t['final'].get('loss', nan):.3f}",
