@@ -311,6 +311,63 @@ def evaluate_cmd(
         typer.echo(f"{test_set}: sim success {s['sim_success']}, rule success {s['rule_success']}")
 
 
+@app.command("validate")
+def validate_cmd(
+    checkpoint: Path = typer.Argument(..., help="A checkpoint.pt (or step-<n>.pt) of any model."),
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path = DataRootOpt,
+    workers: int | None = WorkersOpt,
+    as_json: bool = JsonOpt,
+) -> None:
+    """Evaluate a checkpoint on the synthetic set's validation objects, as the evaluate stage
+    does the test objects (the profile's evaluate settings): for comparing budgets and
+    settings without touching a test object. Writes nothing."""
+    from l2g.dataset import DatasetError
+    from l2g.evaluate import Predictor, evaluate_set
+    from l2g.train import flush_denormal_arithmetic, model_from_checkpoint, resolve_device
+
+    cfg = _config(params, profile)
+    ecfg = cfg.evaluate
+    device = resolve_device(cfg.train.device)
+    flush_denormal_arithmetic()
+    try:
+        net, model_cfg, payload = model_from_checkpoint(checkpoint, None, device)
+        predictor = Predictor(
+            net, model_cfg, ecfg.score_min, ecfg.max_width, device, proposal_cap=ecfg.proposal_cap
+        )
+        summary, _, _ = evaluate_set(
+            predictor, data_root, "synthetic", ecfg, cfg.train.visible_radius,
+            workers or default_workers(), split="val",
+        )  # fmt: skip
+    except (DatasetError, ValueError) as err:  # CheckpointError is a ValueError
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    out = {
+        "checkpoint": str(checkpoint),
+        "model": payload["model"],
+        "step": payload["step"],
+        "views": summary["views"],
+        "views_without_grasps": summary["views_without_grasps"],
+        "sim_success": summary["sim_success"],
+        "sim_success_zero": summary["counted_as_zero"]["sim_success"],
+        "coverage": summary["coverage"],
+    }
+    if as_json:
+        typer.echo(json.dumps(out))
+        return
+
+    def pct(values: dict) -> str:
+        return " / ".join("-" if v is None else f"{100 * v:.1f}" for v in values.values())
+
+    typer.echo(
+        f"{checkpoint} ({out['model']}, step {out['step']}), validation objects, "
+        f"{out['views']} views, {out['views_without_grasps']} without a grasp\n"
+        f"  sim success@{'/'.join(out['sim_success'])}: {pct(out['sim_success'])}% "
+        f"(views without a grasp as 0: {pct(out['sim_success_zero'])}%)"
+    )
+
+
 @app.command("report")
 def report_cmd(params: Path = ParamsOpt, profile: str | None = ProfileOpt) -> None:
     """Write reports/tables.md and tables.csv from reports/metrics (the DVC stage report)."""

@@ -375,3 +375,23 @@ def test_every_study_is_trained_evaluated_tracked_and_drawn(smoke_repo: Path):
     assert "## Studies" in text and "L2G (FPS)" in text
     claims = (smoke_repo / "reports" / "claims.md").read_text()
     assert "FPS in place of the learned sampler" in claims and "M 12" in claims
+
+
+def test_validate_evaluates_the_validation_objects_and_writes_nothing(
+    smoke_repo: Path, tmp_path: Path
+):
+    ds = DataSet(smoke_repo / "data" / "synthetic")
+    val = ds.objects("val")
+    views = sum(len(read_npz(ds.views(o["id"]), ("offsets",))["offsets"]) - 1 for o in val)
+    before = sorted(p for p in (smoke_repo / "reports").rglob("*"))
+    proc = run(["l2g-exp", "validate", f"data/runs/{RUN}/checkpoint.pt", "--json"], smoke_repo)
+    out = json.loads(proc.stdout)
+    assert out["model"] == "l2g" and out["step"] == 12 and val
+    assert out["views"] == views  # the smoke profile evaluates every view (views_per_object 0)
+    for k in KS:
+        ok, zero = out["sim_success"][k], out["sim_success_zero"][k]
+        assert zero is not None and 0 <= zero <= (ok if ok is not None else 0) + 1e-9
+    assert sorted(p for p in (smoke_repo / "reports").rglob("*")) == before
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert "bad.pt" in _fails(["l2g-exp", "validate", str(bad)], smoke_repo).stderr
