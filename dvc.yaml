@@ -353,7 +353,7 @@ stages:
       variant: ${studies.ablation}
       seed: ${train.seeds}
     cmd: python stages/study.py l2g.${item.variant} ${item.seed}
-    deps:
+    deps: &study_deps  # the study stages' code and data (robustness, fractions too)
       - stages/study.py
       - l2g/studies.py
       - l2g/train.py
@@ -377,7 +377,7 @@ stages:
       - data/synthetic/views
       - data/synthetic/grasps
       - data/synthetic/urdf
-    params:
+    params: &study_params  # a training's settings, the evaluation's and the budget
       - model.points
       - model.encoder
       - model.l2g
@@ -418,56 +418,8 @@ stages:
       m: ${studies.m}
       seed: ${train.seeds}
     cmd: python stages/study.py ${item.model}.m${item.m} ${item.seed}
-    deps:
-      - stages/study.py
-      - l2g/studies.py
-      - l2g/train.py
-      - l2g/losses.py
-      - l2g/evaluate.py
-      - l2g/models/__init__.py
-      - l2g/models/geometry.py
-      - l2g/models/pointnet2.py
-      - l2g/models/l2g_net.py
-      - l2g/models/encoders.py
-      - l2g/models/gpnet.py
-      - l2g/models/deco.py
-      - l2g/pretrain.py
-      - data/pretrain/deco.pt
-      - l2g/dataset.py
-      - l2g/grasp.py
-      - l2g/render.py
-      - l2g/tracking.py
-      - l2g/sim
-      - data/synthetic/manifest.json
-      - data/synthetic/views
-      - data/synthetic/grasps
-      - data/synthetic/urdf
-    params:
-      - model.points
-      - model.encoder
-      - model.l2g
-      - model.gpnet
-      - model.deco
-      - train.steps
-      - train.batch_size
-      - train.lr
-      - train.weight_decay
-      - train.lr_halve_every
-      - train.t_lr
-      - train.classifier_grasps
-      - train.classifier_positive
-      - train.visible_radius
-      - train.predicted_weight
-      - train.predicted_distance
-      - train.predicted_angle_deg
-      - train.predicted_share
-      - train.fraction
-      - train.data_seed
-      - train.device
-      - train.checkpoint_every
-      - train.log_every
-      - evaluate
-      - studies.steps
+    deps: *study_deps
+    params: *study_params
     outs:
       - data/runs/${item.model}.m${item.m}-${item.seed}:
           persist: true
@@ -483,56 +435,8 @@ stages:
       nn: ${studies.nn}
       seed: ${train.seeds}
     cmd: python stages/study.py ${item.model}.nn${item.nn} ${item.seed}
-    deps:
-      - stages/study.py
-      - l2g/studies.py
-      - l2g/train.py
-      - l2g/losses.py
-      - l2g/evaluate.py
-      - l2g/models/__init__.py
-      - l2g/models/geometry.py
-      - l2g/models/pointnet2.py
-      - l2g/models/l2g_net.py
-      - l2g/models/encoders.py
-      - l2g/models/gpnet.py
-      - l2g/models/deco.py
-      - l2g/pretrain.py
-      - data/pretrain/deco.pt
-      - l2g/dataset.py
-      - l2g/grasp.py
-      - l2g/render.py
-      - l2g/tracking.py
-      - l2g/sim
-      - data/synthetic/manifest.json
-      - data/synthetic/views
-      - data/synthetic/grasps
-      - data/synthetic/urdf
-    params:
-      - model.points
-      - model.encoder
-      - model.l2g
-      - model.gpnet
-      - model.deco
-      - train.steps
-      - train.batch_size
-      - train.lr
-      - train.weight_decay
-      - train.lr_halve_every
-      - train.t_lr
-      - train.classifier_grasps
-      - train.classifier_positive
-      - train.visible_radius
-      - train.predicted_weight
-      - train.predicted_distance
-      - train.predicted_angle_deg
-      - train.predicted_share
-      - train.fraction
-      - train.data_seed
-      - train.device
-      - train.checkpoint_every
-      - train.log_every
-      - evaluate
-      - studies.steps
+    deps: *study_deps
+    params: *study_params
     outs:
       - data/runs/${item.model}.nn${item.nn}-${item.seed}:
           persist: true
@@ -548,30 +452,7 @@ stages:
       fraction: ${studies.fractions}
       seed: ${train.seeds}
     cmd: python stages/study.py ${item.model}.f${item.fraction} ${item.seed}
-    deps:
-      - stages/study.py
-      - l2g/studies.py
-      - l2g/train.py
-      - l2g/losses.py
-      - l2g/evaluate.py
-      - l2g/models/__init__.py
-      - l2g/models/geometry.py
-      - l2g/models/pointnet2.py
-      - l2g/models/l2g_net.py
-      - l2g/models/encoders.py
-      - l2g/models/gpnet.py
-      - l2g/models/deco.py
-      - l2g/pretrain.py
-      - data/pretrain/deco.pt
-      - l2g/dataset.py
-      - l2g/grasp.py
-      - l2g/render.py
-      - l2g/tracking.py
-      - l2g/sim
-      - data/synthetic/manifest.json
-      - data/synthetic/views
-      - data/synthetic/grasps
-      - data/synthetic/urdf
+    deps: *study_deps
     params:
       - model.points
       - model.encoder

@@ -79,16 +79,9 @@ class StudyRun:
         return dataclasses.replace(config, model=model, train=train, studies=studies)
 
     def fields(self, config: Config) -> dict[str, object]:
-        """The study fields of its metrics, training report and MLflow tags."""
-        l2g = config.model.l2g
-        return {
-            "study": self.study,
-            "variant": self.variant,
-            "m": self.m or l2g.m,
-            "nn": self.nn or l2g.nn,
-            "fraction": self.fraction,
-            "steps": self.steps(config),
-        }
+        """The study fields of its metrics, training report and MLflow tags: those of a main
+        run of its own config (`config`), under its study."""
+        return {**main_fields(self.config(config)), "study": self.study}
 
 
 def scaled(value: int, fraction: float) -> int:

@@ -527,7 +527,9 @@ def cached(
     stored: dict[str, Any] = {}
     if path.is_file():
         try:
-            stored = torch.load(path, map_location="cpu", weights_only=True)
+            # memory-mapped: a run reads the pages of its own views only (GPNet's proposals
+            # cache is ~2 GB: 7 s to read whole, 0.3 s mapped)
+            stored = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
         except Exception:
             stored = {}
     keys = [example_digest(ex, *inputs(ex)) for ex in examples]
@@ -992,8 +994,9 @@ def train(
             bar.set_postfix(loss=f"{row['loss']:.3f}")
         if done % tc.checkpoint_every == 0 or done == tc.steps or done in snapshots:
             checkpoint(done)
-        if done in snapshots:
-            shutil.copyfile(ckpt_path, snapshot_path(run_dir, done))
+        if done in snapshots:  # a copy, written whole or not at all
+            with atomic_path(snapshot_path(run_dir, done)) as tmp:
+                shutil.copyfile(ckpt_path, tmp)
         bar.update(1)
     bar.close()
 
