@@ -226,8 +226,11 @@ class GraspClassifier(nn.Module):
 
     def forward(self, feats: Tensor, c2: Tensor, cos: Tensor) -> Tensor:
         grasp = self.embed(torch.cat([c2, cos[..., None]], dim=-1))  # (B, G, C)
-        h = feats + grasp[:, :, None, :]
-        h = self.aggregate(h)  # (B, G, C)
+        # aggregate(feats + grasp on every neighbour) without forming that (B, G, nn, C) sum:
+        # the aggregate is linear, so the grasp term is grasp times the sum of its nn blocks
+        weight = self.aggregate.linear.weight  # (C, nn * C)
+        blocks = weight.view(weight.shape[0], -1, grasp.shape[-1]).sum(dim=1)  # (C, C)
+        h = self.aggregate(feats) + grasp @ blocks.T  # (B, G, C)
         return self.head(h)[..., 0]
 
     @staticmethod
