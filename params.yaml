@@ -39,7 +39,7 @@ annotate:
 model:                # l2g/models; the paper's sizes are in profiles/paper.yaml
   points: 2048        # each view resampled to this many points (paper: the whole view, ~10^4)
   encoder:            # PointNet++ MSG: SA npoints and MLP widths times these factors
-    npoint_factor: 0.5
+    npoint_factor: 0.25 # SA centres 256/64/16/4 of 2048 points, 1/8 (paper: 1024 of ~10^4)
     width_factor: 0.5   # 64-d point / 576-d global features (paper, 1.0: 128 / 1152)
   l2g:
     m: 100            # sampled contacts; m / N = 500 / 10^4 as the paper
@@ -77,8 +77,8 @@ train:                # l2g/train.py
   deco_models: [l2g_deco, gpnet_deco]  # on DeCo, pretrained (cpu-full adds the control,
   seeds: [0]                            # l2g_deco_scratch, an untrained DeCo: the budget)
   steps: 800          # optimiser steps, the same for every model
-  batch_size: 8
-  lr: 1.0e-3          # the paper's 1e-4 for a run ~50x shorter (README: deviations)
+  batch_size: 6       # (paper: 1; cpu-full: 8) 3/4 of the cost of 8 a step (README: the budget)
+  lr: 1.0e-3          # the paper's 1e-4 for ~120x fewer steps (README: deviations)
   weight_decay: 1.0e-4
   lr_halve_every: 160 # a fifth of the run (paper: every 100 of 500 epochs)
   t_lr: 0.01          # the temperature's own learning rate: sigma at its floor by ~20%

@@ -119,10 +119,12 @@ class AnnotateConfig:
 class EncoderConfig:
     """The PointNet++ MSG encoder's size against the paper's (REFERENCE.md): every SA layer's
     npoint (1024, 256, 64, 16) times npoint_factor, every MLP width times width_factor. The
-    default profile halves both (64-d point and 576-d global features instead of 128 and 1152)
-    to train inside a CPU session; profiles/paper.yaml uses 1.0 and 1.0."""
+    default profile halves the widths (64-d point and 576-d global features instead of 128 and
+    1152) and quarters the npoints (256 centres of its 2048 points, 1/8 of the cloud, the
+    authors' 1024 of ~10^4 being 1/10) to train inside a CPU session; profiles/paper.yaml uses
+    1.0 and 1.0."""
 
-    npoint_factor: float = 0.5
+    npoint_factor: float = 0.25
     width_factor: float = 0.5
 
     def __post_init__(self) -> None:
@@ -252,7 +254,7 @@ class TrainConfig:
 
     The paper trains 500 epochs of one random view per shape at batch 1 (~98k steps), lr 1e-4
     halved every 100 epochs. Here the length is in optimiser steps (the CPU profiles use lr
-    1e-3 for their ~50x shorter runs: README, "Model deviations"), the lr is halved every
+    1e-3 for their ~120x fewer steps: README, "Model deviations"), the lr is halved every
     lr_halve_every steps (a fifth of the run, as 100 of 500 epochs), and the temperature t
     has its own learning rate t_lr so that sigma reaches its floor inside the run as it does
     by epoch 100 in the paper (REFERENCE.md).
@@ -263,7 +265,7 @@ class TrainConfig:
     deco_models: tuple[str, ...] = ("l2g_deco", "gpnet_deco")
     seeds: tuple[int, ...] = (0,)
     steps: int = 800
-    batch_size: int = 8
+    batch_size: int = 6  # (paper: 1; cpu-full: 8)
     lr: float = 1.0e-3
     weight_decay: float = 1.0e-4
     lr_halve_every: int = 160

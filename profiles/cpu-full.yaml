@@ -11,11 +11,15 @@ objects:
     drops: 24
 annotate:
   candidates: 3000
+model:
+  encoder:
+    npoint_factor: 0.5  # 512 SA centres of the 2048 points (the default: 256)
 train:
   models: [l2g, gpnet]
   deco_models: [l2g_deco, gpnet_deco, l2g_deco_scratch]
   seeds: [0, 1, 2]
   steps: 4000
+  batch_size: 8        # (the default: 6)
   lr_halve_every: 800
   t_lr: 0.0015
 evaluate:
