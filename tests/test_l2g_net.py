@@ -14,7 +14,7 @@ from l2g.models.geometry import (
     grasp_frame_torch,
     normalise_points,
 )
-from l2g.models.l2g_net import L2GConfig, L2GNet, SoftProjection
+from l2g.models.l2g_net import GraspClassifier, L2GConfig, L2GNet, SoftProjection
 from l2g.models.pointnet2 import PointNet2Config
 
 N, M, NN = 256, 16, 8
@@ -124,6 +124,27 @@ def tiny_batch(b: int = 1, seed: int = 0) -> tuple[torch.Tensor, dict]:
 
 def run_train(net: L2GNet, cloud: torch.Tensor, batch: dict) -> dict:
     return net.forward_train(cloud, batch["cls_c1"], batch["cls_c2"], batch["cls_cos"])
+
+
+def test_classifier_is_the_aggregate_of_grasp_plus_every_neighbour() -> None:
+    """The classifier adds the grasp's embedding to each of the nn neighbours' features, then
+    aggregates; it computes that through the summed blocks of the aggregate's linear map.
+    Same values and gradients as the direct form."""
+    torch.manual_seed(0)
+    cls = GraspClassifier(channels=7, nn_=5).double()
+    feats = torch.randn(2, 9, 5, 7, dtype=torch.float64, requires_grad=True)
+    c2, cos = torch.randn(2, 9, 3, dtype=torch.float64), torch.rand(2, 9, dtype=torch.float64)
+    grasp = cls.embed(torch.cat([c2, cos[..., None]], dim=-1))
+    direct = cls.head(cls.aggregate(feats + grasp[:, :, None, :]))[..., 0]
+    fast = cls(feats, c2, cos)
+    torch.testing.assert_close(fast, direct)
+    inputs = (feats, *cls.parameters())
+    for g_fast, g_direct in zip(
+        torch.autograd.grad(fast.sum(), inputs, retain_graph=True),
+        torch.autograd.grad(direct.sum(), inputs),
+        strict=True,
+    ):
+        torch.testing.assert_close(g_fast, g_direct)
 
 
 def test_forward_train_shapes_and_gradients() -> None:
