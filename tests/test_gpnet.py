@@ -422,13 +422,13 @@ def test_predict_sorted_filtered_nms_and_mirrored() -> None:
     # first contacts are cloud points; the second is the first mirrored through a cell centre
     assert (exact_cdist(c1, cloud).amin(1) == 0).all()
     grid = torch.as_tensor(G.grid_centres(), dtype=torch.float32)
-    assert (torch.cdist(0.5 * (c1 + c2), grid).amin(1) < 1e-6).all()
+    assert (exact_cdist(0.5 * (c1 + c2), grid).amin(1) < 1e-6).all()  # float32 mid-points
     assert (torch.linalg.vector_norm(c2 - c1, dim=-1) < cfg.max_width).all()
     assert (0.5 * (c1 + c2))[:, 2].gt(0).all()
     # no two kept grasps are within both NMS thresholds
     centre, quat, _ = contacts_to_pose_torch(c1, c2, ordered_to_canonical_cos_torch(c1, c2, cos))
     angle = 2 * torch.acos(symmetric_quat_dots(quat, quat).clamp(max=1.0))
-    close = (torch.cdist(centre, centre) <= cfg.nms_distance) & (angle <= cfg.nms_angle)
+    close = (exact_cdist(centre, centre) <= cfg.nms_distance) & (angle <= cfg.nms_angle)
     assert close.sum() == g  # the diagonal only
     # deterministic given the generator
     again = net.predict(cloud, torch.Generator().manual_seed(0))
