@@ -1,5 +1,7 @@
 """Atomic file writing: every output is written to a temporary file and renamed, so an
-interrupted stage never leaves a half-written file behind."""
+interrupted stage never leaves a half-written file behind. Outputs get the permissions of
+any file the user creates (0o666 less the umask: 0644 under umask 022), not the 0600 of a
+temporary file."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import hashlib
 import json
 import os
 import tempfile
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -14,13 +17,30 @@ from typing import Any
 
 import numpy as np
 
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process's umask, read per call (a caller may change it between writes).
+
+    os.umask reads it only by setting it, so it is set to 0o077 and back at once. The lock
+    keeps two threads here from interleaving (one would take the other's 0o077 for the
+    umask and restore that); a file another thread creates in that instant is private
+    rather than world-writable."""
+    with _UMASK_LOCK:
+        mask = os.umask(0o077)
+        os.umask(mask)
+    return mask
+
 
 @contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside `path`; rename it onto `path` if the block succeeds.
 
     The temporary name keeps the final suffix (or `suffix`) so that libraries which choose
-    a format by extension (trimesh, numpy) write the right one.
+    a format by extension (trimesh, numpy) write the right one. The file is given the
+    umask's permissions (mkstemp makes it 0600) just before the rename; if the block
+    raises, the temporary file is removed and `path` is left as it was.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -31,6 +51,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, 0o666 & ~current_umask())
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():

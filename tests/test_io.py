@@ -1,0 +1,97 @@
+"""Atomic writes: the user's umask decides an output's permissions, and a failed write
+leaves the old file and no temporary file behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from l2g.io import atomic_path, current_umask, write_json, write_npz, write_text
+from l2g.recording import record_scalars
+from l2g.train import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
+
+
+@pytest.fixture
+def umask() -> Iterator[Callable[[int], None]]:
+    """Set the process's umask for the test; the old one is restored after it."""
+    old = os.umask(0o022)
+    os.umask(old)
+    yield os.umask
+    os.umask(old)
+
+
+def _checkpoint(path: Path) -> None:
+    save_checkpoint(
+        path,
+        {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model": "l2g", "step": 1},
+    )
+
+
+# every kind of output the stages write: reports and tables (text), metrics (JSON),
+# predictions (.npz), checkpoints (torch), recordings (.rrd)
+WRITERS: dict[str, Callable[[Path], object]] = {
+    "tables.md": lambda p: write_text(p, "# Results\n"),
+    "metrics.json": lambda p: write_json(p, {"sim_success": {"10": 0.5}}),
+    "view_0.npz": lambda p: write_npz(p, scores=np.arange(3.0)),
+    "checkpoint.pt": _checkpoint,
+    "train.rrd": lambda p: record_scalars(p, [{"step": 0, "loss": 1.0}]),
+}
+
+
+def _mode(path: Path) -> int:
+    return stat.S_IMODE(path.stat().st_mode)
+
+
+@pytest.mark.parametrize("mask, mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+@pytest.mark.parametrize("name", list(WRITERS))
+def test_outputs_take_the_umask_permissions(tmp_path: Path, umask, name: str, mask, mode):
+    umask(mask)
+    path = tmp_path / "out" / name
+    WRITERS[name](path)
+    assert _mode(path) == mode, f"{name}: {oct(_mode(path))} under umask {oct(mask)}"
+    assert os.listdir(path.parent) == [name]  # no temporary file left
+    assert current_umask() == mask  # reading it left it as it was
+
+
+def test_a_replaced_file_takes_the_umask_permissions(tmp_path: Path, umask):
+    path = tmp_path / "metrics.json"
+    umask(0o077)
+    write_json(path, {"a": 1})
+    umask(0o022)
+    write_json(path, {"a": 2})
+    assert _mode(path) == 0o644 and json.loads(path.read_text()) == {"a": 2}
+
+
+def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary_file(tmp_path: Path):
+    path = tmp_path / "tables.md"
+    write_text(path, "old\n")
+    with pytest.raises(RuntimeError, match="disk full"):
+        with atomic_path(path) as tmp:
+            tmp.write_text("half of the new")
+            raise RuntimeError("disk full")
+    assert path.read_text() == "old\n"
+    assert os.listdir(tmp_path) == ["tables.md"]
+
+
+class _FailsMidway:
+    """An object whose pickling fails inside torch.save, once it has opened the file."""
+
+    def __reduce__(self):
+        raise OSError("disk full")
+
+
+def test_a_failed_checkpoint_keeps_the_old_checkpoint(tmp_path: Path):
+    path = tmp_path / "checkpoint.pt"
+    _checkpoint(path)
+    payload = {"format": CHECKPOINT_FORMAT, "weights": torch.zeros(1000), "x": _FailsMidway()}
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(path, payload)
+    assert load_checkpoint(path)["step"] == 1
+    assert os.listdir(tmp_path) == ["checkpoint.pt"]
