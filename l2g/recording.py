@@ -16,11 +16,13 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from collections import defaultdict
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from numbers import Integral, Real
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 import rerun as rr
@@ -390,25 +392,78 @@ def entity_paths(path: str | Path) -> set[str]:
     return {entity.lstrip("/") or "/" for entity in schema.entity_paths()}
 
 
-def open_viewer(path: str | Path) -> None:
-    """Start the Rerun viewer on the .rrd `path` and return without waiting for it.
+def last_message(log: IO[bytes]) -> str:
+    """The most telling line of a Rerun process's output, read from the file `log`: its last
+    'Error' line, else its last non-empty line."""
+    log.seek(0)
+    lines = [line.strip() for line in log.read().decode(errors="replace").splitlines()]
+    lines = [line for line in lines if line]
+    errors = [line for line in lines if line.startswith("Error") or " ERROR " in line]
+    return (errors or lines or ["(no output)"])[-1]
 
-    Raises RecordingError if the file is missing or not an .rrd, or, on Linux, if neither
-    DISPLAY nor WAYLAND_DISPLAY is set (the message says how to look at the file elsewhere).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise RecordingError(f"cannot view {path}: no such file")
-    if path.suffix.lower() != ".rrd":
-        raise RecordingError(f"cannot view {path}: not a Rerun recording (.rrd)")
+
+VIEWER_START_CHECK = 2.0  # s: a native viewer that cannot open a window exits within this
+
+
+def _elsewhere(source: Path) -> str:
+    """How else to look at `source` (a .rrd, or what a recording was built from)."""
+    there = (
+        f"`rerun {source.name}` there (install the viewer there with "
+        f"`pip install rerun-sdk=={rr.__version__}`)"
+        if source.suffix.lower() == ".rrd"
+        else f"`l2g-exp view {source.name}` there"
+    )
+    return (
+        f"Run `l2g-exp view {source} --web` to serve the web viewer on 127.0.0.1 and open its "
+        f"address in a browser, or copy {source.name} to a machine with a display and run "
+        f"{there}."
+    )
+
+
+def check_display(source: str | Path) -> None:
+    """RecordingError, on Linux, if neither DISPLAY nor WAYLAND_DISPLAY is set: no native
+    viewer can open a window. The message names `source`, the file the user asked to see."""
     if sys.platform.startswith("linux") and not (
         os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
     ):
         raise RecordingError(
-            f"cannot view {path}: no display available (neither DISPLAY nor WAYLAND_DISPLAY is "
-            f"set). Copy {path.name} to a machine with a display and run `rerun {path.name}` "
-            f"there (install the viewer there with `pip install rerun-sdk=={rr.__version__}`)."
+            f"cannot view {source}: no display available (neither DISPLAY nor WAYLAND_DISPLAY "
+            f"is set). {_elsewhere(Path(source))}"
         )
-    subprocess.Popen(
-        [_rerun_executable(), str(path)], stdin=subprocess.DEVNULL, start_new_session=True
-    )
+
+
+def open_viewer(path: str | Path, source: str | Path | None = None) -> None:
+    """Start the native Rerun viewer on the .rrd `path` and return without waiting for it.
+
+    source: the file the user asked to see, named in the messages (default: `path`; another
+    for a recording built from it). The viewer's own gRPC server (Rerun's default: every
+    interface) is bound to 127.0.0.1. Raises RecordingError if the file is missing or not an
+    .rrd, without a display (`check_display`), or if the viewer exits with an error within
+    VIEWER_START_CHECK seconds (no window could be opened); the messages point to
+    `l2g-exp view FILE --web`, the web viewer, and to viewing the file elsewhere.
+    """
+    path = Path(path)
+    source = Path(source or path)
+    if not path.is_file():
+        raise RecordingError(f"cannot view {path}: no such file")
+    if path.suffix.lower() != ".rrd":
+        raise RecordingError(f"cannot view {path}: not a Rerun recording (.rrd)")
+    check_display(source)
+    with tempfile.TemporaryFile() as log:
+        proc = subprocess.Popen(
+            [_rerun_executable(), str(path), "--bind", "127.0.0.1"],
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "NO_COLOR": "1"},
+            start_new_session=True,
+        )
+        try:
+            code = proc.wait(VIEWER_START_CHECK)
+        except subprocess.TimeoutExpired:
+            return  # running: a window is open
+        if code != 0:
+            raise RecordingError(
+                f"cannot view {source}: the Rerun viewer exited at start (exit {code}): "
+                f"{last_message(log)}. {_elsewhere(source)}"
+            )

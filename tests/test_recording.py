@@ -231,6 +231,7 @@ def test_open_viewer_refuses_without_display(tmp_path: Path, monkeypatch: pytest
     with pytest.raises(rec.RecordingError, match="no display") as info:
         rec.open_viewer(path)
     assert "rerun train.rrd" in str(info.value) and "pip install rerun-sdk" in str(info.value)
+    assert f"l2g-exp view {path} --web" in str(info.value)
 
 
 def test_open_viewer_refuses_missing_or_not_rrd(tmp_path: Path):
@@ -242,11 +243,25 @@ def test_open_viewer_refuses_missing_or_not_rrd(tmp_path: Path):
         rec.open_viewer(other)
 
 
+class StillRunning:
+    """A stand-in for the viewer's Popen: a process that has not exited."""
+
+    def wait(self, timeout: float | None = None) -> int:
+        raise subprocess.TimeoutExpired("rerun", timeout)
+
+
 def test_open_viewer_starts_rerun(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     path = rec.record_scalars(tmp_path / "train.rrd", [{"step": 0, "loss": 1.0}])
     monkeypatch.setenv("DISPLAY", ":0")
     started = []
-    monkeypatch.setattr(subprocess, "Popen", lambda cmd, **kwargs: started.append(cmd))
+
+    def popen(cmd, **kwargs):
+        started.append(cmd)
+        return StillRunning()
+
+    monkeypatch.setattr(subprocess, "Popen", popen)
     rec.open_viewer(path)
     assert len(started) == 1
-    assert Path(started[0][0]).name == "rerun" and started[0][1:] == [str(path)]
+    assert Path(started[0][0]).name == "rerun"
+    # the file, and the viewer's own gRPC server on 127.0.0.1 rather than every interface
+    assert started[0][1:] == [str(path), "--bind", "127.0.0.1"]
