@@ -389,34 +389,66 @@ def predict_cmd(
         help="The cloud is in a camera frame: find the table plane by RANSAC first.",
     ),
     out: Path | None = typer.Option(
-        None, "--out", help="Output prefix for .npz and .json (default: next to the cloud)."
+        None,
+        "--out",
+        help="Output prefix for .npz and .json, or a folder for <cloud>.grasps.* (default: "
+        "next to the cloud).",
     ),
-    rrd: Path | None = typer.Option(None, "--rrd", help="Also write a Rerun recording."),
-    score_min: float = typer.Option(0.5, "--score-min", help="Keep grasps scoring at least this."),
-    device: str = typer.Option("auto", help="auto | cpu | cuda."),
+    rrd: Path | None = typer.Option(None, "--rrd", help="Also write a Rerun recording (.rrd)."),
+    score_min: float = typer.Option(
+        0.5, "--score-min", help="Keep grasps scoring at least this, in [0, 1]."
+    ),
+    pregrasp_distance: float = typer.Option(
+        0.10,
+        "--pregrasp-distance",
+        help="Metres back along the gripper's +Z (it approaches along -Z) for the pre-grasp.",
+    ),
+    device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
     seed: int = typer.Option(0, help="Seed of the resampling and of RANSAC."),
     data_root: Path = DataRootOpt,
 ) -> None:
     """Propose 6-DOF grasps for your own point cloud (metres)."""
     from l2g.cloud_io import CloudError
-    from l2g.planner import load_predictor, plan, record_plan, write_plan
+    from l2g.planner import (
+        check_output,
+        check_settings,
+        load_predictor,
+        no_grasp_message,
+        output_prefix,
+        plan,
+        write_plan,
+    )
+    from l2g.recording import RecordingError
     from l2g.train import CheckpointError
+    from l2g.viewer import record_plan_json
 
     try:
-        predictor = load_predictor(model, device, score_min, data_root)
-        result = plan(predictor, cloud, camera_frame, seed)
-    except (CloudError, CheckpointError, ValueError) as err:
+        check_settings(score_min, pregrasp_distance, seed)
+        if rrd is not None:
+            if rrd.suffix.lower() != ".rrd":
+                raise ValueError(f"--rrd {rrd}: a Rerun recording's name ends in .rrd")
+            check_output(rrd, "--rrd")
+        prefix = output_prefix(cloud, out)
+        predictor = load_predictor(model, device, data_root)
+        result = plan(predictor, cloud, camera_frame, seed, score_min)
+        npz, js = write_plan(result, prefix, pregrasp_distance)
+        recording = None if rrd is None else record_plan_json(js, rrd)
+    except (CloudError, CheckpointError, RecordingError, ValueError) as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
-    prefix = out or cloud.with_name(f"{cloud.stem}.grasps")
-    npz, js = write_plan(result, prefix)
+    except OSError as err:
+        typer.echo(f"error: cannot write {err.filename or 'the output'}: {err.strerror}", err=True)
+        raise typer.Exit(2) from None
     n = len(result.prediction.scores)
     typer.echo(
         f"{n} grasps in {1000 * result.prediction.seconds:.1f} ms -> {npz}, {js}"
         + (" (poses in the table and the camera frame)" if camera_frame else "")
     )
-    if rrd is not None:
-        typer.echo(f"recording -> {record_plan(result, rrd)}")
+    message = no_grasp_message(result)
+    if message:
+        typer.echo(message)
+    if recording is not None:
+        typer.echo(f"recording -> {recording} (l2g-exp view {recording})")
 
 
 def profile_overrides(params: Path, profile: str) -> list[str]:
@@ -537,14 +569,49 @@ def ui_cmd(
 
 @app.command("view")
 def view_cmd(
-    recording: Path = typer.Argument(..., help="A .rrd file, e.g. in reports/recordings/."),
+    recording: Path = typer.Argument(
+        ..., help="A .rrd file (e.g. in reports/recordings/) or the .json of `l2g-exp predict`."
+    ),
+    web: bool = typer.Option(
+        False,
+        "--web",
+        help="Serve Rerun's web viewer on 127.0.0.1 (no display needed) until Ctrl-C, instead "
+        "of opening the native viewer.",
+    ),
+    port: int | None = typer.Option(
+        None, "--port", help="With --web: the viewer page's port (default 9090; 0: any free)."
+    ),
+    grpc_port: int | None = typer.Option(
+        None,
+        "--grpc-port",
+        help="With --web: the port the page reads the recording from (default 9876; 0: free).",
+    ),
 ) -> None:
-    """Open a Rerun recording in the Rerun viewer."""
-    from l2g.recording import RecordingError, open_viewer
+    """Open a Rerun recording, or predict's grasps, in the Rerun viewer (native or --web)."""
+    from l2g.recording import RecordingError
+    from l2g.viewer import GRPC_PORT, WEB_HOST, WEB_PORT, open_native, serve_web
+
+    if not web and (port is not None or grpc_port is not None):
+        typer.echo("error: --port and --grpc-port are options of --web", err=True)
+        raise typer.Exit(2)
+
+    def ready(url: str, page: int, grpc: int) -> None:
+        typer.echo(
+            f"Rerun web viewer with {recording}, on {WEB_HOST} only: open\n  {url}\nin a "
+            f"browser (from another machine, first: ssh -L {page}:{WEB_HOST}:{page} "
+            f"-L {grpc}:{WEB_HOST}:{grpc} THIS_HOST). Ctrl-C stops it."
+        )
 
     try:
-        open_viewer(recording)
-    except RecordingError as err:
+        if web:
+            serve_web(recording, WEB_PORT if port is None else port,
+                      GRPC_PORT if grpc_port is None else grpc_port, ready)  # fmt: skip
+            typer.echo("stopped the Rerun web viewer")
+            return
+        rrd = open_native(recording)
+    except (RecordingError, ValueError) as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
-    typer.echo(f"opened {recording} in the Rerun viewer")
+    typer.echo(
+        f"opened {recording} in the Rerun viewer" + ("" if rrd == recording else f" (as {rrd})")
+    )
