@@ -324,6 +324,7 @@ def test_web_viewer_serves_a_plan_on_localhost_and_stops(tmp_path: Path):
             socket.create_connection(("127.0.0.1", port), timeout=2).close()
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
 def test_web_viewer_goes_with_its_parent(tmp_path: Path):
     rrd = record_scalars(
         tmp_path / "train.rrd", [{"step": s, "loss": 1 / (s + 1)} for s in range(5)]
