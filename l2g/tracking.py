@@ -20,6 +20,10 @@ from pathlib import Path
 from typing import Any
 
 EXPERIMENTS = ("main", "ablation", "robustness", "fractions", "timing")  # one per study
+# MLflow 3 marks an experiment's kind with this tag (its UI's kind selector writes it); without
+# it, a UI that goes by the tag infers one and may open the GenAI pages (traces, evaluations).
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+EXPERIMENT_KIND = "custom_model_development"  # the UI's "Machine learning" / model training
 _EXPS_MARKER = os.sep + os.path.join(".dvc", "tmp", "exps") + os.sep
 
 
@@ -123,14 +127,21 @@ class Tracker:
         self.client = MlflowClient(tracking_uri=self.uri)
 
     def experiment_id(self, study: str) -> str:
-        """The id of the study's experiment, created with its artifacts under mlartifacts/."""
+        """The id of the study's experiment, created with its artifacts under mlartifacts/ as a
+        model-training experiment (EXPERIMENT_KIND); an existing one without a kind gets it."""
         if study not in EXPERIMENTS:
             raise ValueError(f"unknown study {study!r}; expected one of {EXPERIMENTS}")
         found = self.client.get_experiment_by_name(study)
         if found is not None:
+            if EXPERIMENT_KIND_TAG not in found.tags:
+                self.client.set_experiment_tag(
+                    found.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND
+                )
             return found.experiment_id
         location = (artifact_root(self.root) / study).as_uri()
-        return self.client.create_experiment(study, artifact_location=location)
+        return self.client.create_experiment(
+            study, artifact_location=location, tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND}
+        )
 
     def start(
         self,
