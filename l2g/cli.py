@@ -532,39 +532,16 @@ def ui_cmd(
     port: int = typer.Option(5000, help="Port on 127.0.0.1."),
     host: str = typer.Option("127.0.0.1", help="Interface to listen on."),
 ) -> None:
-    """Start the MLflow dashboard over the project's store (mlflow.db, mlartifacts/)."""
-    import os
-    import subprocess
-    import sys
+    """Start the MLflow dashboard over the project's store (mlflow.db, mlartifacts/); prints
+    the URL once the server answers; Ctrl-C (or SIGTERM) stops the server and its children."""
+    from l2g.dashboard import DashboardError, serve
 
-    from l2g.tracking import artifact_root, repo_root, tracking_uri
-
-    root = repo_root()
-    uri = tracking_uri(root)
-    cmd = [
-        sys.executable,
-        "-m",
-        "mlflow",
-        "server",
-        "--backend-store-uri",
-        uri,
-        "--default-artifact-root",
-        artifact_root(root).as_uri(),
-        "--host",
-        host,
-        "--port",
-        str(port),
-        "--workers",
-        "1",
-    ]
-    typer.echo(f"MLflow store {uri}\nopen http://{host}:{port} in a browser (Ctrl-C stops it)")
-    env = dict(
-        os.environ, MLFLOW_DISABLE_TELEMETRY=os.environ.get("MLFLOW_DISABLE_TELEMETRY", "true")
-    )
     try:
-        raise typer.Exit(subprocess.call(cmd, env=env))
-    except KeyboardInterrupt:
-        raise typer.Exit(0) from None
+        code = serve(host, port, echo=typer.echo)
+    except DashboardError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    raise typer.Exit(code)
 
 
 @app.command("view")
