@@ -14,17 +14,16 @@ stages:
       params:
         - objects.${item}
       outs:
-        - data/${item}/manifest.json
-        - data/${item}/meta:
+        - ${paths.data}/${item}/manifest.json
+        - ${paths.data}/${item}/meta:
             persist: true
-        - data/${item}/meshes:
+        - ${paths.data}/${item}/meshes:
             persist: true
-        - data/${item}/collision:
+        - ${paths.data}/${item}/collision:
             persist: true
-        - data/${item}/urdf:
+        - ${paths.data}/${item}/urdf:
             persist: true
-      metrics:
-        - reports/data/objects-${item}.json:
+        - ${paths.reports}/data/objects-${item}.json:
             cache: false
   render:
     foreach: [synthetic, external]
@@ -34,15 +33,14 @@ stages:
         - stages/render.py
         - l2g/render.py
         - l2g/pipeline.py
-        - data/${item}/manifest.json
-        - data/${item}/meshes
+        - ${paths.data}/${item}/manifest.json
+        - ${paths.data}/${item}/meshes
       params:
         - render
       outs:
-        - data/${item}/views:
+        - ${paths.data}/${item}/views:
             persist: true
-      metrics:
-        - reports/data/render-${item}.json:
+        - ${paths.reports}/data/render-${item}.json:
             cache: false
   annotate:
     foreach: [synthetic, external]
@@ -54,39 +52,37 @@ stages:
         - l2g/pipeline.py
         - l2g/grasp.py
         - l2g/sim
-        - data/${item}/manifest.json
-        - data/${item}/meshes
-        - data/${item}/urdf
-        - data/${item}/collision
-        - data/${item}/views
+        - ${paths.data}/${item}/manifest.json
+        - ${paths.data}/${item}/meshes
+        - ${paths.data}/${item}/urdf
+        - ${paths.data}/${item}/collision
+        - ${paths.data}/${item}/views
       params:
         - annotate
       outs:
-        - data/${item}/grasps:
+        - ${paths.data}/${item}/grasps:
             persist: true
-      metrics:
-        - reports/data/annotate-${item}.json:
+        - ${paths.reports}/data/annotate-${item}.json:
             cache: false
   data_report:
     cmd: python stages/data_report.py
     deps:
       - stages/data_report.py
       - l2g/pipeline.py
-      - data/synthetic/grasps
-      - data/external/grasps
-      - data/synthetic/views
-      - data/external/views
-      - reports/data/objects-synthetic.json
-      - reports/data/objects-external.json
-      - reports/data/annotate-synthetic.json
-      - reports/data/annotate-external.json
+      - ${paths.data}/synthetic/grasps
+      - ${paths.data}/external/grasps
+      - ${paths.data}/synthetic/views
+      - ${paths.data}/external/views
+      - ${paths.reports}/data/objects-synthetic.json
+      - ${paths.reports}/data/objects-external.json
+      - ${paths.reports}/data/annotate-synthetic.json
+      - ${paths.reports}/data/annotate-external.json
     params:
       - profile
     outs:
-      - reports/data.md:
+      - ${paths.reports}/data.md:
           cache: false
-    metrics:
-      - reports/data_stats.json:
+      - ${paths.reports}/data_stats.json:
           cache: false
   pretrain_deco:
     cmd: python stages/pretrain_deco.py
@@ -101,11 +97,10 @@ stages:
       - pretrain
       - model.deco
     outs:
-      - data/pretrain/deco.pt
-      - reports/recordings/pretrain-deco.rrd:
+      - ${paths.data}/pretrain/deco.pt
+      - ${paths.reports}/recordings/pretrain-deco.rrd:
           cache: false
-    metrics:
-      - reports/pretrain/deco.json:
+      - ${paths.reports}/pretrain/deco.json:
           cache: false
   train:
     matrix:
@@ -128,9 +123,9 @@ stages:
       - l2g/tracking.py
       - l2g/recording.py
       - l2g/studies.py
-      - data/synthetic/manifest.json
-      - data/synthetic/views
-      - data/synthetic/grasps
+      - ${paths.data}/synthetic/manifest.json
+      - ${paths.data}/synthetic/views
+      - ${paths.data}/synthetic/grasps
     params:   # named keys, not whole sections: adding a model to train.models adds its stages
       - model.points   # and leaves the finished runs alone
       - model.encoder
@@ -157,12 +152,11 @@ stages:
       - studies.steps     # the checkpoint kept at this step (the studies' reference)
       - studies.models
     outs:
-      - data/runs/${item.model}-${item.seed}:
+      - ${paths.data}/runs/${item.model}-${item.seed}:
           persist: true    # the checkpoint: an interrupted run resumes from it
-      - reports/recordings/train-${item.model}-${item.seed}.rrd:
+      - ${paths.reports}/recordings/train-${item.model}-${item.seed}.rrd:
           cache: false
-    metrics:
-      - reports/train/${item.model}-${item.seed}.json:
+      - ${paths.reports}/train/${item.model}-${item.seed}.json:
           cache: false
   train_deco:    # the models on the DeCo encoder: they also depend on its code and weights
     matrix:
@@ -181,16 +175,16 @@ stages:
       - l2g/models/gpnet.py
       - l2g/models/deco.py
       - l2g/pretrain.py
-      - data/pretrain/deco.pt
+      - ${paths.data}/pretrain/deco.pt
       - l2g/dataset.py
       - l2g/grasp.py
       - l2g/render.py
       - l2g/tracking.py
       - l2g/recording.py
       - l2g/studies.py
-      - data/synthetic/manifest.json
-      - data/synthetic/views
-      - data/synthetic/grasps
+      - ${paths.data}/synthetic/manifest.json
+      - ${paths.data}/synthetic/views
+      - ${paths.data}/synthetic/grasps
     params:
       - model.points
       - model.encoder
@@ -218,12 +212,11 @@ stages:
       - studies.steps     # the checkpoint kept at this step (the studies' reference)
       - studies.models
     outs:
-      - data/runs/${item.model}-${item.seed}:
+      - ${paths.data}/runs/${item.model}-${item.seed}:
           persist: true    # the checkpoint: an interrupted run resumes from it
-      - reports/recordings/train-${item.model}-${item.seed}.rrd:
+      - ${paths.reports}/recordings/train-${item.model}-${item.seed}.rrd:
           cache: false
-    metrics:
-      - reports/train/${item.model}-${item.seed}.json:
+      - ${paths.reports}/train/${item.model}-${item.seed}.json:
           cache: false
   evaluate:
     matrix:
@@ -244,27 +237,26 @@ stages:
       - l2g/dataset.py
       - l2g/train.py
       - l2g/sim
-      - data/runs/${item.model}-${item.seed}
-      - data/synthetic/manifest.json
-      - data/synthetic/views
-      - data/synthetic/grasps
-      - data/synthetic/urdf
-      - data/external/manifest.json
-      - data/external/views
-      - data/external/grasps
-      - data/external/urdf
+      - ${paths.data}/runs/${item.model}-${item.seed}
+      - ${paths.data}/synthetic/manifest.json
+      - ${paths.data}/synthetic/views
+      - ${paths.data}/synthetic/grasps
+      - ${paths.data}/synthetic/urdf
+      - ${paths.data}/external/manifest.json
+      - ${paths.data}/external/views
+      - ${paths.data}/external/grasps
+      - ${paths.data}/external/urdf
     params:
       - evaluate
     outs:
-      - data/eval/${item.model}-${item.seed}
-      - reports/recordings/${item.model}-${item.seed}-synthetic.rrd:
+      - ${paths.data}/eval/${item.model}-${item.seed}
+      - ${paths.reports}/recordings/${item.model}-${item.seed}-synthetic.rrd:
           cache: false
-      - reports/recordings/${item.model}-${item.seed}-external.rrd:
+      - ${paths.reports}/recordings/${item.model}-${item.seed}-external.rrd:
           cache: false
-    metrics:
-      - reports/metrics/${item.model}-${item.seed}-synthetic.json:
+      - ${paths.reports}/metrics/${item.model}-${item.seed}-synthetic.json:
           cache: false
-      - reports/metrics/${item.model}-${item.seed}-external.json:
+      - ${paths.reports}/metrics/${item.model}-${item.seed}-external.json:
           cache: false
   evaluate_deco:
     matrix:
@@ -286,27 +278,26 @@ stages:
       - l2g/dataset.py
       - l2g/train.py
       - l2g/sim
-      - data/runs/${item.model}-${item.seed}
-      - data/synthetic/manifest.json
-      - data/synthetic/views
-      - data/synthetic/grasps
-      - data/synthetic/urdf
-      - data/external/manifest.json
-      - data/external/views
-      - data/external/grasps
-      - data/external/urdf
+      - ${paths.data}/runs/${item.model}-${item.seed}
+      - ${paths.data}/synthetic/manifest.json
+      - ${paths.data}/synthetic/views
+      - ${paths.data}/synthetic/grasps
+      - ${paths.data}/synthetic/urdf
+      - ${paths.data}/external/manifest.json
+      - ${paths.data}/external/views
+      - ${paths.data}/external/grasps
+      - ${paths.data}/external/urdf
     params:
       - evaluate
     outs:
-      - data/eval/${item.model}-${item.seed}
-      - reports/recordings/${item.model}-${item.seed}-synthetic.rrd:
+      - ${paths.data}/eval/${item.model}-${item.seed}
+      - ${paths.reports}/recordings/${item.model}-${item.seed}-synthetic.rrd:
           cache: false
-      - reports/recordings/${item.model}-${item.seed}-external.rrd:
+      - ${paths.reports}/recordings/${item.model}-${item.seed}-external.rrd:
           cache: false
-    metrics:
-      - reports/metrics/${item.model}-${item.seed}-synthetic.json:
+      - ${paths.reports}/metrics/${item.model}-${item.seed}-synthetic.json:
           cache: false
-      - reports/metrics/${item.model}-${item.seed}-external.json:
+      - ${paths.reports}/metrics/${item.model}-${item.seed}-external.json:
           cache: false
   # The studies (l2g/studies.py): every run trains (data/runs/<key>-<seed>) and is evaluated
   # like the main runs on the synthetic test split; MLflow experiment = the study.
@@ -329,24 +320,23 @@ stages:
       - l2g/models/gpnet.py
       - l2g/models/deco.py
       - l2g/pretrain.py
-      - data/pretrain/deco.pt
+      - ${paths.data}/pretrain/deco.pt
       - l2g/dataset.py
       - l2g/grasp.py
       - l2g/render.py
       - l2g/tracking.py
       - l2g/sim
-      - data/synthetic/manifest.json
-      - data/synthetic/views
-      - data/synthetic/grasps
-      - data/synthetic/urdf
-      - data/runs/${item.model}-${item.seed}
+      - ${paths.data}/synthetic/manifest.json
+      - ${paths.data}/synthetic/views
+      - ${paths.data}/synthetic/grasps
+      - ${paths.data}/synthetic/urdf
+      - ${paths.data}/runs/${item.model}-${item.seed}
     params:
       - evaluate
       - studies.steps
     outs:
-      - data/eval/${item.model}.ref-${item.seed}
-    metrics:
-      - reports/metrics/${item.model}.ref-${item.seed}-synthetic.json:
+      - ${paths.data}/eval/${item.model}.ref-${item.seed}
+      - ${paths.reports}/metrics/${item.model}.ref-${item.seed}-synthetic.json:
           cache: false
   ablation:    # L2G's sampler variants, studies.steps
     matrix:
@@ -367,16 +357,16 @@ stages:
       - l2g/models/gpnet.py
       - l2g/models/deco.py
       - l2g/pretrain.py
-      - data/pretrain/deco.pt
+      - ${paths.data}/pretrain/deco.pt
       - l2g/dataset.py
       - l2g/grasp.py
       - l2g/render.py
       - l2g/tracking.py
       - l2g/sim
-      - data/synthetic/manifest.json
-      - data/synthetic/views
-      - data/synthetic/grasps
-      - data/synthetic/urdf
+      - ${paths.data}/synthetic/manifest.json
+      - ${paths.data}/synthetic/views
+      - ${paths.data}/synthetic/grasps
+      - ${paths.data}/synthetic/urdf
     params: &study_params  # a training's settings, the evaluation's and the budget
       - model.points
       - model.encoder
@@ -404,13 +394,12 @@ stages:
       - evaluate
       - studies.steps
     outs:
-      - data/runs/l2g.${item.variant}-${item.seed}:
+      - ${paths.data}/runs/l2g.${item.variant}-${item.seed}:
           persist: true
-      - data/eval/l2g.${item.variant}-${item.seed}
-    metrics:
-      - reports/train/l2g.${item.variant}-${item.seed}.json:
+      - ${paths.data}/eval/l2g.${item.variant}-${item.seed}
+      - ${paths.reports}/train/l2g.${item.variant}-${item.seed}.json:
           cache: false
-      - reports/metrics/l2g.${item.variant}-${item.seed}-synthetic.json:
+      - ${paths.reports}/metrics/l2g.${item.variant}-${item.seed}-synthetic.json:
           cache: false
   robustness_m:
     matrix:
@@ -421,13 +410,12 @@ stages:
     deps: *study_deps
     params: *study_params
     outs:
-      - data/runs/${item.model}.m${item.m}-${item.seed}:
+      - ${paths.data}/runs/${item.model}.m${item.m}-${item.seed}:
           persist: true
-      - data/eval/${item.model}.m${item.m}-${item.seed}
-    metrics:
-      - reports/train/${item.model}.m${item.m}-${item.seed}.json:
+      - ${paths.data}/eval/${item.model}.m${item.m}-${item.seed}
+      - ${paths.reports}/train/${item.model}.m${item.m}-${item.seed}.json:
           cache: false
-      - reports/metrics/${item.model}.m${item.m}-${item.seed}-synthetic.json:
+      - ${paths.reports}/metrics/${item.model}.m${item.m}-${item.seed}-synthetic.json:
           cache: false
   robustness_nn:
     matrix:
@@ -438,13 +426,12 @@ stages:
     deps: *study_deps
     params: *study_params
     outs:
-      - data/runs/${item.model}.nn${item.nn}-${item.seed}:
+      - ${paths.data}/runs/${item.model}.nn${item.nn}-${item.seed}:
           persist: true
-      - data/eval/${item.model}.nn${item.nn}-${item.seed}
-    metrics:
-      - reports/train/${item.model}.nn${item.nn}-${item.seed}.json:
+      - ${paths.data}/eval/${item.model}.nn${item.nn}-${item.seed}
+      - ${paths.reports}/train/${item.model}.nn${item.nn}-${item.seed}.json:
           cache: false
-      - reports/metrics/${item.model}.nn${item.nn}-${item.seed}-synthetic.json:
+      - ${paths.reports}/metrics/${item.model}.nn${item.nn}-${item.seed}-synthetic.json:
           cache: false
   fractions:   # fraction x train.steps steps on that share of the training objects
     matrix:
@@ -480,13 +467,12 @@ stages:
       - evaluate
       - studies.data_seed
     outs:
-      - data/runs/${item.model}.f${item.fraction}-${item.seed}:
+      - ${paths.data}/runs/${item.model}.f${item.fraction}-${item.seed}:
           persist: true
-      - data/eval/${item.model}.f${item.fraction}-${item.seed}
-    metrics:
-      - reports/train/${item.model}.f${item.fraction}-${item.seed}.json:
+      - ${paths.data}/eval/${item.model}.f${item.fraction}-${item.seed}
+      - ${paths.reports}/train/${item.model}.f${item.fraction}-${item.seed}.json:
           cache: false
-      - reports/metrics/${item.model}.f${item.fraction}-${item.seed}-synthetic.json:
+      - ${paths.reports}/metrics/${item.model}.f${item.fraction}-${item.seed}-synthetic.json:
           cache: false
   timing:    # the time-complexity study: every trained model on the same clouds, one process
     cmd: python stages/timing.py
@@ -497,9 +483,9 @@ stages:
       - l2g/models
       - l2g/grasp.py
       - l2g/dataset.py
-      - data/runs
-      - data/synthetic/manifest.json
-      - data/synthetic/views
+      - ${paths.data}/runs
+      - ${paths.data}/synthetic/manifest.json
+      - ${paths.data}/synthetic/views
     params:
       - timing
       - evaluate.score_min
@@ -509,35 +495,38 @@ stages:
       - train.deco_models
       - train.seeds
       - studies.ablation
-    metrics:
-      - reports/timing.json:
+    outs:
+      - ${paths.reports}/timing.json:
           cache: false
   report:
     cmd: python stages/report.py
     deps:
       - stages/report.py
       - l2g/report.py
-      - reports/metrics
-      - reports/train
-      - reports/pretrain
-      - reports/timing.json
+      - ${paths.reports}/metrics
+      - ${paths.reports}/train
+      - ${paths.reports}/pretrain
+      - ${paths.reports}/timing.json
       - l2g/claims.py
       - l2g/figures.py
       - l2g/recording.py
-      - data/eval
-      - data/external/views
-      - data/external/manifest.json
+      - ${paths.data}/eval
+      - ${paths.data}/external/views
+      - ${paths.data}/external/manifest.json
     params:
       - profile
       - evaluate.ks
     outs:
-      - reports/tables.md:
+      - ${paths.reports}/tables.md:
           cache: false
-      - reports/tables.csv:
+      - ${paths.reports}/tables.csv:
           cache: false
-      - reports/claims.md:
+      - ${paths.reports}/claims.md:
           cache: false
-      - reports/figures:
+      - ${paths.reports}/figures:
           cache: false
-      - reports/recordings/qualitative-external.rrd:
+      - ${paths.reports}/recordings/qualitative-external.rrd:
           cache: false
+    metrics:   # the headline figures only (l2g.report.headline): per main model and test set,
+      - ${paths.reports}/headline.json:   # success and coverage at each k, views without a
+          cache: false                    # grasp, grasps per view, inference ms

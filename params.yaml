@@ -2,6 +2,9 @@
 # checked against l2g/config.py (an unknown or mistyped key is an error). Profiles in
 # profiles/ override some of these keys. Lengths in metres, angles in degrees.
 profile: default      # the name reports/ carry; each profile overrides it
+paths:                # this profile's outputs (dvc.yaml's ${paths.*}); every other profile
+  data: data          # has its own (data/profiles/<name>, reports/profiles/<name>): running
+  reports: reports    # it never touches these, and its report reads only its own runs
 objects:
   synthetic:          # procedural ShapeNetSem-8-like set (l2g/objects/procedural.py)
     categories: [bowl, bottle, mug, cylinder, cuboid, tissue_box, soda_can, toy_car]

@@ -393,8 +393,38 @@ class StudiesConfig:
 
 
 @dataclass(frozen=True)
+class PathsConfig:
+    """Where a profile's outputs live, relative to the repository root. The default profile
+    writes data/ and reports/ (its results are the committed ones); every other profile has
+    folders of its own (data/profiles/<name>, reports/profiles/<name>), so that running it
+    never touches the default's data or results and its report reads only its own runs."""
+
+    data: str = "data"
+    reports: str = "reports"
+
+    def __post_init__(self) -> None:
+        for key in ("data", "reports"):
+            value = getattr(self, key)
+            path = Path(value)
+            if not value or path.is_absolute() or ".." in path.parts or path == Path("."):
+                raise ConfigError(
+                    f"paths.{key} must be a folder inside the repository, given relative "
+                    f"to its root without '..', got {value!r}"
+                )
+
+    @property
+    def data_root(self) -> Path:
+        return Path(self.data)
+
+    @property
+    def reports_root(self) -> Path:
+        return Path(self.reports)
+
+
+@dataclass(frozen=True)
 class Config:
     profile: str = "default"  # each profile sets its own name; reports say which made them
+    paths: PathsConfig = field(default_factory=PathsConfig)
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     annotate: AnnotateConfig = field(default_factory=AnnotateConfig)
@@ -531,9 +561,26 @@ def check_studies(config: Config, source: str = "<config>") -> Config:
     return config
 
 
+def check_paths(config: Config, source: str = "<config>") -> Config:
+    """A profile other than the default writes into folders of its own: sharing data/ or
+    reports/ would mix its runs with the default's committed results."""
+    default = PathsConfig()
+    if config.profile != "default":
+        shared = [k for k in ("data", "reports") if getattr(config.paths, k) == getattr(default, k)]
+        if shared:
+            key = shared[0]
+            raise ConfigError(
+                f"{source}: profile '{config.profile}' writes into the default profile's "
+                f"{getattr(default, key)}/ (paths.{key}); give it its own folder, e.g. "
+                f"paths.{key}: {getattr(default, key)}/profiles/{config.profile}"
+            )
+    return config
+
+
 def load_config(params: str | Path = "params.yaml", profile: str | Path | None = None) -> Config:
     source = str(params) if profile is None else f"{params} + {profile}"
-    return check_studies(config_from_dict(load_params(params, profile), source), source)
+    config = config_from_dict(load_params(params, profile), source)
+    return check_paths(check_studies(config, source), source)
 
 
 def _read_yaml(path: Path) -> dict:

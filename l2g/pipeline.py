@@ -699,7 +699,15 @@ def stage_main(stage: str, argv: list[str]) -> None:
 
     if len(argv) != 1:
         raise SystemExit(f"usage: python stages/{stage}.py SET")
-    run_data_stage(stage, argv[0], load_config("params.yaml"), workers=default_workers())
+    config = load_config("params.yaml")
+    run_data_stage(
+        stage,
+        argv[0],
+        config,
+        config.paths.data_root,
+        config.paths.reports_root,
+        workers=default_workers(),
+    )
 
 
 def data_report(data_root: Path, reports_root: Path, profile: str = "default") -> str:
@@ -710,7 +718,7 @@ def data_report(data_root: Path, reports_root: Path, profile: str = "default") -
     lines = [
         "# Grasp data",
         "",
-        f"Profile `{profile}`, commit `{git_commit(reports_root.resolve().parent)}`. "
+        f"Profile `{profile}`, commit `{git_commit(project_root(reports_root))}`. "
         "Written by the `data_report` stage from data/ and reports/data/*.json.",
         "",
     ]
@@ -791,6 +799,19 @@ def _pct(x: float | None) -> str:
 TEST_SETS = ("synthetic", "external")  # the synthetic set's test split; every external object
 
 
+def project_root(reports_root: Path) -> Path:
+    """The repository a reports folder belongs to (the MLflow store and git live there): the
+    nearest folder above it with dvc.yaml or .git (a profile's reports/profiles/<name> too),
+    else the folder above it."""
+    from l2g.tracking import repo_root
+
+    start = Path(reports_root).resolve()
+    for folder in (start, *start.parents):
+        if (folder / "dvc.yaml").exists() or (folder / ".git").exists():
+            return repo_root(folder)
+    return start.parent
+
+
 def run_name(model: str, seed: int) -> str:
     """The name of a training run, as DVC's matrix names it: train@l2g-0 -> l2g-0."""
     return f"{model}-{seed}"
@@ -822,7 +843,7 @@ def pretrain_stage(
     from l2g.tracking import Tracker
     from l2g.train import deco_config
 
-    tracker = Tracker(root=reports_root.resolve().parent)
+    tracker = Tracker(root=project_root(reports_root))
     result = pretrain(
         config.pretrain,
         deco_config(config.model),
@@ -902,7 +923,7 @@ def _train_run(
     from l2g.tracking import Tracker
     from l2g.train import train
 
-    tracker = Tracker(root=reports_root.resolve().parent)
+    tracker = Tracker(root=project_root(reports_root))
     result = train(
         config,
         model,
@@ -1011,7 +1032,7 @@ def evaluate_run(
     predictor = Predictor(
         net, model_cfg, ecfg.score_min, ecfg.max_width, device, proposal_cap=ecfg.proposal_cap
     )
-    tracker = Tracker(root=reports_root.resolve().parent)
+    tracker = Tracker(root=project_root(reports_root))
     described = {
         "model": model,
         "encoder": MODELS[model][1],
@@ -1178,7 +1199,7 @@ def timing_stage(
     device = resolve_device(config.train.device)
     flush_denormal_arithmetic()
     clouds = timing_clouds(Path(data_root), tcfg.clouds)
-    tracker = Tracker(root=reports_root.resolve().parent)
+    tracker = Tracker(root=project_root(reports_root))
     results: dict[str, dict] = {}
     timed = [(model, model, run_name(model, seed), "full")
              for model in [*config.train.models, *config.train.deco_models]]  # fmt: skip
@@ -1268,10 +1289,10 @@ def report_stage(
     """reports/tables.md and tables.csv from reports/metrics, reports/train,
     reports/pretrain and reports/timing.json; reports/claims.md; reports/figures/ (with the
     qualitative scene's recording, from the predictions under data/eval)."""
-    from l2g.report import read_metrics, write_claims, write_figures, write_tables
+    from l2g.report import headline, read_metrics, write_claims, write_figures, write_tables
 
     reports_root = Path(reports_root)
-    commit = git_commit(reports_root.resolve().parent)
+    commit = git_commit(project_root(reports_root))
     timing_file = reports_root / "timing.json"
     rows = write_tables(
         reports_root / "metrics",
@@ -1282,7 +1303,8 @@ def report_stage(
         reports_root / "pretrain" / "deco.json",
         timing_file,
     )
-    metrics = read_metrics(reports_root / "metrics")
+    metrics = read_metrics(reports_root / "metrics", config.profile)
+    write_json(reports_root / "headline.json", headline(metrics))
     timing = json.loads(timing_file.read_text()) if timing_file.is_file() else None
     write_claims(metrics, timing, reports_root, config.profile, commit)
     write_figures(metrics, Path(data_root), reports_root, config.evaluate.ks)
@@ -1296,26 +1318,27 @@ def model_stage_main(stage: str, argv: list[str]) -> None:
     from l2g.workers import default_workers
 
     config = load_config("params.yaml")
+    data, reports = config.paths.data_root, config.paths.reports_root
     if stage == "report":
-        report_stage(config)
+        report_stage(config, reports, data)
         return
     if stage == "pretrain_deco":
-        pretrain_stage(config)
+        pretrain_stage(config, data, reports)
         return
     if stage == "timing":
-        timing_stage(config)
+        timing_stage(config, data, reports)
         return
     if stage == "study":
         if len(argv) != 2 or not argv[1].isdigit():
             raise SystemExit("usage: python stages/study.py KEY SEED (e.g. l2g.fps 0)")
-        study_stage(config, argv[0], int(argv[1]), workers=default_workers())
+        study_stage(config, argv[0], int(argv[1]), data, reports, workers=default_workers())
         return
     if len(argv) != 2 or not argv[1].isdigit():
         raise SystemExit(f"usage: python stages/{stage}.py MODEL SEED")
     model, seed = argv[0], int(argv[1])
     if stage == "train":
-        train_stage(config, model, seed)
+        train_stage(config, model, seed, data, reports)
     elif stage == "evaluate":
-        evaluate_stage(config, model, seed, workers=default_workers())
+        evaluate_stage(config, model, seed, data, reports, workers=default_workers())
     else:
         raise SystemExit(f"unknown model stage {stage!r}")

@@ -66,8 +66,10 @@ BLOCKS = (
 )
 
 
-def read_metrics(folder: Path) -> list[dict[str, Any]]:
-    """Every metrics JSON in folder, sorted by file name; a broken file is an error naming it."""
+def read_metrics(folder: Path, profile: str | None = None) -> list[dict[str, Any]]:
+    """Every metrics JSON in folder, sorted by file name; a broken file is an error naming it.
+    With `profile`, only the runs that profile made (a file's "profile" field): a report never
+    mixes another profile's runs into its tables and claims."""
     out = []
     for path in sorted(Path(folder).glob("*.json")):
         try:
@@ -76,8 +78,51 @@ def read_metrics(folder: Path) -> list[dict[str, Any]]:
             raise ValueError(f"{path}: not valid JSON ({err})") from None
         if "test_set" not in data or "model" not in data:
             raise ValueError(f"{path}: not a metrics file (no test_set / model)")
+        if profile is not None and data.get("profile") != profile:
+            continue
         data["_file"] = path.name
         out.append(data)
+    return out
+
+
+def read_training(folder: Path, profile: str | None = None) -> list[dict[str, Any]]:
+    """Every training report in folder (reports/train/*.json), of `profile`'s runs only when
+    given; a broken file is an error naming it."""
+    out = []
+    for path in sorted(Path(folder).glob("*.json")):
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path}: not valid JSON ({err})") from None
+        if profile is None or data.get("profile") == profile:
+            out.append(data)
+    return out
+
+
+HEADLINE_KS = ("sim_success", "coverage")
+
+
+def headline(metrics: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The figures DVC tracks as metrics (reports/headline.json, what `dvc metrics show` and
+    `dvc exp show` print): per main model and test set, the mean over seeds of simulation
+    success and coverage at each k, views without a grasp, grasps kept per view and the
+    median inference time. Per-object and per-view figures stay in reports/metrics/."""
+    out: dict[str, Any] = {}
+    main = main_runs(metrics)
+    for model in _model_order({m["model"] for m in main}):
+        for test_set in sorted({m["test_set"] for m in main if m["model"] == model}):
+            runs = [m for m in main if m["model"] == model and m["test_set"] == test_set]
+            row: dict[str, Any] = {"seeds": len(runs)}
+            for block in HEADLINE_KS:
+                for k in runs[0][block]:
+                    row[f"{block}@{k}"] = _stat([r[block].get(k) for r in runs])[0]
+            row["views"] = _stat([r["views"] for r in runs])[0]
+            row["views_without_grasps"] = _stat([r["views_without_grasps"] for r in runs])[0]
+            row["grasps_per_view"] = _stat([r["grasps_per_view"]["mean"] for r in runs])[0]
+            row["inference_ms"] = _stat([r["inference_ms"]["median"] for r in runs])[0]
+            out.setdefault(model, {})[test_set] = {
+                k: (round(v, 6) if isinstance(v, float) else v) for k, v in row.items()
+            }
     return out
 
 
@@ -504,8 +549,8 @@ def write_tables(
     timing_file: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Write out_dir/tables.csv and tables.md; returns the CSV rows."""
-    metrics = read_metrics(metrics_dir)
-    training = [json.loads(p.read_text()) for p in sorted(Path(training_dir).glob("*.json"))]
+    metrics = read_metrics(metrics_dir, profile)
+    training = read_training(training_dir, profile)
     rank = {m: i for i, m in enumerate(_model_order({t["model"] for t in training}))}
     training.sort(key=lambda t: (rank[t["model"]], t["seed"]))
     pretraining = (

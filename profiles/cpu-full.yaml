@@ -1,5 +1,8 @@
 # A larger CPU run over several sittings (resumable stage by stage). Overrides params.yaml.
 profile: cpu-full
+paths:
+  data: data/profiles/cpu-full
+  reports: reports/profiles/cpu-full
 objects:
   synthetic:
     train: 20

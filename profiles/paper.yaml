@@ -2,6 +2,9 @@
 # YCB-76: 76 objects in 259 resting poses, 10 views). Meant for a GPU machine with many
 # cores for the simulator. Overrides params.yaml.
 profile: paper
+paths:
+  data: data/profiles/paper
+  reports: reports/profiles/paper
 objects:
   synthetic:
     train: 25

@@ -1,5 +1,8 @@
 # Tests: the whole chain in seconds. Overrides params.yaml.
 profile: smoke
+paths:
+  data: data/profiles/smoke
+  reports: reports/profiles/smoke
 objects:
   synthetic:
     categories: [bottle, mug, cuboid]

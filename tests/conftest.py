@@ -1,18 +1,18 @@
 """Shared fixtures. The smoke profile's pipeline runs once per test session through the
-real `dvc repro` in a temporary git repository; later tests read what it wrote."""
+real `l2g-exp repro --profile smoke` in a user's clone of the repository (committed
+reports/ included); later tests read what it wrote under its own folders."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
-import yaml
-
-from l2g.config import load_params
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("DVC_NO_ANALYTICS", "1")
@@ -39,26 +39,53 @@ def run(cmd: list[str], cwd: Path, timeout: float = 600) -> subprocess.Completed
     return proc
 
 
-def make_repo(dest: Path, profile: str) -> Path:
-    """A git repository with the project's pipeline and params.yaml = default + profile."""
-    dest.mkdir(parents=True)
-    for name in ("l2g", "stages", "profiles", ".dvc"):
-        shutil.copytree(
-            ROOT / name, dest / name, ignore=shutil.ignore_patterns("__pycache__", "tmp", "cache")
-        )
-    for name in ("dvc.yaml", ".gitignore", "pyproject.toml"):
-        shutil.copy2(ROOT / name, dest / name)
-    params = load_params(ROOT / "params.yaml", profile)
-    (dest / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+SMOKE_DATA = Path("data/profiles/smoke")  # the smoke profile's own folders (its paths)
+SMOKE_REPORTS = Path("reports/profiles/smoke")
+SMOKE_PARAMS = SMOKE_REPORTS / "params.yaml"  # the experiment's params, kept with its results
+
+
+def user_clone(dest: Path) -> Path:
+    """The working tree as a user's clone of it holds it: every tracked file and every
+    untracked one git does not ignore (reports/, dvc.lock and README included), committed
+    in a new git repository."""
+    listed = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard", "-z"],
+        cwd=ROOT, capture_output=True, check=True,
+    ).stdout.decode().split("\0")  # fmt: skip
+    for name in filter(None, listed):
+        src = ROOT / name
+        if src.is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / name)
     run(["git", "init", "-q"], dest)
     run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "add", "-A"], dest)
-    run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "smoke"], dest)
+    run(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "clone"], dest)
     return dest
 
 
+@dataclasses.dataclass(frozen=True)
+class SmokeRun:
+    repo: Path
+    status: str  # `git status --porcelain` right after the run
+    seconds: float
+    output: str
+
+
 @pytest.fixture(scope="session")
-def smoke_repo(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The smoke profile's pipeline, run once through `dvc repro`."""
-    repo = make_repo(tmp_path_factory.mktemp("smoke") / "repo", "smoke")
-    run(["dvc", "repro"], repo)
-    return repo
+def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> SmokeRun:
+    """`l2g-exp repro --profile smoke` in a user's clone of the repository, once (with
+    L2G_SMOKE_REPO=<a clone of an earlier session>, in that clone: the run finds every stage
+    done, for iterating on the tests that read it)."""
+    reuse = os.environ.get("L2G_SMOKE_REPO")
+    repo = Path(reuse) if reuse else user_clone(tmp_path_factory.mktemp("smoke") / "repo")
+    start = time.perf_counter()
+    proc = run(["l2g-exp", "repro", "--profile", "smoke"], repo, timeout=1200)
+    seconds = time.perf_counter() - start
+    status = run(["git", "status", "--porcelain", "--untracked-files=normal"], repo).stdout
+    return SmokeRun(repo, status, seconds, proc.stdout)
+
+
+@pytest.fixture(scope="session")
+def smoke_repo(smoke_run: SmokeRun) -> Path:
+    """The clone the smoke profile ran in; its outputs are under SMOKE_DATA, SMOKE_REPORTS."""
+    return smoke_run.repo

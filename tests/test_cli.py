@@ -74,8 +74,8 @@ def test_repro_profiles_become_dvc_overrides_that_dvc_applies(tmp_path: Path):
 
     from dvc.utils.hydra import apply_overrides
 
-    from l2g.cli import profile_overrides, repro_command
     from l2g.config import load_config
+    from l2g.repro import profile_overrides, repro_command
 
     params = ROOT / "params.yaml"
     assert repro_command(params, "default") == ["dvc", "repro"]
@@ -102,7 +102,7 @@ def test_repro_dry_run_and_a_bad_profile(tmp_path: Path):
 
 
 def test_where_results_are_lists_what_a_run_wrote(tmp_path: Path):
-    from l2g.cli import where_results_are
+    from l2g.repro import where_results_are
 
     (tmp_path / "reports" / "recordings").mkdir(parents=True)
     (tmp_path / "reports" / "recordings" / "l2g-0-synthetic.rrd").write_bytes(b"")

@@ -14,16 +14,16 @@ import trimesh
 from l2g.config import load_config
 from l2g.dataset import DataSet, read_npz
 from l2g.pipeline import data_stats, import_meshes, render_set, run_data_stage
-from tests.conftest import run
+from tests.conftest import SMOKE_DATA, SMOKE_PARAMS, SMOKE_REPORTS, SmokeRun, run
 
 SETS = ("synthetic", "external")
 pytestmark = pytest.mark.slow
 
 
 def test_repro_writes_every_set(smoke_repo: Path):
-    cfg = load_config(smoke_repo / "params.yaml")
+    cfg = load_config(smoke_repo / SMOKE_PARAMS)
     for name in SETS:
-        ds = DataSet(smoke_repo / "data" / name)
+        ds = DataSet(smoke_repo / SMOKE_DATA / name)
         objects = ds.objects()
         assert objects, name
         for obj in objects:
@@ -38,32 +38,51 @@ def test_repro_writes_every_set(smoke_repo: Path):
             assert np.array_equal(grasps["success"], grasps["outcome"] == 0)
         for stage in ("objects", "render", "annotate"):
             report = json.loads(
-                (smoke_repo / "reports" / "data" / f"{stage}-{name}.json").read_text()
+                (smoke_repo / SMOKE_REPORTS / "data" / f"{stage}-{name}.json").read_text()
             )
             assert report["set"] == name
-    synthetic = DataSet(smoke_repo / "data" / "synthetic").objects()
+    synthetic = DataSet(smoke_repo / SMOKE_DATA / "synthetic").objects()
     expected = len(cfg.objects.synthetic.categories) * 3
     assert len(synthetic) == expected
     assert {o["split"] for o in synthetic} == {"train", "val", "test"}
 
 
 def test_data_report_names_profile_and_categories(smoke_repo: Path):
-    text = (smoke_repo / "reports" / "data.md").read_text()
+    text = (smoke_repo / SMOKE_REPORTS / "data.md").read_text()
     assert "Profile `smoke`" in text
-    for cat in load_config(smoke_repo / "params.yaml").objects.synthetic.categories:
+    for cat in load_config(smoke_repo / SMOKE_PARAMS).objects.synthetic.categories:
         assert f"| {cat} |" in text
-    stats = json.loads((smoke_repo / "reports" / "data_stats.json").read_text())
+    stats = json.loads((smoke_repo / SMOKE_REPORTS / "data_stats.json").read_text())
     assert set(stats["sets"]) == set(SETS)
 
 
+def test_smoke_repro_in_a_clone_leaves_the_default_untouched(smoke_run: SmokeRun):
+    """A user's clone: `l2g-exp repro --profile smoke` writes only its own folders (git sees
+    just reports/profiles/, as the README says), the committed results are as they were."""
+    repo = smoke_run.repo
+    assert smoke_run.status.splitlines() == ["?? reports/profiles/"], smoke_run.status
+    assert run(["git", "diff", "--stat", "HEAD"], repo).stdout == ""
+    assert (repo / SMOKE_REPORTS / "dvc.lock").is_file()
+    assert "train.steps=12" not in (repo / "params.yaml").read_text()
+    assert str(repo / SMOKE_REPORTS / "tables.md") in smoke_run.output
+    head = json.loads((repo / SMOKE_REPORTS / "headline.json").read_text())
+    assert set(head) == {"l2g", "gpnet", "l2g_deco", "l2g_deco_scratch", "gpnet_deco"}
+    shown = run(["dvc", "metrics", "show", "--json"], repo).stdout
+    assert len(shown) < 20_000
+
+
 def test_repro_again_is_up_to_date(smoke_repo: Path):
-    out = run(["dvc", "status"], smoke_repo).stdout
-    assert "up to date" in out, out
+    """The profile's kept dvc.lock: a second run finds every stage done and runs none."""
+    out = run(["l2g-exp", "repro", "--profile", "smoke"], smoke_repo).stdout
+    assert "Running stage" not in out, out
+    assert run(["git", "status", "--porcelain"], smoke_repo).stdout == "?? reports/profiles/\n"
 
 
 def test_stats_json_schema(smoke_repo: Path):
     stats = json.loads(
-        run(["l2g-exp", "data", "stats", "--json", "--data-root", "data"], smoke_repo).stdout
+        run(
+            ["l2g-exp", "data", "stats", "--json", "--data-root", str(SMOKE_DATA)], smoke_repo
+        ).stdout
     )
     for name in SETS:
         block = stats["sets"][name]
@@ -74,7 +93,7 @@ def test_stats_json_schema(smoke_repo: Path):
 
 
 def test_interrupted_render_resumes_and_is_deterministic(smoke_repo: Path, tmp_path: Path):
-    src = smoke_repo / "data" / "synthetic"
+    src = smoke_repo / SMOKE_DATA / "synthetic"
     dst = tmp_path / "synthetic"
     shutil.copytree(src, dst)
     ds = DataSet(dst)
@@ -83,29 +102,29 @@ def test_interrupted_render_resumes_and_is_deterministic(smoke_repo: Path, tmp_p
     ds.views(ids[0]).unlink()  # never written
     ds.views(ids[1]).write_bytes(b"half a file")  # a corrupt leftover
     report = render_set(
-        load_config(smoke_repo / "params.yaml").render, dst, workers=1, progress=False
+        load_config(smoke_repo / SMOKE_PARAMS).render, dst, workers=1, progress=False
     )
     assert report["rendered_now"] == 2
     after = read_npz(ds.views(ids[0]))
     np.testing.assert_array_equal(before["points"], after["points"])
     np.testing.assert_array_equal(before["camera_poses"], after["camera_poses"])
     again = render_set(
-        load_config(smoke_repo / "params.yaml").render, dst, workers=1, progress=False
+        load_config(smoke_repo / SMOKE_PARAMS).render, dst, workers=1, progress=False
     )
     assert again["rendered_now"] == 0
 
 
 def test_annotate_is_deterministic_across_workers(smoke_repo: Path, tmp_path: Path):
     dst = tmp_path / "synthetic"
-    shutil.copytree(smoke_repo / "data" / "synthetic", dst)
+    shutil.copytree(smoke_repo / SMOKE_DATA / "synthetic", dst)
     shutil.rmtree(dst / "grasps")
-    cfg = load_config(smoke_repo / "params.yaml")
+    cfg = load_config(smoke_repo / SMOKE_PARAMS)
     run_data_stage(
         "annotate", "synthetic", cfg, tmp_path, tmp_path / "reports", workers=2, progress=False
     )
     for obj in DataSet(dst).objects():
         a = read_npz(DataSet(dst).grasps(obj["id"]))
-        b = read_npz(DataSet(smoke_repo / "data" / "synthetic").grasps(obj["id"]))
+        b = read_npz(DataSet(smoke_repo / SMOKE_DATA / "synthetic").grasps(obj["id"]))
         for key in ("contacts", "cos", "quats_wxyz", "outcome"):
             np.testing.assert_array_equal(a[key], b[key], err_msg=f"{obj['id']} {key}")
 
@@ -125,7 +144,7 @@ def test_import_user_meshes_skips_bad_files_with_reasons(smoke_repo: Path, tmp_p
         + "\n".join(f"f {a + 1} {b + 1} {c + 1}" for a, b, c in bad.faces)
         + "\n"
     )
-    cfg = load_config(smoke_repo / "params.yaml").objects.external
+    cfg = load_config(smoke_repo / SMOKE_PARAMS).objects.external
     report = import_meshes(meshes, tmp_path / "mine", cfg, scale=None, workers=1, progress=False)
     ds = DataSet(tmp_path / "mine")
     ids = {o["id"].rsplit("-p", 1)[0] for o in ds.objects()}

@@ -21,6 +21,7 @@ def metrics(model: str, success: float, seed: int = 0, **study) -> dict:
     blocks = ("sim_success", "rule_success", "rule_success_strict", "coverage", "coverage_strict")
     return {
         "model": model,
+        "profile": "p",
         "test_set": "synthetic-test",
         "seed": seed,
         "views": 8,
@@ -29,6 +30,8 @@ def metrics(model: str, success: float, seed: int = 0, **study) -> dict:
         **{b: dict(at_k) for b in blocks},
         "counted_as_zero": {b: dict(at_k) for b in blocks},
         "random_candidate": {"success": 0.3, "views": 8},
+        "grasps_per_view": {"mean": 3.0, "median": 2.0},
+        "inference_ms": {"min": 10.0, "median": 20.0, "max": 30.0},
         **study,
     }
 
@@ -145,3 +148,35 @@ def test_write_tables_puts_the_studies_beside_the_main_tables(tmp_path: Path) ->
     table_i = text[text.index("## Table I") : text.index("## Studies")]
     l2g = next(line for line in table_i.splitlines() if line.startswith("| L2G |"))
     assert l2g.startswith("| L2G | 70.0 ± 10.0 |")  # the main seeds, not the reference's 90
+
+
+def test_a_report_reads_only_its_own_profiles_runs(tmp_path: Path) -> None:
+    folder = tmp_path / "metrics"
+    folder.mkdir()
+    for i, m in enumerate(RUNS):
+        (folder / f"run{i}-synthetic.json").write_text(json.dumps(m))
+    other = {**metrics("l2g", 0.0, seed=2), "profile": "default"}
+    (folder / "stale-synthetic.json").write_text(json.dumps(other))
+    assert len(report.read_metrics(folder)) == len(RUNS) + 1
+    mine = report.read_metrics(folder, "p")
+    assert len(mine) == len(RUNS) and "stale-synthetic.json" not in {m["_file"] for m in mine}
+    (tmp_path / "train").mkdir()
+    (tmp_path / "train" / "l2g-0.json").write_text(json.dumps({"model": "l2g", "profile": "x"}))
+    assert report.read_training(tmp_path / "train", "p") == []
+    report.write_tables(folder, tmp_path / "train", tmp_path, "p", "c")
+    text = (tmp_path / "tables.md").read_text()
+    l2g = next(line for line in text.splitlines() if line.startswith("| L2G |"))
+    assert l2g.startswith("| L2G | 70.0 ± 10.0 |")  # seeds 0 and 1, not the default's seed 2
+
+
+def test_headline_holds_the_main_runs_figures_only() -> None:
+    head = report.headline(RUNS)
+    assert set(head) == {"l2g", "gpnet"}  # main runs only: no study run
+    row = head["l2g"]["synthetic-test"]
+    assert row["seeds"] == 2
+    assert row["sim_success@10"] == pytest.approx(0.7) and row["coverage@100"] == pytest.approx(0.7)
+    assert row["views_without_grasps"] == 0 and row["grasps_per_view"] == 3.0
+    assert row["inference_ms"] == 20.0
+    keys = set(row)
+    assert not any("rule" in k or "object" in k for k in keys)
+    assert len(json.dumps(head)) < 2000
