@@ -4,15 +4,90 @@ same code."""
 
 from __future__ import annotations
 
+import importlib
 import json
+import sys
 from pathlib import Path
+from typing import NoReturn
 
 import typer
+from typer.core import TyperGroup
 
-from l2g.config import ConfigError, load_config, profile_path
+from l2g.config import MODELS, Config, ConfigError, load_config, profile_path
 from l2g.workers import default_workers
 
+# the library's errors a user can act on, each naming its file or setting: (module, class)
+USER_ERRORS = (
+    ("l2g.config", "ConfigError"),
+    ("l2g.dataset", "DatasetError"),
+    ("l2g.train", "CheckpointError"),
+    ("l2g.cloud_io", "CloudError"),
+    ("l2g.recording", "RecordingError"),
+    ("l2g.objects.checks", "MeshError"),
+)
+
+
+def one_line(text: object) -> str:
+    """A message as one line: its lines joined, YAML's caret markers dropped."""
+    lines = (line.strip() for line in str(text).splitlines())
+    return " ".join(line for line in lines if line and set(line) != {"^"})
+
+
+def fail(message: str) -> NoReturn:
+    """`error: MESSAGE` as one line on stderr, exit code 2 (the code of a usage error)."""
+    typer.echo(f"error: {one_line(message)}", err=True)
+    raise typer.Exit(2)
+
+
+# click's exceptions, or those of the copy of click that typer vendors (typer >= 0.2x)
+_click_errors = importlib.import_module(typer.BadParameter.__module__)
+UsageError = _click_errors.UsageError
+NoArgsIsHelp = getattr(_click_errors, "NoArgsIsHelpError", ())  # click >= 8.2: a bare group
+
+
+def is_user_error(err: BaseException) -> bool:
+    """Whether `err` is one of USER_ERRORS (a module not imported raised none of them, so
+    checking costs no import)."""
+    return any(
+        isinstance(err, getattr(sys.modules[module], name))
+        for module, name in USER_ERRORS
+        if module in sys.modules
+    )
+
+
+class OneLineErrors(TyperGroup):
+    """The command group: every error is one line on stderr, `error: ...`, exit code 2, never
+    a traceback or a usage box: click's usage errors (a bad number, a missing argument), the
+    USER_ERRORS any command lets through, and a file the system refuses (OSError)."""
+
+    def invoke(self, ctx: typer.Context) -> object:
+        try:
+            return super().invoke(ctx)
+        except NoArgsIsHelp:
+            raise  # a bare `l2g-exp data`: its help
+        except UsageError as err:
+            where = err.ctx.command_path if err.ctx else ctx.command_path
+            fail(f"{err.format_message().rstrip('.')} (see `{where} --help`)")
+        except OSError as err:
+            if err.filename is None:
+                raise
+            fail(f"{err.filename}: {err.strerror or err}")
+        except Exception as err:
+            if is_user_error(err):
+                fail(str(err))
+            raise
+
+    def make_context(self, *args: object, **kwargs: object) -> typer.Context:
+        try:
+            return super().make_context(*args, **kwargs)
+        except NoArgsIsHelp:
+            raise
+        except UsageError as err:  # the top level's own: `l2g-exp --bad`
+            fail(f"{err.format_message().rstrip('.')} (see `l2g-exp --help`)")
+
+
 app = typer.Typer(
+    cls=OneLineErrors,
     help="L2G reproducibility suite: data, training, evaluation, reports.",
     no_args_is_help=True,
     add_completion=False,
@@ -26,22 +101,69 @@ app.add_typer(bench_app, name="bench")
 
 ParamsOpt = typer.Option(Path("params.yaml"), "--params", help="The default profile.")
 ProfileOpt = typer.Option(None, "--profile", help="Overlay: a name in profiles/ or a path.")
-DataRootOpt = typer.Option(Path("data"), "--data-root", help="Where the data sets live.")
-ReportsOpt = typer.Option(Path("reports"), "--reports-root", help="Where reports are written.")
-WorkersOpt = typer.Option(None, "--workers", help="Worker processes (default: one per core).")
+DataRootOpt = typer.Option(
+    Path("data"), "--data-root", file_okay=False, help="Where the data sets live."
+)
+ReportsOpt = typer.Option(
+    Path("reports"), "--reports-root", file_okay=False, help="Where reports are written."
+)
+WorkersOpt = typer.Option(
+    None, "--workers", min=1, help="Worker processes (default: $L2G_WORKERS, else one per core)."
+)
 JsonOpt = typer.Option(False, "--json", help="Print one JSON object on stdout.")
 ModelArg = typer.Argument(
     "l2g",
     help="The model: l2g, l2g_deco, l2g_deco_scratch, gpnet or gpnet_deco (l2g.config.MODELS).",
 )
-SeedOpt = typer.Option(0, "--seed", help="The training seed.")
+SeedOpt = typer.Option(0, "--seed", min=0, help="The training seed.")
 
 
-def _config(params: Path, profile: str | None):
+def _config(params: Path, profile: str | None) -> Config:
+    """params.yaml with the profile overlaid; a missing or malformed file or a bad key is a
+    one-line error naming the file."""
+    if not params.is_file():
+        fail(f"--params {params}: {'a directory' if params.is_dir() else 'no such file'}")
+    if profile is not None:
+        path = profile_path(params, profile)
+        if not path.is_file():
+            known = ", ".join(sorted(f.stem for f in (params.parent / "profiles").glob("*.yaml")))
+            fail(
+                f"--profile {profile}: {path} is {'a directory' if path.is_dir() else 'missing'} "
+                f"(a profile is a name in {params.parent / 'profiles'}/: {known}; or a .yaml path)"
+            )
     try:
         return load_config(params, profile)
     except ConfigError as err:
-        raise typer.BadParameter(str(err)) from None
+        fail(str(err))
+
+
+def _model(name: str) -> str:
+    """A model's name, checked against l2g.config.MODELS."""
+    if name not in MODELS:
+        fail(f"unknown model {name!r}: one of {', '.join(MODELS)}")
+    return name
+
+
+def _workers(workers: int | None) -> int:
+    """--workers, else $L2G_WORKERS, else one per core."""
+    if workers is not None:
+        return workers
+    try:
+        return default_workers()
+    except ValueError as err:
+        fail(str(err))
+
+
+def _device(spec: str, source: str):  # -> torch.device, torch imported only here
+    """The torch device of `spec` (auto | cpu | cuda | cuda:N) from the setting `source`."""
+    from l2g.train import resolve_device
+
+    try:
+        return resolve_device(spec)
+    except ValueError:
+        fail(f"{source} {spec}: no CUDA device on this machine (use cpu, or auto)")
+    except RuntimeError:
+        fail(f"{source} {spec}: not a device (auto, cpu, cuda or cuda:N)")
 
 
 def _data_stage(
@@ -63,11 +185,10 @@ def _data_stage(
             _config(params, profile),
             data_root,
             reports_root,
-            workers=workers or default_workers(),
+            workers=_workers(workers),
         )
     except (DatasetError, ValueError) as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
+        fail(str(err))
     typer.echo(json.dumps({k: v for k, v in report.items() if k != "categories"}, indent=2))
 
 
@@ -122,15 +243,21 @@ def data_import(
     from l2g.pipeline import DATA_SETS, import_meshes
 
     if name in DATA_SETS:
-        raise typer.BadParameter(f"--name {name} is a built-in set; choose another name")
+        fail(f"--name {name}: a built-in set; choose another name")
+    if not name or name in (".", "..") or "/" in name or "\\" in name:
+        fail(f"--name {name!r}: the set's folder name under --data-root, without '/'")
+    if scale is not None and not scale > 0:
+        fail(f"--scale {scale}: must be > 0 (0.001 for meshes in millimetres)")
+    if not mesh_dir.is_dir():
+        what = "a file" if mesh_dir.exists() else "nothing there"
+        fail(f"{mesh_dir}: not a directory ({what}); pass the folder of your meshes")
     cfg = _config(params, profile)
     try:
         report = import_meshes(
-            mesh_dir, data_root / name, cfg.objects.external, scale, workers or default_workers()
+            mesh_dir, data_root / name, cfg.objects.external, scale, _workers(workers)
         )
     except ValueError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
+        fail(str(err))
     write_json(reports_root / "data" / f"objects-{name}.json", report)
     typer.echo(
         f"{report['objects']} objects in {data_root / name}; {len(report['skipped'])} skipped"
@@ -144,6 +271,11 @@ def data_stats(data_root: Path = DataRootOpt, as_json: bool = JsonOpt) -> None:
     """Objects, views, candidates, outcome histogram and positive rate per category."""
     from l2g.pipeline import data_stats as compute
 
+    if not data_root.is_dir():
+        fail(
+            f"--data-root {data_root}: no such directory (build a set first: "
+            "`l2g-exp data objects synthetic`, or `dvc repro`)"
+        )
     stats = compute(data_root)
     if as_json:
         typer.echo(json.dumps(stats))
@@ -166,8 +298,8 @@ def data_stats(data_root: Path = DataRootOpt, as_json: bool = JsonOpt) -> None:
 @bench_app.command("sim")
 def bench_sim(
     workers: int | None = WorkersOpt,
-    candidates: int = typer.Option(1000, help="Candidates per bench object (8 objects)."),
-    sample: int = typer.Option(3000, help="Stratified sample for the agreement."),
+    candidates: int = typer.Option(1000, min=1, help="Candidates per bench object (8 objects)."),
+    sample: int = typer.Option(3000, min=1, help="Stratified sample for the agreement."),
     no_agreement: bool = typer.Option(
         False, "--no-agreement", help="Skip the (slow) faithful-mode labels."
     ),
@@ -176,7 +308,7 @@ def bench_sim(
     """Simulator speed (fast mode) and its agreement with the faithful GPNet protocol."""
     from l2g.bench import bench_sim as run
 
-    r = run(workers or default_workers(), candidates, sample, not no_agreement)
+    r = run(_workers(workers), candidates, sample, not no_agreement)
     if as_json:
         typer.echo(json.dumps(r))
         return
@@ -203,9 +335,9 @@ def bench_sim(
 
 @bench_app.command("render")
 def bench_render(
-    views: int = typer.Option(20, help="Views per bench object."),
-    width: int = 640,
-    height: int = 480,
+    views: int = typer.Option(20, min=1, help="Views per bench object."),
+    width: int = typer.Option(640, min=1, help="Image width in pixels."),
+    height: int = typer.Option(480, min=1, help="Image height in pixels."),
     as_json: bool = JsonOpt,
 ) -> None:
     """ms per view of the ray-casting renderer (target: <= 60 ms at 640 x 480)."""
@@ -285,9 +417,22 @@ def train_cmd(
     reports_root: Path = ReportsOpt,
 ) -> None:
     """Train a model (the DVC stage train@MODEL-SEED); resumes an interrupted run."""
-    from l2g.pipeline import train_stage
+    from l2g.dataset import DataSet
+    from l2g.pipeline import pretrained_path, train_stage
 
-    report = train_stage(_config(params, profile), model, seed, data_root, reports_root)
+    model = _model(model)
+    cfg = _config(params, profile)
+    DataSet(data_root / "synthetic").read_manifest()  # before the run's folder is made
+    if MODELS[model][2] == "pretrained":
+        from l2g.pretrain import load_pretrained
+        from l2g.train import deco_config
+
+        try:
+            load_pretrained(pretrained_path(data_root), deco_config(cfg.model))
+        except ValueError as err:
+            fail(f"{model} starts from pretrained DeCo weights: {err}")
+    _device(cfg.train.device, "train.device")
+    report = train_stage(cfg, model, seed, data_root, reports_root)
     typer.echo(json.dumps({k: report[k] for k in ("model", "seed", "steps", "seconds")}))
 
 
@@ -302,18 +447,34 @@ def evaluate_cmd(
     workers: int | None = WorkersOpt,
 ) -> None:
     """Evaluate a trained model on both test sets (the DVC stage evaluate@MODEL-SEED)."""
-    from l2g.pipeline import evaluate_stage
+    from l2g.dataset import DataSet
+    from l2g.pipeline import TEST_SETS, evaluate_stage, run_name
 
-    out = evaluate_stage(
-        _config(params, profile), model, seed, data_root, reports_root, workers or default_workers()
-    )
+    model = _model(model)
+    cfg = _config(params, profile)
+    checkpoint = Path(data_root) / "runs" / run_name(model, seed) / "checkpoint.pt"
+    if not checkpoint.is_file():
+        overlay = "" if profile is None else f" --profile {profile}"
+        fail(
+            f"{checkpoint}: no checkpoint of {model} seed {seed}; train it first: "
+            f"`l2g-exp train {model} --seed {seed}{overlay}`"
+        )
+    for test_set in TEST_SETS:  # both, before minutes are spent on the first
+        DataSet(data_root / test_set).read_manifest()
+    _device(cfg.train.device, "train.device")
+    out = evaluate_stage(cfg, model, seed, data_root, reports_root, _workers(workers))
     for test_set, s in out.items():
         typer.echo(f"{test_set}: sim success {s['sim_success']}, rule success {s['rule_success']}")
 
 
 @app.command("validate")
 def validate_cmd(
-    checkpoint: Path = typer.Argument(..., help="A checkpoint.pt (or step-<n>.pt) of any model."),
+    checkpoint: Path = typer.Argument(
+        ...,
+        exists=True,
+        dir_okay=False,
+        help="A checkpoint.pt (or step-<n>.pt) of any model.",
+    ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
     data_root: Path = DataRootOpt,
@@ -325,11 +486,11 @@ def validate_cmd(
     settings without touching a test object. Writes nothing."""
     from l2g.dataset import DatasetError
     from l2g.evaluate import Predictor, evaluate_set
-    from l2g.train import flush_denormal_arithmetic, model_from_checkpoint, resolve_device
+    from l2g.train import flush_denormal_arithmetic, model_from_checkpoint
 
     cfg = _config(params, profile)
     ecfg = cfg.evaluate
-    device = resolve_device(cfg.train.device)
+    device = _device(cfg.train.device, "train.device")
     flush_denormal_arithmetic()
     try:
         net, model_cfg, payload = model_from_checkpoint(checkpoint, None, device)
@@ -338,11 +499,10 @@ def validate_cmd(
         )
         summary, _, _ = evaluate_set(
             predictor, data_root, "synthetic", ecfg, cfg.train.visible_radius,
-            workers or default_workers(), split="val",
+            _workers(workers), split="val",
         )  # fmt: skip
     except (DatasetError, ValueError) as err:  # CheckpointError is a ValueError
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
+        fail(str(err))
     out = {
         "checkpoint": str(checkpoint),
         "model": payload["model"],
@@ -373,7 +533,14 @@ def report_cmd(params: Path = ParamsOpt, profile: str | None = ProfileOpt) -> No
     """Write reports/tables.md and tables.csv from reports/metrics (the DVC stage report)."""
     from l2g.pipeline import report_stage
 
-    report_stage(_config(params, profile))
+    cfg = _config(params, profile)
+    metrics = Path("reports") / "metrics"
+    if not any(metrics.glob("*.json")):
+        fail(
+            f"{metrics}: no metrics to report; evaluate a model first "
+            "(`l2g-exp evaluate l2g`) or run the pipeline (`dvc repro`)"
+        )
+    report_stage(cfg)
     typer.echo("wrote reports/tables.md and reports/tables.csv")
 
 
