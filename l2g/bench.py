@@ -7,15 +7,20 @@ the same kind of candidates the annotate stage labels.
 
 from __future__ import annotations
 
+import sys
 import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from l2g.config import CATEGORIES
+from l2g.config import CATEGORIES, Config
 from l2g.workers import object_rng
+
+if TYPE_CHECKING:
+    from l2g.evaluate import Predictor
 
 BENCH_SEED = 12345
 
@@ -149,39 +154,77 @@ def bench_sim(
     return out
 
 
-def bench_clouds(views: int = 5, categories: tuple[str, ...] = CATEGORIES) -> list[np.ndarray]:
+def bench_clouds(
+    views: int = 5, categories: tuple[str, ...] = CATEGORIES, progress: bool = False
+) -> list[np.ndarray]:
     """Raw 640 x 480 views (table removed, table frame, metres) of the bench objects: the
-    clouds `bench_infer` times every model on."""
+    clouds `bench_infer` times every model on. progress: a bar per object on stderr."""
+    from tqdm import tqdm
+
     from l2g.render import Intrinsics, depth_to_points, remove_table
 
     intrinsics = Intrinsics.from_fov(640, 480, 45.0)
     clouds = []
+    desc = f"bench clouds ({views} view{'s' * (views > 1)} an object)"
+    bar = tqdm(total=len(categories), desc=desc, unit="object", disable=not progress)
     for renderer, poses in bench_views(views, categories):
         for pose in poses:
             depth = renderer.render(pose, intrinsics)
             clouds.append(remove_table(depth_to_points(depth, intrinsics, pose)))
+        bar.update(1)
+    bar.close()
     return clouds
 
 
+FRESH = "fresh"  # the `weights` of a model timed with freshly initialised weights
+
+
+def timed_as(result: dict) -> str:
+    """How `bench_infer` timed a model (its result, or the "weights" and, for GPNet,
+    "proposal_cap" of one): the checkpoint or "fresh weights", and GPNet's proposal budget."""
+    text = "fresh weights, untrained" if result["weights"] == FRESH else result["weights"]
+    if "proposal_cap" in result:
+        cap = result["proposal_cap"]
+        text += f"; at most {cap} proposals a cloud" if cap else "; every proposal"
+    return text
+
+
+def run_checkpoint(data_root: Path, model: str, seed: int) -> Path:
+    """Where the train stage writes a main run's checkpoint: data/runs/<model>-<seed>/."""
+    from l2g.pipeline import run_name
+
+    return Path(data_root) / "runs" / run_name(model, seed) / "checkpoint.pt"
+
+
 def bench_infer(
-    models: dict[str, str | None],
-    params: Path = Path("params.yaml"),
-    profile: str | None = None,
+    models: dict[str, Path | None],
+    config: Config,
     views: int = 5,
     warmup: int = 3,
     device: str = "cpu",
+    fresh_proposal_cap: int | None = None,
+    progress: bool = False,
 ) -> dict[str, dict]:
     """Inference time per shape, raw cloud to filtered grasps (l2g.evaluate.Predictor), of
     each model on the same bench clouds in one process, after `warmup` untimed runs.
 
     models: name -> checkpoint path, or None for the profile's network freshly initialised
-    (seed 0; the time does not depend on the weights beyond the number of grasps kept).
-    Returns {name: {"median_ms", "min_ms", "max_ms", "points", "clouds"}}; points: the cloud
-    size the model sees.
+    (torch seed 0). A trained GPNet scores every proposal its algorithm forms (as the timing
+    stage); a fresh one scores at most `fresh_proposal_cap` a cloud (None: the profile's
+    evaluate.proposal_cap; 0: every one): its untrained antipodal head passes nearly all of
+    the ~10^5 proposals a cloud on to the grasp classifier, where a trained one drops most.
+    Every checkpoint is loaded before the clouds are rendered, so that a bad one fails at
+    once. progress: on stderr, a line per model saying how it is timed (`timed_as`), then bars
+    per model and cloud.
+
+    Returns {name: {"weights": checkpoint path or FRESH, "median_ms", "min_ms", "max_ms",
+    "points", "clouds", "warmup"}}, GPNet's also "proposal_cap" (0: every proposal),
+    "proposals_mean" and "scored_mean" (formed and scored a cloud); points: the cloud size
+    the model sees.
     """
     import torch
 
-    from l2g.config import load_config
+    from l2g.config import MODELS
     from l2g.evaluate import Predictor
     from l2g.train import (
         build_model,
@@ -190,28 +233,67 @@ def bench_infer(
         resolve_device,
     )
 
-    cfg = load_config(params, profile)
     dev = resolve_device(device)
-    clouds = bench_clouds(views)
-    flush_denormal_arithmetic()  # after the ray casting: Embree crashes in this mode
-    out = {}
+    fresh_cap = config.evaluate.proposal_cap if fresh_proposal_cap is None else fresh_proposal_cap
+    timed = []  # (name, {"weights", GPNet's "proposal_cap"}, predictor)
     for name, checkpoint in models.items():
         if checkpoint is None:
             torch.manual_seed(0)
-            net, model_cfg = build_model(name, cfg.model), cfg.model
+            net, model_cfg, cap = build_model(name, config.model), config.model, fresh_cap
         else:
             net, model_cfg, _ = model_from_checkpoint(checkpoint, name, dev)
-        predictor = Predictor(net, model_cfg, cfg.evaluate.score_min, cfg.evaluate.max_width, dev)
-        for _ in range(warmup):
-            predictor(clouds[0], np.random.default_rng(0))
-        ms = np.array(
-            [1000 * predictor(c, np.random.default_rng(i)).seconds for i, c in enumerate(clouds)]
-        )
-        out[name] = {
-            "median_ms": float(np.median(ms)),
-            "min_ms": float(ms.min()),
-            "max_ms": float(ms.max()),
-            "points": model_cfg.points,
-            "clouds": len(clouds),
+            cap = 0
+        predictor = Predictor(
+            net, model_cfg, config.evaluate.score_min, config.evaluate.max_width, dev,
+            proposal_cap=cap,
+        )  # fmt: skip
+        how = {"weights": FRESH if checkpoint is None else str(checkpoint)}
+        if MODELS[name][0] == "gpnet":
+            how["proposal_cap"] = cap
+        timed.append((name, how, predictor))
+        if progress:
+            print(f"{name}: {timed_as(how)}", file=sys.stderr)
+    clouds = bench_clouds(views, progress=progress)
+    flush_denormal_arithmetic()  # after the ray casting: Embree crashes in this mode
+    try:
+        return {
+            name: _time_model(predictor, how, clouds, warmup, name, progress)
+            for name, how, predictor in timed
         }
-    return out
+    finally:
+        torch.set_flush_denormal(False)  # as it was: the rendering above needs it off
+
+
+def _time_model(
+    predictor: Predictor, how: dict, clouds: list[np.ndarray], warmup: int, name: str,
+    progress: bool,
+) -> dict:  # fmt: skip
+    """One model's `bench_infer` result: `how` it is timed, and its times on `clouds`."""
+    from tqdm import tqdm
+
+    label = f"{name} ({'fresh weights' if how['weights'] == FRESH else 'trained'})"
+    bar = tqdm(total=warmup + len(clouds), desc=label, unit="cloud", disable=not progress)
+    for _ in range(warmup):
+        predictor(clouds[0], np.random.default_rng(0))
+        bar.update(1)
+    preds = []
+    for i, cloud in enumerate(clouds):
+        preds.append(predictor(cloud, np.random.default_rng(i)))
+        bar.set_postfix(ms=f"{1000 * preds[-1].seconds:.0f}")
+        bar.update(1)
+    bar.close()
+    ms = np.array([1000 * p.seconds for p in preds])
+    result = {
+        "weights": how["weights"],
+        "median_ms": float(np.median(ms)),
+        "min_ms": float(ms.min()),
+        "max_ms": float(ms.max()),
+        "points": predictor.points,
+        "clouds": len(clouds),
+        "warmup": warmup,
+    }
+    if "proposal_cap" in how:
+        result["proposal_cap"] = how["proposal_cap"]
+        result["proposals_mean"] = float(np.mean([p.proposals for p in preds]))
+        result["scored_mean"] = float(np.mean([p.proposals - p.capped for p in preds]))
+    return result

@@ -354,53 +354,91 @@ def bench_render(
     )
 
 
+def _bench_models(
+    specs: list[str], cfg: Config, data_root: Path, seed: int
+) -> dict[str, Path | None]:
+    """--model NAME[=CHECKPOINT] (default: every model of the profile) -> name -> the
+    checkpoint to time: the one given, else the run's (`l2g.bench.run_checkpoint`, as
+    `l2g-exp evaluate` reads it) when it exists, else None (fresh weights)."""
+    from l2g.bench import run_checkpoint
+
+    models: dict[str, Path | None] = {}
+    for spec in specs or [*cfg.train.models, *cfg.train.deco_models]:
+        name, sep, path = spec.partition("=")
+        if name not in MODELS:
+            fail(f"--model {spec}: unknown model {name!r}; one of {', '.join(MODELS)}")
+        if not sep:
+            default = run_checkpoint(data_root, name, seed)
+            models[name] = default if default.is_file() else None
+        elif not path:
+            fail(f"--model {spec}: no checkpoint after '='; NAME=CHECKPOINT or NAME alone")
+        elif not Path(path).is_file():
+            what = "a directory (pass its checkpoint.pt)" if Path(path).is_dir() else "no such file"
+            fail(f"--model {spec}: {path}: {what}")
+        else:
+            models[name] = Path(path)
+    return models
+
+
 @bench_app.command("infer")
 def bench_infer(
     model: list[str] = typer.Option(
         None,
         "--model",
-        help="NAME=CHECKPOINT to time a trained model (repeatable); default: every model of "
-        "the profile (train.models and train.deco_models), each from "
-        "data/runs/NAME-SEED/checkpoint.pt (the first seed) when it exists, else untrained.",
+        help="NAME to time that model, NAME=CHECKPOINT for a given checkpoint (repeatable); "
+        "default: every model of the profile (train.models and train.deco_models). A model "
+        "without a checkpoint is timed from its run's, DATA_ROOT/runs/NAME-SEED/checkpoint.pt, "
+        "when it exists, else with fresh (untrained) weights, said on screen and in the JSON.",
     ),
-    views: int = typer.Option(5, help="Views per bench object (8 objects, 640 x 480)."),
-    device: str = typer.Option("cpu", help="cpu | cuda | auto."),
+    views: int = typer.Option(5, min=1, help="Views per bench object (8 objects, 640 x 480)."),
+    device: str = typer.Option("cpu", help="cpu | cuda | cuda:N | auto."),
+    fresh_proposal_cap: int | None = typer.Option(
+        None,
+        "--fresh-proposal-cap",
+        min=0,
+        help="GPNet with fresh weights scores at most this many proposals a cloud (0: every "
+        "one of its ~10^5); default: the profile's evaluate.proposal_cap. A trained GPNet "
+        "scores every proposal, as the timing stage.",
+    ),
+    seed: int | None = typer.Option(
+        None, "--seed", min=0, help="The runs' seed (default: the profile's first)."
+    ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
+    data_root: Path = DataRootOpt,
     as_json: bool = JsonOpt,
 ) -> None:
-    """Inference time per shape, raw cloud to grasps, on fixed rendered clouds."""
+    """Inference time per shape, raw cloud to grasps, on fixed rendered clouds; progress per
+    model and cloud on stderr."""
+    from l2g.bench import FRESH, run_checkpoint, timed_as
     from l2g.bench import bench_infer as run
 
-    models: dict[str, str | None] = {}
-    for spec in model or []:
-        name, sep, path = spec.partition("=")
-        if not sep:
-            raise typer.BadParameter(f"--model {spec}: expected NAME=CHECKPOINT")
-        models[name] = path
-    if not models:
-        from l2g.config import load_config
-
-        cfg = load_config(params, profile)
-        seed = cfg.train.seeds[0]
-        for name in (*cfg.train.models, *cfg.train.deco_models):
-            default = Path("data/runs") / f"{name}-{seed}" / "checkpoint.pt"
-            models[name] = str(default) if default.exists() else None
-    result = run(models, params, profile, views=views, device=device)
+    cfg = _config(params, profile)
+    seed = cfg.train.seeds[0] if seed is None else seed
+    models = _bench_models(model, cfg, data_root, seed)
+    _device(device, "--device")
+    result = run(
+        models, cfg, views=views, device=device, fresh_proposal_cap=fresh_proposal_cap,
+        progress=True,
+    )  # fmt: skip
     if as_json:
-        typer.echo(
-            json.dumps(
-                {
-                    k: {x: v[x] for x in ("median_ms", "min_ms", "max_ms", "points")}
-                    for k, v in result.items()
-                }
-            )
-        )
+        typer.echo(json.dumps(result))
         return
     for name, r in result.items():
+        proposals = ""
+        if "proposals_mean" in r:
+            proposals = f", {r['scored_mean']:.0f} of {r['proposals_mean']:.0f} scored"
         typer.echo(
-            f"{name}: median {r['median_ms']:.1f} ms per shape (min {r['min_ms']:.1f}, max "
-            f"{r['max_ms']:.1f}) over {r['clouds']} clouds of {r['points']} points"
+            f"{name} ({timed_as(r)}{proposals}): median {r['median_ms']:.1f} ms per shape "
+            f"(min {r['min_ms']:.1f}, max {r['max_ms']:.1f}) over {r['clouds']} clouds of "
+            f"{r['points']} points"
+        )
+    fresh = [name for name, r in result.items() if r["weights"] == FRESH]
+    if fresh:
+        where = run_checkpoint(data_root, "MODEL", seed)
+        typer.echo(
+            f"fresh weights: {', '.join(fresh)} (no {where}): the network's cost, not a trained "
+            f"model's; train one with `l2g-exp train MODEL --seed {seed}`"
         )
 
 
@@ -447,12 +485,13 @@ def evaluate_cmd(
     workers: int | None = WorkersOpt,
 ) -> None:
     """Evaluate a trained model on both test sets (the DVC stage evaluate@MODEL-SEED)."""
+    from l2g.bench import run_checkpoint
     from l2g.dataset import DataSet
-    from l2g.pipeline import TEST_SETS, evaluate_stage, run_name
+    from l2g.pipeline import TEST_SETS, evaluate_stage
 
     model = _model(model)
     cfg = _config(params, profile)
-    checkpoint = Path(data_root) / "runs" / run_name(model, seed) / "checkpoint.pt"
+    checkpoint = run_checkpoint(data_root, model, seed)
     if not checkpoint.is_file():
         overlay = "" if profile is None else f" --profile {profile}"
         fail(

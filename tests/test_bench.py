@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+from pathlib import Path
 
+import torch
 from typer.testing import CliRunner
 
 from l2g.bench import bench_sim
 from l2g.cli import app
+from l2g.config import load_config
+from l2g.train import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, build_model, save_checkpoint
+
+PARAMS = str(Path(__file__).resolve().parents[1] / "params.yaml")
 
 SIM_KEYS = {
     "trials_per_s_per_core": float,
@@ -37,3 +44,50 @@ def test_bench_render_json():
     result = json.loads(out.stdout)
     assert isinstance(result["ms_per_view"], float) and result["ms_per_view"] > 0
     assert result["views"] == 16
+
+
+def _checkpoint(path: Path, model: str) -> None:
+    """A checkpoint of the smoke profile's `model`, as the train stage writes one."""
+    cfg = load_config(PARAMS, "smoke")
+    torch.manual_seed(1)
+    save_checkpoint(
+        path,
+        {
+            "format": CHECKPOINT_FORMAT,
+            "version": CHECKPOINT_VERSION,
+            "model": model,
+            "model_config": json.loads(json.dumps(dataclasses.asdict(cfg.model))),
+            "state_dict": build_model(model, cfg.model).state_dict(),
+            "step": 12,
+        },
+    )
+
+
+def test_bench_infer_times_the_runs_checkpoint_and_says_fresh_weights(tmp_path: Path):
+    run = tmp_path / "runs" / "l2g-0" / "checkpoint.pt"
+    _checkpoint(run, "l2g")
+    args = ["bench", "infer", "--views", "1", "--params", PARAMS, "--profile", "smoke"]
+    args += ["--data-root", str(tmp_path)]
+    out = CliRunner().invoke(
+        app, [*args, "--model", "l2g", "--model", "gpnet", "--fresh-proposal-cap", "50", "--json"]
+    )
+    assert out.exit_code == 0, out.output
+    result = json.loads(out.stdout)
+    assert result["l2g"]["weights"] == str(run)  # data/runs/l2g-0/, as evaluate reads it
+    assert "proposal_cap" not in result["l2g"]
+    gpnet = result["gpnet"]  # no gpnet-0 run: fresh weights, capped
+    assert gpnet["weights"] == "fresh" and gpnet["proposal_cap"] == 50
+    assert 0 < gpnet["scored_mean"] <= 50 < gpnet["proposals_mean"]
+    for timing in result.values():
+        assert timing["clouds"] == 8 and timing["points"] == 512 and timing["min_ms"] > 0
+    # on stderr: how each model is timed, then progress per model and cloud
+    assert f"l2g: {run}\n" in out.stderr
+    assert "gpnet: fresh weights, untrained; at most 50 proposals a cloud\n" in out.stderr
+    assert "bench clouds" in out.stderr and "gpnet (fresh weights)" in out.stderr
+    assert "8/8" in out.stderr and f"{3 + 8}/{3 + 8}" in out.stderr  # clouds; warm-up + timed
+
+    out = CliRunner().invoke(app, [*args, "--model", "gpnet", "--fresh-proposal-cap", "20"])
+    assert out.exit_code == 0, out.output
+    lines = out.stdout.splitlines()
+    assert lines[0].startswith("gpnet (fresh weights, untrained; at most 20 proposals a cloud, ")
+    assert lines[-1].startswith("fresh weights: gpnet (no ") and "l2g-exp train" in lines[-1]

@@ -165,6 +165,47 @@ CASES = [
     ("bench sim with no sample", ["bench", "sim", "--sample", "-3"], ["--sample"]),
     ("bench render with no views", ["bench", "render", "--views", "0"], ["--views"]),
     ("bench render with no width", ["bench", "render", "--width", "0"], ["--width"]),
+    (
+        "bench infer: a missing checkpoint",
+        ["bench", "infer", "--model", "l2g=/nonexistent.pt", "--params", "{p}"],
+        ["--model l2g=/nonexistent.pt", "no such file"],
+    ),
+    (
+        "bench infer: an unknown model",
+        ["bench", "infer", "--model", "foo=x.pt", "--params", "{p}"],
+        ["'foo'", "gpnet"],
+    ),
+    (
+        "bench infer: a model without its checkpoint",
+        ["bench", "infer", "--model", "gpnet=", "--params", "{p}"],
+        ["--model gpnet="],
+    ),
+    (
+        "bench infer: a directory",
+        ["bench", "infer", "--model", "l2g={t}/folder", "--params", "{p}"],
+        ["folder", "directory"],
+    ),
+    (
+        "bench infer: a non-checkpoint",
+        ["bench", "infer", "--model", "l2g={t}/garbage.pt", "--params", "{p}"],
+        ["garbage.pt", "not a readable torch checkpoint"],
+    ),
+    (
+        "bench infer: another model's checkpoint",
+        ["bench", "infer", "--model", "gpnet={t}/l2g.pt", "--params", "{p}"],
+        ["l2g.pt", "'l2g', not 'gpnet'"],
+    ),
+    ("bench infer: no views", ["bench", "infer", "--views", "0"], ["--views"]),
+    (
+        "bench infer: a device that is none",
+        ["bench", "infer", "--device", "gpu", "--params", "{p}"],
+        ["--device gpu"],
+    ),
+    (
+        "bench infer: a negative proposal cap",
+        ["bench", "infer", "--fresh-proposal-cap", "-1"],
+        ["--fresh-proposal-cap"],
+    ),
 ]
 
 
@@ -199,11 +240,17 @@ def test_report_without_metrics(inputs: Path, monkeypatch: pytest.MonkeyPatch):
     fails(["report", "--params", PARAMS], "reports/metrics", "l2g-exp evaluate")
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA device is present")
+def test_bench_infer_on_cuda_without_a_gpu():
+    fails(["bench", "infer", "--device", "cuda", "--params", PARAMS], "--device cuda", "CUDA")
+
+
 @pytest.mark.parametrize(
     "args, name",
     [
         (["train", "foo"], "'foo'"),
         (["evaluate", "l2g", "--data-root", "{t}/data"], "checkpoint.pt"),
+        (["bench", "infer", "--model", "l2g=/nonexistent.pt"], "/nonexistent.pt"),
         (["train", "--seed", "x"], "--seed"),
     ],
 )
