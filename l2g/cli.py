@@ -104,8 +104,17 @@ ProfileOpt = typer.Option(None, "--profile", help="Overlay: a name in profiles/ 
 DataRootOpt = typer.Option(
     Path("data"), "--data-root", file_okay=False, help="Where the data sets live."
 )
+ProfileDataOpt = typer.Option(
+    None,
+    "--data-root",
+    file_okay=False,
+    help="Where the data sets live (default: the profile's paths.data).",
+)
 ReportsOpt = typer.Option(
-    Path("reports"), "--reports-root", file_okay=False, help="Where reports are written."
+    None,
+    "--reports-root",
+    file_okay=False,
+    help="Where reports are written (default: the profile's paths.reports).",
 )
 WorkersOpt = typer.Option(
     None, "--workers", min=1, help="Worker processes (default: $L2G_WORKERS, else one per core)."
@@ -166,23 +175,30 @@ def _device(spec: str, source: str):  # -> torch.device, torch imported only her
         fail(f"{source} {spec}: not a device (auto, cpu, cuda or cuda:N)")
 
 
+def _roots(cfg, data_root: Path | None, reports_root: Path | None = None) -> tuple[Path, Path]:
+    """--data-root / --reports-root, else the profile's own folders (its paths)."""
+    return data_root or cfg.paths.data_root, reports_root or cfg.paths.reports_root
+
+
 def _data_stage(
     stage: str,
     set_name: str,
     params: Path,
     profile: str | None,
-    data_root: Path,
-    reports_root: Path,
+    data_root: Path | None,
+    reports_root: Path | None,
     workers: int | None,
 ) -> None:
     from l2g.dataset import DatasetError
     from l2g.pipeline import run_data_stage
 
+    cfg = _config(params, profile)
+    data_root, reports_root = _roots(cfg, data_root, reports_root)
     try:
         report = run_data_stage(
             stage,
             set_name,
-            _config(params, profile),
+            cfg,
             data_root,
             reports_root,
             workers=_workers(workers),
@@ -199,8 +215,8 @@ def _register_data_stage(stage: str, set_help: str, doc: str) -> None:
         set_name: str = typer.Argument(..., metavar="SET", help=set_help),
         params: Path = ParamsOpt,
         profile: str | None = ProfileOpt,
-        data_root: Path = DataRootOpt,
-        reports_root: Path = ReportsOpt,
+        data_root: Path | None = ProfileDataOpt,
+        reports_root: Path | None = ReportsOpt,
         workers: int | None = WorkersOpt,
     ) -> None:
         _data_stage(stage, set_name, params, profile, data_root, reports_root, workers)
@@ -233,8 +249,8 @@ def data_import(
     ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
-    data_root: Path = DataRootOpt,
-    reports_root: Path = ReportsOpt,
+    data_root: Path | None = ProfileDataOpt,
+    reports_root: Path | None = ReportsOpt,
     workers: int | None = WorkersOpt,
 ) -> None:
     """Import your meshes as a set (resting poses as for the external set); then run
@@ -252,6 +268,7 @@ def data_import(
         what = "a file" if mesh_dir.exists() else "nothing there"
         fail(f"{mesh_dir}: not a directory ({what}); pass the folder of your meshes")
     cfg = _config(params, profile)
+    data_root, reports_root = _roots(cfg, data_root, reports_root)
     try:
         report = import_meshes(
             mesh_dir, data_root / name, cfg.objects.external, scale, _workers(workers)
@@ -405,7 +422,7 @@ def bench_infer(
     ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
-    data_root: Path = DataRootOpt,
+    data_root: Path | None = ProfileDataOpt,
     as_json: bool = JsonOpt,
 ) -> None:
     """Inference time per shape, raw cloud to grasps, on fixed rendered clouds; progress per
@@ -414,6 +431,7 @@ def bench_infer(
     from l2g.bench import bench_infer as run
 
     cfg = _config(params, profile)
+    data_root, _ = _roots(cfg, data_root)
     seed = cfg.train.seeds[0] if seed is None else seed
     models = _bench_models(model, cfg, data_root, seed)
     _device(device, "--device")
@@ -451,8 +469,8 @@ def train_cmd(
     seed: int = SeedOpt,
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
-    data_root: Path = DataRootOpt,
-    reports_root: Path = ReportsOpt,
+    data_root: Path | None = ProfileDataOpt,
+    reports_root: Path | None = ReportsOpt,
 ) -> None:
     """Train a model (the DVC stage train@MODEL-SEED); resumes an interrupted run."""
     from l2g.dataset import DataSet
@@ -460,6 +478,7 @@ def train_cmd(
 
     model = _model(model)
     cfg = _config(params, profile)
+    data_root, reports_root = _roots(cfg, data_root, reports_root)
     DataSet(data_root / "synthetic").read_manifest()  # before the run's folder is made
     if MODELS[model][2] == "pretrained":
         from l2g.pretrain import load_pretrained
@@ -480,8 +499,8 @@ def evaluate_cmd(
     seed: int = SeedOpt,
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
-    data_root: Path = DataRootOpt,
-    reports_root: Path = ReportsOpt,
+    data_root: Path | None = ProfileDataOpt,
+    reports_root: Path | None = ReportsOpt,
     workers: int | None = WorkersOpt,
 ) -> None:
     """Evaluate a trained model on both test sets (the DVC stage evaluate@MODEL-SEED)."""
@@ -491,6 +510,7 @@ def evaluate_cmd(
 
     model = _model(model)
     cfg = _config(params, profile)
+    data_root, reports_root = _roots(cfg, data_root, reports_root)
     checkpoint = run_checkpoint(data_root, model, seed)
     if not checkpoint.is_file():
         overlay = "" if profile is None else f" --profile {profile}"
@@ -516,7 +536,7 @@ def validate_cmd(
     ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
-    data_root: Path = DataRootOpt,
+    data_root: Path | None = ProfileDataOpt,
     workers: int | None = WorkersOpt,
     as_json: bool = JsonOpt,
 ) -> None:
@@ -528,6 +548,7 @@ def validate_cmd(
     from l2g.train import flush_denormal_arithmetic, model_from_checkpoint
 
     cfg = _config(params, profile)
+    data_root, _ = _roots(cfg, data_root)
     ecfg = cfg.evaluate
     device = _device(cfg.train.device, "train.device")
     flush_denormal_arithmetic()
@@ -569,18 +590,19 @@ def validate_cmd(
 
 @app.command("report")
 def report_cmd(params: Path = ParamsOpt, profile: str | None = ProfileOpt) -> None:
-    """Write reports/tables.md and tables.csv from reports/metrics (the DVC stage report)."""
+    """Write the profile's tables, claims and figures from its metrics (the DVC stage report;
+    the default profile's reports/tables.md, tables.csv, claims.md, figures/)."""
     from l2g.pipeline import report_stage
 
     cfg = _config(params, profile)
-    metrics = Path("reports") / "metrics"
-    if not any(metrics.glob("*.json")):
+    reports = cfg.paths.reports_root
+    if not any((reports / "metrics").glob("*.json")):
         fail(
-            f"{metrics}: no metrics to report; evaluate a model first "
+            f"{reports / 'metrics'}: no metrics to report; evaluate a model first "
             "(`l2g-exp evaluate l2g`) or run the pipeline (`dvc repro`)"
         )
-    report_stage(cfg)
-    typer.echo("wrote reports/tables.md and reports/tables.csv")
+    report_stage(cfg, reports, cfg.paths.data_root)
+    typer.echo(f"wrote {reports / 'tables.md'}, tables.csv, claims.md, figures/")
 
 
 @app.command("predict")
@@ -634,6 +656,9 @@ def predict_cmd(
             if rrd.suffix.lower() != ".rrd":
                 raise ValueError(f"--rrd {rrd}: a Rerun recording's name ends in .rrd")
             check_output(rrd, "--rrd")
+        if not cloud.is_file():
+            what = "a folder" if cloud.is_dir() else "no such file"
+            raise CloudError(f"{cloud}: {what}; give a point cloud file (.ply, .pcd, .npy, .xyz)")
         prefix = output_prefix(cloud, out)
         predictor = load_predictor(model, device, data_root)
         result = plan(predictor, cloud, camera_frame, seed, score_min)
@@ -657,55 +682,6 @@ def predict_cmd(
         typer.echo(f"recording -> {recording} (l2g-exp view {recording})")
 
 
-def profile_overrides(params: Path, profile: str) -> list[str]:
-    """The profile's keys as `dvc exp run -S` overrides ("train.steps=4000", lists and
-    strings as JSON), after checking that params.yaml with the profile is a valid config."""
-    import yaml
-
-    _config(params, profile)
-    overlay = yaml.safe_load(profile_path(params, profile).read_text()) or {}
-
-    def flat(data: dict, prefix: str = "") -> list[str]:
-        out = []
-        for key, value in data.items():
-            if isinstance(value, dict):
-                out += flat(value, f"{prefix}{key}.")
-            else:
-                out.append(f"{prefix}{key}={json.dumps(value, separators=(',', ':'))}")
-        return out
-
-    return flat(overlay)
-
-
-def repro_command(params: Path, profile: str) -> list[str]:
-    """`dvc repro` for the default profile; `dvc exp run -S ...` with another's keys."""
-    if profile == "default":
-        return ["dvc", "repro"]
-    return [
-        "dvc",
-        "exp",
-        "run",
-        *(a for o in profile_overrides(params, profile) for a in ("-S", o)),
-    ]
-
-
-def where_results_are(root: Path) -> list[str]:
-    """Lines saying where a finished run's tables, figures, recordings and dashboard are."""
-    reports = root / "reports"
-    lines = [f"tables:     {reports / 'tables.md'} (the same numbers: tables.csv)"]
-    figures = sorted((reports / "figures").glob("*.png"))
-    if figures:
-        lines.append(f"figures:    {reports / 'figures'}/ ({len(figures)} PNG)")
-    if (reports / "claims.md").is_file():
-        lines.append(f"claims:     {reports / 'claims.md'}")
-    recordings = sorted((reports / "recordings").glob("*.rrd"))
-    lines.append(
-        f"recordings: {reports / 'recordings'}/ ({len(recordings)} .rrd; l2g-exp view FILE)"
-    )
-    lines.append(f"dashboard:  l2g-exp ui, then http://127.0.0.1:5000 (store {root / 'mlflow.db'})")
-    return lines
-
-
 @app.command("repro")
 def repro_cmd(
     profile: str = typer.Option(
@@ -714,28 +690,35 @@ def repro_cmd(
     params: Path = ParamsOpt,
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the DVC command only."),
 ) -> None:
-    """Run the whole pipeline on a profile: `dvc repro` for the default; for another, `dvc
-    exp run` with the profile's keys as -S overrides (DVC writes them into params.yaml and
-    keeps the experiment: `dvc exp show` lists it, `git checkout params.yaml` goes back).
-    Prints where the tables, figures, recordings and the dashboard are."""
-    import os
-    import subprocess
+    """Run the whole pipeline on a profile: `dvc repro` for the default (data/, reports/);
+    for another, a DVC experiment (`dvc exp run` with the profile's keys as -S overrides)
+    that writes only the profile's own folders (data/profiles/NAME, reports/profiles/NAME,
+    where its params.yaml and dvc.lock are kept too) and leaves the workspace's params.yaml
+    and dvc.lock as they were; `dvc exp show` lists it. Prints where the results are."""
+    from l2g.repro import repro_command, run_profile, where_results_are
 
-    cmd = repro_command(params, profile)
+    try:
+        cmd = repro_command(params, profile)
+    except ConfigError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
     typer.echo(" ".join(cmd))
     if dry_run:
         return
-    env = dict(os.environ, DVC_NO_ANALYTICS=os.environ.get("DVC_NO_ANALYTICS", "1"))
-    code = subprocess.call(cmd, env=env)
+    try:
+        code, results = run_profile(params, profile)
+    except ConfigError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
     if code:
         raise typer.Exit(code)
-    for line in where_results_are(params.resolve().parent):
+    for line in where_results_are(params.resolve().parent, results):
         typer.echo(line)
 
 
 @app.command("ui")
 def ui_cmd(
-    port: int = typer.Option(5000, help="Port on 127.0.0.1."),
+    port: int = typer.Option(5000, min=1, max=65535, help="Port on 127.0.0.1."),
     host: str = typer.Option("127.0.0.1", help="Interface to listen on."),
 ) -> None:
     """Start the MLflow dashboard over the project's store (mlflow.db, mlartifacts/); prints

@@ -385,7 +385,10 @@ def load_pretrained(path: str | Path, deco: DeCoConfig | None = None) -> dict[st
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
-        raise ValueError(f"{path}: not a readable torch file ({err})") from None
+        raise ValueError(
+            f"{path}: not a torch file that loads safely (torch.load with weights_only=True "
+            f"refused it: {type(err).__name__})"
+        ) from None
     if not isinstance(payload, dict) or payload.get("format") != PRETRAINED_FORMAT:
         raise ValueError(f"{path}: not pretrained DeCo weights of l2g-exp")
     if payload.get("version") != PRETRAINED_VERSION:

@@ -99,29 +99,30 @@ def read_training(folder: Path, profile: str | None = None) -> list[dict[str, An
     return out
 
 
-HEADLINE_KS = ("sim_success", "coverage")
+HEADLINE = (("sim_success", "success"), ("coverage", "coverage"))  # block, name in headline
 
 
 def headline(metrics: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """The figures DVC tracks as metrics (reports/headline.json, what `dvc metrics show` and
-    `dvc exp show` print): per main model and test set, the mean over seeds of simulation
-    success and coverage at each k, views without a grasp, grasps kept per view and the
-    median inference time. Per-object and per-view figures stay in reports/metrics/."""
+    `dvc exp show` print): per test set (synthetic, external) and main model, the mean over
+    seeds of simulation success@k and coverage@k at each k, views without a grasp
+    (`empty_views`), grasps kept per view and the median inference ms. Per-object and
+    per-view figures stay in reports/metrics/."""
     out: dict[str, Any] = {}
     main = main_runs(metrics)
-    for model in _model_order({m["model"] for m in main}):
-        for test_set in sorted({m["test_set"] for m in main if m["model"] == model}):
+    for test_set in sorted({m["test_set"] for m in main}, key=lambda t: t != "synthetic-test"):
+        for model in _model_order({m["model"] for m in main if m["test_set"] == test_set}):
             runs = [m for m in main if m["model"] == model and m["test_set"] == test_set]
-            row: dict[str, Any] = {"seeds": len(runs)}
-            for block in HEADLINE_KS:
+            row: dict[str, Any] = {}
+            for block, name in HEADLINE:
                 for k in runs[0][block]:
-                    row[f"{block}@{k}"] = _stat([r[block].get(k) for r in runs])[0]
-            row["views"] = _stat([r["views"] for r in runs])[0]
-            row["views_without_grasps"] = _stat([r["views_without_grasps"] for r in runs])[0]
+                    row[f"{name}@{k}"] = _stat([r[block].get(k) for r in runs])[0]
+            row["empty_views"] = _stat([r["views_without_grasps"] for r in runs])[0]
             row["grasps_per_view"] = _stat([r["grasps_per_view"]["mean"] for r in runs])[0]
-            row["inference_ms"] = _stat([r["inference_ms"]["median"] for r in runs])[0]
-            out.setdefault(model, {})[test_set] = {
-                k: (round(v, 6) if isinstance(v, float) else v) for k, v in row.items()
+            row["ms"] = _stat([r["inference_ms"]["median"] for r in runs])[0]
+            short = test_set.removesuffix("-test")
+            out.setdefault(short, {})[model] = {
+                k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()
             }
     return out
 

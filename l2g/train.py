@@ -683,7 +683,10 @@ def load_checkpoint(path: str | Path, model: str | None = "l2g") -> dict[str, An
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
-        raise CheckpointError(f"{path}: not a readable torch checkpoint ({err})") from None
+        raise CheckpointError(
+            f"{path}: not a torch checkpoint that loads safely (torch.load with weights_only=True "
+            f"refused it: {type(err).__name__})"
+        ) from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not an l2g-exp checkpoint")
     if payload.get("version") != CHECKPOINT_VERSION:

@@ -188,7 +188,7 @@ CASES = [
     (
         "bench infer: a non-checkpoint",
         ["bench", "infer", "--model", "l2g={t}/garbage.pt", "--params", "{p}"],
-        ["garbage.pt", "not a readable torch checkpoint"],
+        ["garbage.pt", "not a torch checkpoint that loads safely"],
     ),
     (
         "bench infer: another model's checkpoint",

@@ -14,16 +14,19 @@ import pytest
 
 from l2g.dataset import DataSet, read_npz, view_points
 from l2g.recording import entity_paths, verify_rrd
-from tests.conftest import run
+from tests.conftest import SMOKE_DATA, SMOKE_PARAMS, SMOKE_REPORTS, run
 
 pytestmark = pytest.mark.slow
 RUN = "l2g-0"
+ROOTS = ("--data-root", str(SMOKE_DATA))  # the smoke profile's runs
 KS = ("10", "30", "50", "100")
 
 
 def test_metrics_files_follow_the_contract(smoke_repo: Path):
     for test_set, name in (("synthetic", "synthetic-test"), ("external", "external")):
-        m = json.loads((smoke_repo / "reports" / "metrics" / f"{RUN}-{test_set}.json").read_text())
+        m = json.loads(
+            (smoke_repo / SMOKE_REPORTS / "metrics" / f"{RUN}-{test_set}.json").read_text()
+        )
         assert m["model"] == "l2g" and m["encoder"] == "pointnet2" and m["variant"] == "full"
         assert m["seed"] == 0 and m["fraction"] == 1.0 and m["test_set"] == name
         assert m["views"] > 0 and 0 <= m["views_without_grasps"] <= m["views"]
@@ -40,9 +43,9 @@ def test_metrics_files_follow_the_contract(smoke_repo: Path):
 
 
 def test_prediction_files_are_sorted_and_simulated(smoke_repo: Path):
-    folder = smoke_repo / "data" / "eval" / RUN / "synthetic" / "predictions"
+    folder = smoke_repo / SMOKE_DATA / "eval" / RUN / "synthetic" / "predictions"
     files = sorted(folder.glob("*.npz"))
-    ds = DataSet(smoke_repo / "data" / "synthetic")
+    ds = DataSet(smoke_repo / SMOKE_DATA / "synthetic")
     views = sum(len(read_npz(ds.views(o["id"]))["offsets"]) - 1 for o in ds.objects("test"))
     assert len(files) == views
     for path in files:
@@ -54,10 +57,10 @@ def test_prediction_files_are_sorted_and_simulated(smoke_repo: Path):
 
 
 def test_tables_have_the_l2g_and_random_rows(smoke_repo: Path):
-    text = (smoke_repo / "reports" / "tables.md").read_text()
+    text = (smoke_repo / SMOKE_REPORTS / "tables.md").read_text()
     assert "Table I" in text and "Table II" in text and "Profile `smoke`" in text
     assert "| L2G |" in text and "| random candidates |" in text
-    with (smoke_repo / "reports" / "tables.csv").open() as f:
+    with (smoke_repo / SMOKE_REPORTS / "tables.csv").open() as f:
         rows = list(csv.DictReader(f))
     keys = {(r["table"], r["model"], r["metric"], r["k"]) for r in rows}
     for k in KS:
@@ -94,7 +97,7 @@ def test_runs_are_in_mlflow(smoke_repo: Path):
 
 
 def test_recordings_verify(smoke_repo: Path):
-    folder = smoke_repo / "reports" / "recordings"
+    folder = smoke_repo / SMOKE_REPORTS / "recordings"
     for name in (f"{RUN}-synthetic.rrd", f"{RUN}-external.rrd", f"train-{RUN}.rrd"):
         verify_rrd(folder / name)
     paths = entity_paths(folder / f"{RUN}-synthetic.rrd")
@@ -103,14 +106,14 @@ def test_recordings_verify(smoke_repo: Path):
 
 
 def test_training_report(smoke_repo: Path):
-    t = json.loads((smoke_repo / "reports" / "train" / f"{RUN}.json").read_text())
+    t = json.loads((smoke_repo / SMOKE_REPORTS / "train" / f"{RUN}.json").read_text())
     assert t["steps"] == 12 and t["train_views"] > 0
     assert [s for s, _ in t["sigma"]] == sorted(s for s, _ in t["sigma"])
     assert t["sigma"][-1][1] < t["sigma"][0][1]  # the temperature falls
 
 
 def _test_cloud(smoke_repo: Path) -> np.ndarray:
-    ds = DataSet(smoke_repo / "data" / "synthetic")
+    ds = DataSet(smoke_repo / SMOKE_DATA / "synthetic")
     obj = ds.objects("test")[0]
     return view_points(read_npz(ds.views(obj["id"])), 0)
 
@@ -129,7 +132,7 @@ def test_predict_cli_round_trip(smoke_repo: Path, tmp_path: Path, suffix: str):
         trimesh.PointCloud(points).export(cloud)
     out = run(
         ["l2g-exp", "predict", str(cloud), "--model", RUN, "--score-min", "0", "--rrd",
-         str(tmp_path / "p.rrd"), "--device", "cpu"],
+         str(tmp_path / "p.rrd"), "--device", "cpu", *ROOTS],
         smoke_repo,
     )  # fmt: skip
     assert "grasps in" in out.stdout
@@ -159,7 +162,7 @@ def test_predict_in_a_camera_frame(smoke_repo: Path, tmp_path: Path):
     cloud = tmp_path / "scene.npy"
     np.save(cloud, cam)
     run(["l2g-exp", "predict", str(cloud), "--model", RUN, "--score-min", "0", "--camera-frame",
-         "--device", "cpu"], smoke_repo)  # fmt: skip
+         "--device", "cpu", "--data-root", str(SMOKE_DATA)], smoke_repo)  # fmt: skip
     arrays = read_npz(tmp_path / "scene.grasps.npz")
     t = arrays["table_to_camera"]
     assert np.allclose(t[None] @ arrays["table_pose"], arrays["camera_pose"], atol=1e-9)
@@ -171,12 +174,15 @@ def test_predict_rejects_bad_clouds(smoke_repo: Path, tmp_path: Path):
     pts = _test_cloud(smoke_repo).copy()
     pts[3] = np.nan
     np.save(bad, pts)
-    proc = _fails(["l2g-exp", "predict", str(bad), "--model", RUN], smoke_repo)
+    proc = _fails(["l2g-exp", "predict", str(bad), "--model", RUN, *ROOTS], smoke_repo)
     assert "nan.npy" in proc.stderr and "NaN or infinite" in proc.stderr
     few = tmp_path / "few.npy"
     np.save(few, pts[:5])
-    assert "few.npy" in _fails(["l2g-exp", "predict", str(few), "--model", RUN], smoke_repo).stderr
-    proc = _fails(["l2g-exp", "predict", str(few), "--model", "nowhere"], smoke_repo)
+    assert (
+        "few.npy"
+        in _fails(["l2g-exp", "predict", str(few), "--model", RUN, *ROOTS], smoke_repo).stderr
+    )
+    proc = _fails(["l2g-exp", "predict", str(few), "--model", "nowhere", *ROOTS], smoke_repo)
     assert "no checkpoint found" in proc.stderr
 
 
@@ -191,18 +197,22 @@ def _fails(cmd: list[str], cwd: Path):
 
 
 def test_bench_infer_json(smoke_repo: Path):
-    out = run(["l2g-exp", "bench", "infer", "--json", "--views", "1"], smoke_repo)
+    out = run(
+        ["l2g-exp", "bench", "infer", "--json", "--views", "1", "--profile", "smoke"], smoke_repo
+    )
     result = json.loads(out.stdout)
     assert set(result) == {"l2g", "gpnet", "l2g_deco", "l2g_deco_scratch", "gpnet_deco"}
-    for timing in result.values():
-        assert set(timing) == {"median_ms", "min_ms", "max_ms", "points"}
+    for name, timing in result.items():
+        assert {"median_ms", "min_ms", "max_ms", "points", "weights"} <= set(timing)
         assert timing["points"] == 512 and timing["min_ms"] > 0
+        # the smoke profile's trained checkpoints, not fresh weights
+        assert timing["weights"].endswith(f"{SMOKE_DATA}/runs/{name}-0/checkpoint.pt"), timing
 
 
 def test_view_without_display(smoke_repo: Path):
     env_display = {k: os.environ.pop(k) for k in ("DISPLAY", "WAYLAND_DISPLAY") if k in os.environ}
     try:
-        rrd = smoke_repo / "reports" / "recordings" / f"{RUN}-synthetic.rrd"
+        rrd = smoke_repo / SMOKE_REPORTS / "recordings" / f"{RUN}-synthetic.rrd"
         proc = _fails(["l2g-exp", "view", str(rrd)], smoke_repo)
         assert "display" in proc.stderr
     finally:
@@ -210,21 +220,21 @@ def test_view_without_display(smoke_repo: Path):
 
 
 def test_deco_models_pretraining_and_their_rows(smoke_repo: Path):
-    pre = json.loads((smoke_repo / "reports" / "pretrain" / "deco.json").read_text())
+    pre = json.loads((smoke_repo / SMOKE_REPORTS / "pretrain" / "deco.json").read_text())
     assert pre["steps"] == 4 and pre["shapes"] == 16
     for when in ("before", "after"):
         assert pre[when]["noise"] > 0 and 0.0 <= pre[when]["view_match"] <= 1.0
-    verify_rrd(smoke_repo / "reports" / "recordings" / "pretrain-deco.rrd")
+    verify_rrd(smoke_repo / SMOKE_REPORTS / "recordings" / "pretrain-deco.rrd")
     for model, init in (("l2g_deco", "pretrained"), ("l2g_deco_scratch", "scratch")):
-        t = json.loads((smoke_repo / "reports" / "train" / f"{model}-0.json").read_text())
+        t = json.loads((smoke_repo / SMOKE_REPORTS / "train" / f"{model}-0.json").read_text())
         assert t["encoder"]["kind"] == "deco" and t["encoder"]["init"] == init
         assert t["encoder"]["frozen"] is True
         for test_set in ("synthetic", "external"):
             m = json.loads(
-                (smoke_repo / "reports" / "metrics" / f"{model}-0-{test_set}.json").read_text()
+                (smoke_repo / SMOKE_REPORTS / "metrics" / f"{model}-0-{test_set}.json").read_text()
             )
             assert m["model"] == model and m["encoder"] == "deco" and m["encoder_init"] == init
-    text = (smoke_repo / "reports" / "tables.md").read_text()
+    text = (smoke_repo / SMOKE_REPORTS / "tables.md").read_text()
     assert "| L2G+DeCo |" in text and "| L2G+DeCo, untrained (control) |" in text
     assert "## DeCo pretraining" in text and "measured by the authors" in text
     assert text.index("| L2G |") < text.index("| L2G+DeCo |")
@@ -242,29 +252,29 @@ def test_deco_models_pretraining_and_their_rows(smoke_repo: Path):
 
 def test_gpnet_models_are_trained_evaluated_and_tabled(smoke_repo: Path):
     for model, encoder in (("gpnet", "pointnet2"), ("gpnet_deco", "deco")):
-        t = json.loads((smoke_repo / "reports" / "train" / f"{model}-0.json").read_text())
+        t = json.loads((smoke_repo / SMOKE_REPORTS / "train" / f"{model}-0.json").read_text())
         assert t["steps"] == 12 and np.isfinite(t["final"]["loss"])
         assert "antipodal" in t["final"] and t["sigma"] == []
         for test_set in ("synthetic", "external"):
             m = json.loads(
-                (smoke_repo / "reports" / "metrics" / f"{model}-0-{test_set}.json").read_text()
+                (smoke_repo / SMOKE_REPORTS / "metrics" / f"{model}-0-{test_set}.json").read_text()
             )
             assert m["model"] == model and m["encoder"] == encoder
             share = m["proposals_per_view"]["capped_share"]  # the smoke profile caps at 2000
             assert m["proposals_per_view"]["max"] > 0 and 0.0 <= share < 1.0
-    text = (smoke_repo / "reports" / "tables.md").read_text()
+    text = (smoke_repo / SMOKE_REPORTS / "tables.md").read_text()
     assert "| GPNet |" in text and "| GPNet+DeCo |" in text
 
 
 def test_timing_study_times_every_model_on_the_same_clouds(smoke_repo: Path):
-    timing = json.loads((smoke_repo / "reports" / "timing.json").read_text())
+    timing = json.loads((smoke_repo / SMOKE_REPORTS / "timing.json").read_text())
     models = {"l2g", "gpnet", "l2g_deco", "l2g_deco_scratch", "gpnet_deco"}
     variants = {"l2g.no_sample", "l2g.fps", "l2g.no_proj"}  # the ablation's, at its budget
     assert set(timing["models"]) == models | variants and timing["test_set"] == "synthetic-test"
     for key in variants:
         entry = timing["models"][key]
         assert (entry["model"], entry["variant"], entry["steps"]) == ("l2g", key[4:], 6)
-    ds = DataSet(smoke_repo / "data" / "synthetic")
+    ds = DataSet(smoke_repo / SMOKE_DATA / "synthetic")
     first = {f"{o['id']}/view_0" for o in ds.objects("test")}
     assert first <= set(timing["views"]) and len(timing["views"]) == timing["clouds"]
     for model, r in timing["models"].items():
@@ -272,13 +282,13 @@ def test_timing_study_times_every_model_on_the_same_clouds(smoke_repo: Path):
     for model in ("gpnet", "gpnet_deco"):  # every proposal scored: no cap in this study
         r = timing["models"][model]
         assert r["capped"] == 0 and r["proposals"]["min"] > 0
-    m = json.loads((smoke_repo / "reports" / "metrics" / "gpnet-0-synthetic.json").read_text())
+    m = json.loads((smoke_repo / SMOKE_REPORTS / "metrics" / "gpnet-0-synthetic.json").read_text())
     assert m["proposal_cap"] == 2000 and m["views_per_object"] == 0
-    text = (smoke_repo / "reports" / "tables.md").read_text()
+    text = (smoke_repo / SMOKE_REPORTS / "tables.md").read_text()
     assert "## Time complexity" in text and "no cap" in text
     section = text[text.index("## Time complexity") :]
     assert "| GPNet |" in section and "| L2G |" in section
-    with (smoke_repo / "reports" / "tables.csv").open() as f:
+    with (smoke_repo / SMOKE_REPORTS / "tables.csv").open() as f:
         keys = {(r["table"], r["model"], r["metric"]) for r in csv.DictReader(f)}
     assert ("Timing", "gpnet", "inference_ms_max") in keys
 
@@ -296,7 +306,7 @@ def test_timing_study_times_every_model_on_the_same_clouds(smoke_repo: Path):
 def test_views_per_object_takes_the_first_views(smoke_repo: Path):
     from l2g.evaluate import predict_set, test_objects
 
-    ds, objects = test_objects(smoke_repo / "data", "synthetic")
+    ds, objects = test_objects(smoke_repo / SMOKE_DATA, "synthetic")
     calls = []
 
     def predictor(points: np.ndarray, rng: np.random.Generator) -> str:
@@ -313,7 +323,7 @@ def test_views_per_object_takes_the_first_views(smoke_repo: Path):
 def test_claims_and_figures_are_written(smoke_repo: Path):
     from l2g.claims import NOT_REPRODUCED, PAPER_CLAIMS, TIMING_CLAIMS
 
-    text = (smoke_repo / "reports" / "claims.md").read_text()
+    text = (smoke_repo / SMOKE_REPORTS / "claims.md").read_text()
     assert "Profile `smoke`" in text and "## Not reproduced" in text
     for claim in (*PAPER_CLAIMS, *TIMING_CLAIMS):
         assert claim.text in text, claim.id
@@ -323,15 +333,15 @@ def test_claims_and_figures_are_written(smoke_repo: Path):
     assert rows and any(v in rows[0] for v in ("holds", "does not hold", "inconclusive"))
     quarter = next(line for line in text.splitlines() if "0.25 of the data" in line)
     assert "not measured" in quarter  # the smoke profile's only fraction is 0.5
-    timing = json.loads((smoke_repo / "reports" / "timing.json").read_text())
+    timing = json.loads((smoke_repo / SMOKE_REPORTS / "timing.json").read_text())
     assert all(len(r["ms"]) == timing["clouds"] for r in timing["models"].values())
-    figures = smoke_repo / "reports" / "figures"
+    figures = smoke_repo / SMOKE_REPORTS / "figures"
     names = {p.name for p in figures.glob("*.png")}
     assert {"success_coverage-synthetic.png", "success_coverage-external.png"} <= names
     assert "qualitative-external.png" in names
     for path in figures.glob("*.png"):
         assert path.read_bytes()[:4] == b"\x89PNG"
-    verify_rrd(smoke_repo / "reports" / "recordings" / "qualitative-external.rrd")
+    verify_rrd(smoke_repo / SMOKE_REPORTS / "recordings" / "qualitative-external.rrd")
 
 
 def test_every_study_is_trained_evaluated_tracked_and_drawn(smoke_repo: Path):
@@ -341,22 +351,24 @@ def test_every_study_is_trained_evaluated_tracked_and_drawn(smoke_repo: Path):
     from l2g.studies import study_runs
     from l2g.train import load_checkpoint
 
-    config = load_config(smoke_repo / "params.yaml")
+    config = load_config(smoke_repo / SMOKE_PARAMS)
     runs = study_runs(config)
     assert {r.study for r in runs} == {"reference", "ablation", "robustness", "fractions"}
     client = MlflowClient(tracking_uri=f"sqlite:///{smoke_repo / 'mlflow.db'}")
     for study_run in runs:
         name = study_run.name(0)
-        m = json.loads((smoke_repo / "reports" / "metrics" / f"{name}-synthetic.json").read_text())
+        m = json.loads(
+            (smoke_repo / SMOKE_REPORTS / "metrics" / f"{name}-synthetic.json").read_text()
+        )
         want = study_run.fields(config)
         assert {k: m[k] for k in want} == want and m["test_set"] == "synthetic-test", name
-        assert not (smoke_repo / "reports" / "metrics" / f"{name}-external.json").exists()
+        assert not (smoke_repo / SMOKE_REPORTS / "metrics" / f"{name}-external.json").exists()
         if study_run.study != "reference":  # the main run's checkpoint at that step
-            t = json.loads((smoke_repo / "reports" / "train" / f"{name}.json").read_text())
+            t = json.loads((smoke_repo / SMOKE_REPORTS / "train" / f"{name}.json").read_text())
             assert t["steps"] == want["steps"] and t["study"] == study_run.study, name
-    ref = load_checkpoint(smoke_repo / "data" / "runs" / "l2g-0" / "step-6.pt")
+    ref = load_checkpoint(smoke_repo / SMOKE_DATA / "runs" / "l2g-0" / "step-6.pt")
     assert ref["step"] == config.studies.steps == 6
-    half = json.loads((smoke_repo / "reports" / "train" / "gpnet.f0.5-0.json").read_text())
+    half = json.loads((smoke_repo / SMOKE_REPORTS / "train" / "gpnet.f0.5-0.json").read_text())
     assert half["steps"] == 6 and half["fraction"] == 0.5  # equal epochs: half of 12
 
     for study in ("ablation", "robustness", "fractions"):
@@ -368,30 +380,34 @@ def test_every_study_is_trained_evaluated_tracked_and_drawn(smoke_repo: Path):
         for tags in found.values():
             assert tags["study"] in (study, "reference"), study
             assert {"model", "variant", "seed", "fraction"} <= set(tags), study
-    figures = smoke_repo / "reports" / "figures"
+    figures = smoke_repo / SMOKE_REPORTS / "figures"
     for name in ("ablation", "sweep-m", "sweep-nn", "fractions"):
         assert (figures / f"{name}.png").stat().st_size > 10_000, name
-    text = (smoke_repo / "reports" / "tables.md").read_text()
+    text = (smoke_repo / SMOKE_REPORTS / "tables.md").read_text()
     assert "## Studies" in text and "L2G (FPS)" in text
-    claims = (smoke_repo / "reports" / "claims.md").read_text()
+    claims = (smoke_repo / SMOKE_REPORTS / "claims.md").read_text()
     assert "FPS in place of the learned sampler" in claims and "M 12" in claims
 
 
 def test_validate_evaluates_the_validation_objects_and_writes_nothing(
     smoke_repo: Path, tmp_path: Path
 ):
-    ds = DataSet(smoke_repo / "data" / "synthetic")
+    ds = DataSet(smoke_repo / SMOKE_DATA / "synthetic")
     val = ds.objects("val")
     views = sum(len(read_npz(ds.views(o["id"]), ("offsets",))["offsets"]) - 1 for o in val)
-    before = sorted(p for p in (smoke_repo / "reports").rglob("*"))
-    proc = run(["l2g-exp", "validate", f"data/runs/{RUN}/checkpoint.pt", "--json"], smoke_repo)
+    before = sorted(p for p in (smoke_repo / SMOKE_REPORTS).rglob("*"))
+    checkpoint = SMOKE_DATA / "runs" / RUN / "checkpoint.pt"
+    proc = run(["l2g-exp", "validate", str(checkpoint), "--json", "--profile", "smoke"], smoke_repo)
     out = json.loads(proc.stdout)
     assert out["model"] == "l2g" and out["step"] == 12 and val
     assert out["views"] == views  # the smoke profile evaluates every view (views_per_object 0)
     for k in KS:
         ok, zero = out["sim_success"][k], out["sim_success_zero"][k]
         assert zero is not None and 0 <= zero <= (ok if ok is not None else 0) + 1e-9
-    assert sorted(p for p in (smoke_repo / "reports").rglob("*")) == before
+    assert sorted(p for p in (smoke_repo / SMOKE_REPORTS).rglob("*")) == before
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
-    assert "bad.pt" in _fails(["l2g-exp", "validate", str(bad)], smoke_repo).stderr
+    assert (
+        "bad.pt"
+        in _fails(["l2g-exp", "validate", str(bad), "--profile", "smoke"], smoke_repo).stderr
+    )

@@ -171,12 +171,9 @@ def test_a_report_reads_only_its_own_profiles_runs(tmp_path: Path) -> None:
 
 def test_headline_holds_the_main_runs_figures_only() -> None:
     head = report.headline(RUNS)
-    assert set(head) == {"l2g", "gpnet"}  # main runs only: no study run
-    row = head["l2g"]["synthetic-test"]
-    assert row["seeds"] == 2
-    assert row["sim_success@10"] == pytest.approx(0.7) and row["coverage@100"] == pytest.approx(0.7)
-    assert row["views_without_grasps"] == 0 and row["grasps_per_view"] == 3.0
-    assert row["inference_ms"] == 20.0
-    keys = set(row)
-    assert not any("rule" in k or "object" in k for k in keys)
-    assert len(json.dumps(head)) < 2000
+    assert set(head) == {"synthetic"} and set(head["synthetic"]) == {"l2g", "gpnet"}
+    row = head["synthetic"]["l2g"]  # main runs only: no study run; the mean of seeds 0, 1
+    assert row["success@10"] == pytest.approx(0.7) and row["coverage@100"] == pytest.approx(0.7)
+    assert row["empty_views"] == 0 and row["grasps_per_view"] == 3.0 and row["ms"] == 20.0
+    assert set(row) == {*(f"{b}@{k}" for b in ("success", "coverage") for k in KS),
+                        "empty_views", "grasps_per_view", "ms"}  # fmt: skip

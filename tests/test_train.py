@@ -235,7 +235,7 @@ def test_checkpoint_round_trip_and_refusals(tiny_data: Path, tmp_path: Path):
         T.load_checkpoint(result.checkpoint, "gpnet")
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a checkpoint")
-    with pytest.raises(T.CheckpointError, match="garbage.pt: not a readable"):
+    with pytest.raises(T.CheckpointError, match="garbage.pt: not a torch checkpoint that loads"):
         T.load_checkpoint(garbage)
     foreign = tmp_path / "foreign.pt"
     torch.save({"state_dict": {}}, foreign)
@@ -263,7 +263,7 @@ def test_dvc_train_and_evaluate_deps_list_the_model_code():
         assert deps == wanted, stage
     deco = {f"l2g/{name}" for name in T.DECO_CODE}
     deps = {d for d in stages["train_deco"]["deps"] if d.startswith("l2g/")}
-    assert wanted | deco <= deps and "data/pretrain/deco.pt" in stages["train_deco"]["deps"]
+    assert wanted | deco <= deps and "${paths.data}/pretrain/deco.pt" in stages["train_deco"]["deps"]
     assert set(T.train_code("l2g_deco")) - set(T.train_code("l2g")) == set(T.DECO_CODE)
     deps = {d for d in stages["evaluate_deco"]["deps"] if d.startswith("l2g/models")}
     assert deps == wanted | {"l2g/models/deco.py"}
