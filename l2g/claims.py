@@ -98,6 +98,22 @@ def bootstrap(
     return estimate, float(low), float(high)
 
 
+POWER = 0.8  # the power the detectable difference is stated at
+
+
+def detectable(low: float, high: float, level: float = 0.95, power: float = POWER) -> float:
+    """The smallest true difference this test would find (interval wholly above 0) with
+    probability `power`, at the spread its own bootstrap interval shows: with the
+    interval's standard error se = (high - low) / (2 z_(1+level)/2), (z_(1+level)/2 +
+    z_power) x se (2.80 se at 95% and 80%). A claim whose effect is smaller than this is
+    left inconclusive by a test set of this size."""
+    from statistics import NormalDist
+
+    z_level = NormalDist().inv_cdf(0.5 + level / 2.0)
+    se = (high - low) / (2.0 * z_level)
+    return float((z_level + NormalDist().inv_cdf(power)) * se)
+
+
 def verdict(low: float, high: float, threshold: float) -> str:
     """The rule of the module docstring."""
     if low > threshold:
@@ -311,6 +327,12 @@ def term_values(metrics: Sequence[Mapping[str, Any]], term: Term) -> tuple[list[
     return per_object(runs, term.metric, term.k)
 
 
+def _kept(parts: Sequence[tuple[list[str], np.ndarray]]) -> int:
+    """The test objects a combination's bootstrap keeps: a value in every term and seed."""
+    finite = [np.isfinite(np.atleast_2d(v)).all(0) for _, v in parts]
+    return int(np.logical_and.reduce(finite).sum())
+
+
 def _not_measured(claim: PaperClaim, reason: str) -> dict[str, Any]:
     return {"id": claim.id, "claim": claim.text, "section": claim.section, "kind": claim.kind,
             "verdict": "not measured", "reason": reason, "per_k": []}  # fmt: skip
@@ -350,7 +372,9 @@ def check_paper_claim(
                              "verdict": INCONCLUSIVE})  # fmt: skip
                 continue
             rule = verdict(low, high, 0.0) if claim.kind == "greater" else same_verdict(low, high)
-            rows.append({**row, "estimate": estimate, "low": low, "high": high, "verdict": rule})
+            rows.append({**row, "estimate": estimate, "low": low, "high": high,
+                         "detectable": detectable(low, high), "objects": _kept(parts),
+                         "verdict": rule})  # fmt: skip
     return {
         "id": claim.id,
         "claim": claim.text,
@@ -547,6 +571,7 @@ def check_timing_claim(
     rule = verdict(low, high, claim.threshold)
     return {**row, "threshold": claim.threshold, "verdict": rule,
             "per_k": [{"k": None, "estimate": estimate, "low": low, "high": high,
+                       "detectable": detectable(low, high), "objects": len(fast),
                        "verdict": rule}]}  # fmt: skip
 
 
@@ -564,7 +589,11 @@ RULES = (
     "value and k and combined by the same rule. A timing claim compares "
     "log10 of the time ratio per cloud (the timing study's clouds) with its threshold by the "
     "'greater' rule. The rules and the claims were written before any run; nothing is "
-    "tuned on the test sets."
+    "tuned on the test sets. 'Detectable' is the power of each test at this test set's "
+    f"size: the smallest true difference it would find with {100 * POWER:.0f}% probability, "
+    "(1.96 + 0.84) x the standard error its own interval shows; an effect smaller than that "
+    "is left inconclusive here, whether or not it is real (more test objects shrink it as "
+    "1 / sqrt(objects))."
 )
 
 
@@ -579,28 +608,31 @@ def claims_markdown(rows: Sequence[Mapping[str, Any]], profile: str, commit: str
         "",
         RULES,
         "",
-        "| claim | section | setting, k | ours | 95% interval | verdict there | verdict |",
-        "|---|---|---|---|---|---|---|",
+        "| claim | section | setting, k | ours | 95% interval | detectable | objects "
+        "| verdict there | verdict |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         if not row["per_k"]:
-            lines.append(f"| {row['claim']} | {row['section']} | | | | | {row['verdict']} "
+            lines.append(f"| {row['claim']} | {row['section']} | | | | | | | {row['verdict']} "
                          f"({row.get('reason', '')}) |")  # fmt: skip
             continue
         scale, unit = (1.0, "") if row.get("kind") == "ratio" else (100.0, " pts")
         for i, r in enumerate(row["per_k"]):
             first = i == 0
             if r["estimate"] is None:
-                ours, interval = "no object with grasps from every run", ""
+                ours, interval, power = "no object with grasps from every run", "", ""
             else:
                 ours = f"{scale * r['estimate']:+.2f}{unit}"
                 interval = f"[{scale * r['low']:+.2f}, {scale * r['high']:+.2f}]"
+                power = f"{scale * r['detectable']:.2f}{unit}" if "detectable" in r else ""
             at = ", ".join(
                 ([r["at"]] if r.get("at") else []) + ([f"{r['k']}%"] if r["k"] is not None else [])
             )
             lines.append(
                 f"| {row['claim'] if first else ''} | {row['section'] if first else ''} | "
-                f"{at} | {ours} | {interval} | {r['verdict']} | {row['verdict'] if first else ''} |"
+                f"{at} | {ours} | {interval} | {power} | {r.get('objects', '')} | "
+                f"{r['verdict']} | {row['verdict'] if first else ''} |"
             )
     lines += ["", "## Not reproduced", ""]
     lines += [f"- {what}: {why}." for what, why in NOT_REPRODUCED]

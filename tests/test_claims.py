@@ -271,3 +271,43 @@ def test_fraction_claim_covers_every_studied_fraction_and_the_main_runs() -> Non
     studies = ("Sampling ablation", "Robustness", "Sample complexity")
     assert all(r["verdict"] == "not measured" for r in rows.values() if r["section"] in studies)
     assert rows["l2g<<gpnet"]["verdict"] == "not measured"
+
+
+def test_detectable_difference_matches_the_known_standard_error() -> None:
+    """Paired differences of spread sigma over n objects: the bootstrap's standard error is
+    sigma / sqrt(n), so the test finds, with 80% power, differences of 2.80 sigma / sqrt(n);
+    four times the objects halve it."""
+    from l2g.claims import detectable
+
+    rng = np.random.default_rng(3)
+    for n in (100, 400):
+        d = rng.permutation(np.r_[np.zeros(n // 2), np.ones(n // 2)])  # sigma 0.5 exactly
+        _, low, high = bootstrap(d, np.zeros(n), n_boot=4000)
+        expected = (1.959964 + 0.841621) * 0.5 / np.sqrt(n)
+        assert detectable(low, high) == pytest.approx(expected, rel=0.08), n
+    assert detectable(-0.1, 0.1) == pytest.approx(2.801585 * 0.1 / 1.959964, rel=1e-5)
+
+
+def test_claims_table_states_the_detectable_difference_and_the_objects() -> None:
+    from l2g.claims import GPNET, L2G, PROC, PaperClaim, Term, check_paper_claim, claims_markdown
+
+    rng = np.random.default_rng(4)
+    objs = [f"o{i}" for i in range(40)]
+
+    def run(model: str, mean: float) -> dict:
+        values = np.clip(rng.normal(mean, 0.2, size=len(objs)), 0, 1)
+        pairs = zip(objs, values, strict=True)
+        per_object = {o: {"sim_success": {"10": float(v)}} for o, v in pairs}
+        return {"model": model, "test_set": PROC, "seed": 0, "objects": per_object}
+
+    claim = PaperClaim(
+        "x", "L2G beats GPNet", "test", ks=(10,), terms=lambda k: (Term(1.0, L2G, k=k),
+                                                                  Term(-1.0, GPNET, k=k))
+    )  # fmt: skip
+    row = check_paper_claim(claim, [run("l2g", 0.6), run("gpnet", 0.4)])
+    (at_k,) = row["per_k"]
+    assert at_k["objects"] == 40
+    assert 0.05 < at_k["detectable"] < 0.25  # about 2.8 x 0.28 / sqrt(40) = 0.12
+    text = claims_markdown([row], "p", "c")
+    assert "| detectable | objects |" in text
+    assert f"{100 * at_k['detectable']:.2f} pts | 40 |" in text
