@@ -17,7 +17,7 @@ import csv
 import io
 import json
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -66,37 +66,33 @@ BLOCKS = (
 )
 
 
+def _json_files(folder: Path) -> Iterator[tuple[Path, dict[str, Any]]]:
+    """(path, content) of every JSON file in folder, by name; a broken file is an error
+    naming it."""
+    for path in sorted(Path(folder).glob("*.json")):
+        try:
+            yield path, json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise ValueError(f"{path}: not valid JSON ({err})") from None
+
+
 def read_metrics(folder: Path, profile: str | None = None) -> list[dict[str, Any]]:
     """Every metrics JSON in folder, sorted by file name; a broken file is an error naming it.
     With `profile`, only the runs that profile made (a file's "profile" field): a report never
     mixes another profile's runs into its tables and claims."""
     out = []
-    for path in sorted(Path(folder).glob("*.json")):
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{path}: not valid JSON ({err})") from None
+    for path, data in _json_files(folder):
         if "test_set" not in data or "model" not in data:
             raise ValueError(f"{path}: not a metrics file (no test_set / model)")
-        if profile is not None and data.get("profile") != profile:
-            continue
-        data["_file"] = path.name
-        out.append(data)
+        if profile is None or data.get("profile") == profile:
+            out.append({**data, "_file": path.name})
     return out
 
 
 def read_training(folder: Path, profile: str | None = None) -> list[dict[str, Any]]:
     """Every training report in folder (reports/train/*.json), of `profile`'s runs only when
     given; a broken file is an error naming it."""
-    out = []
-    for path in sorted(Path(folder).glob("*.json")):
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as err:
-            raise ValueError(f"{path}: not valid JSON ({err})") from None
-        if profile is None or data.get("profile") == profile:
-            out.append(data)
-    return out
+    return [d for _, d in _json_files(folder) if profile is None or d.get("profile") == profile]
 
 
 HEADLINE = (("sim_success", "success"), ("coverage", "coverage"))  # block, name in headline
