@@ -277,14 +277,21 @@ def _log_grasps(rec: rr.RecordingStream, a: Mapping[str, np.ndarray], ks: Sequen
         if count == 0:
             rec.log(entity, rr.Clear(recursive=False), strict=True)
             continue
-        strips = rr.LineStrips3D(
-            lines[: STRIPS_PER_GRASP * count],
-            radii=LINE_RADIUS,
-            colors=np.repeat(colours[:count], STRIPS_PER_GRASP, axis=0),
-            labels=np.repeat(labels[:count], STRIPS_PER_GRASP).tolist(),
-            show_labels=False,
-        )
-        rec.log(entity, strips, strict=True)
+        rec.log(entity, gripper_strips(lines, colours, labels, count), strict=True)
+
+
+def gripper_strips(
+    lines: np.ndarray, colours: np.ndarray, labels: Sequence[str], count: int
+) -> rr.LineStrips3D:
+    """The first `count` grasps' gripper wireframes (`gripper_lines`, STRIPS_PER_GRASP strips
+    a grasp), each grasp in its colour (count, 3) and with its hover label."""
+    return rr.LineStrips3D(
+        lines[: STRIPS_PER_GRASP * count],
+        radii=LINE_RADIUS,
+        colors=np.repeat(np.asarray(colours)[:count], STRIPS_PER_GRASP, axis=0),
+        labels=np.repeat(list(labels)[:count], STRIPS_PER_GRASP).tolist(),
+        show_labels=False,
+    )
 
 
 def record_scalars(

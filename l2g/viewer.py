@@ -40,12 +40,11 @@ from l2g.grasp import matrix_to_quat_wxyz, top_count
 from l2g.recording import (
     CLOUD_COLOUR,
     CLOUD_RADIUS,
-    LINE_RADIUS,
-    STRIPS_PER_GRASP,
     TOP_K,
     RecordingError,
     _recording,
     gripper_lines,
+    gripper_strips,
     last_message,
     open_viewer,
 )
@@ -151,13 +150,7 @@ def record_grasps(
             count = top_count(n, k)
             if count == 0:
                 continue
-            strips = rr.LineStrips3D(
-                lines[: STRIPS_PER_GRASP * count],
-                radii=LINE_RADIUS,
-                colors=np.repeat(colours[:count], STRIPS_PER_GRASP, axis=0),
-                labels=np.repeat(labels[:count], STRIPS_PER_GRASP).tolist(),
-                show_labels=False,
-            )
+            strips = gripper_strips(lines, colours, labels, count)
             rec.log(f"grasps/top_{k:03d}", strips, static=True, strict=True)
         if pregrasp_centres is not None and n:
             count = top_count(n, APPROACH_TOP_K)
