@@ -386,7 +386,7 @@ def test_a_few_steps_lower_the_loss() -> None:
     indices = net.encoder.precompute(cloud_n)
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     losses = []
-    for _ in range(60):
+    for _ in range(100):
         total, parts = G.gpnet_loss(net.forward_train(cloud_n, batch, indices), batch)
         opt.zero_grad()
         total.backward()

@@ -222,3 +222,27 @@ def test_sampling_ablation_variants_forward_loss_and_predict() -> None:
             torch.testing.assert_close(p["c1"], cloud[b, p["indices"]])
     fps = tiny_net(variant="fps").fixed_contacts(cloud)
     assert len(set(fps[0].tolist())) == M and fps[0, 0] == 0  # distinct, from point 0
+
+
+def test_the_authors_initialisation_of_encoder_and_heads() -> None:
+    """Every Linear layer of the PointNet++ encoder and of the sampler, regressor and
+    classifier: kaiming_normal_ weights (std sqrt(2 / fan_in)) and zero biases, as the
+    authors' pytorch_utils helpers (REFERENCE.md); the point features then vary across a
+    cloud at initialisation (torch's default init leaves them nearly constant)."""
+    torch.manual_seed(0)
+    enc = PointNet2Config().scaled(npoint_factor=0.125)  # the paper's widths, N = 256 points
+    net = L2GNet(L2GConfig(encoder=enc, m=M, nn=NN, k=4))
+    layers = {n: m for n, m in net.named_modules() if isinstance(m, torch.nn.Linear)}
+    assert {n.split(".")[0] for n in layers} == {"encoder", "sampler", "regressor", "classifier"}
+    for name, layer in layers.items():
+        assert not layer.bias.any(), name
+        fan_in = layer.weight.shape[1]
+        if layer.weight.numel() >= 4096:  # enough weights for a 10% estimate of the spread
+            std = layer.weight.std().item()
+            assert std == pytest.approx((2.0 / fan_in) ** 0.5, rel=0.1), name
+    assert isinstance(net.classifier.embed[-1], torch.nn.ReLU)  # the embedding's final ReLU
+    cloud, _ = tiny_batch()
+    with torch.no_grad():
+        points, _ = net.encoder(cloud)  # (1, N, C)
+    spread = points.std(dim=1).mean() / points.abs().mean()
+    assert spread > 0.02, float(spread)  # torch default init: 4e-4

@@ -263,7 +263,8 @@ def test_dvc_train_and_evaluate_deps_list_the_model_code():
         assert deps == wanted, stage
     deco = {f"l2g/{name}" for name in T.DECO_CODE}
     deps = {d for d in stages["train_deco"]["deps"] if d.startswith("l2g/")}
-    assert wanted | deco <= deps and "${paths.data}/pretrain/deco.pt" in stages["train_deco"]["deps"]
+    assert wanted | deco <= deps
+    assert "${paths.data}/pretrain/deco.pt" in stages["train_deco"]["deps"]
     assert set(T.train_code("l2g_deco")) - set(T.train_code("l2g")) == set(T.DECO_CODE)
     deps = {d for d in stages["evaluate_deco"]["deps"] if d.startswith("l2g/models")}
     assert deps == wanted | {"l2g/models/deco.py"}

@@ -22,6 +22,7 @@ from l2g.models.pointnet2 import (
     PointNet2Indices,
     farthest_point_sample,
     gather_points,
+    kaiming_init_,
     sample_centres,
     square_distances,
 )
@@ -206,14 +207,17 @@ class GraspClassifier(nn.Module):
     """Grasp logits (B, G) from the neighbourhood features (B, G, nn, C) of the first contacts
     and the grasps' second contacts (B, G, 3) and cosines (B, G).
 
-    (c2 ++ cos) -> 64 -> C is added to every neighbour's features, aggregated over the nn
-    neighbours (`NeighbourhoodAggregate`), then C -> 512 -> 256 -> 1, ReLU between. Returns logits;
+    (c2 ++ cos) -> 64 -> C (ReLU after each) is added to every neighbour's features,
+    aggregated over the nn neighbours (`NeighbourhoodAggregate`), then C -> 512 -> 256 -> 1,
+    ReLU between. Returns logits;
     `probabilities` applies the sigmoid (BCE is taken on the logits, for numerical stability).
     """
 
     def __init__(self, channels: int, nn_: int) -> None:
         super().__init__()
-        self.embed = nn.Sequential(nn.Linear(4, 64), nn.ReLU(), nn.Linear(64, channels))
+        self.embed = nn.Sequential(
+            nn.Linear(4, 64), nn.ReLU(), nn.Linear(64, channels), nn.ReLU()
+        )  # the authors' embedding ends in a ReLU too
         self.aggregate = NeighbourhoodAggregate(channels, nn_)
         self.head = nn.Sequential(
             nn.ReLU(),
@@ -253,6 +257,9 @@ class L2GNet(nn.Module):
         self.projection = SoftProjection(cfg.k, cfg.t_init, cfg.sigma_floor)
         self.regressor = GraspRegressor(c, cfg.nn)
         self.classifier = GraspClassifier(c, cfg.nn)
+        for head in (self.sampler, self.regressor, self.classifier):  # as the authors' heads
+            if head is not None:
+                kaiming_init_(head)
 
     @property
     def learned(self) -> bool:

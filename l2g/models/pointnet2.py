@@ -141,9 +141,25 @@ def three_nn_interpolate(xyz_dst: Tensor, xyz_src: Tensor, feats_src: Tensor) ->
     return interpolate(feats_src, *three_nn(xyz_dst, xyz_src))
 
 
+def kaiming_init_(module: nn.Module) -> nn.Module:
+    """The authors' initialisation (their pytorch_utils SharedMLP / FC helpers, REFERENCE.md
+    "L2G details (code)"): every Linear layer of `module` gets kaiming_normal_ weights
+    (fan-in, ReLU gain: std sqrt(2 / fan_in)) and zero biases, in place of torch's default
+    (kaiming_uniform with a = sqrt(5), std sqrt(1 / (3 fan_in)), and uniform biases). With
+    torch's default the point features hardly vary across a cloud at initialisation and
+    the gradient reaching the first layers is orders of magnitude smaller."""
+    for layer in module.modules():
+        if isinstance(layer, nn.Linear):
+            nn.init.kaiming_normal_(layer.weight, nonlinearity="relu")
+            if layer.bias is not None:
+                nn.init.zeros_(layer.bias)
+    return module
+
+
 def _shared_mlp(in_channels: int, widths: tuple[int, ...]) -> nn.Sequential:
-    """Per-point Linear + ReLU layers: the reference's shared 1x1 convolutions (same maths and
-    same default init) applied channels-last, without batch norm."""
+    """Per-point Linear + ReLU layers: the reference's shared 1x1 convolutions (the same maths)
+    applied channels-last, without batch norm; initialised as the reference by
+    `PointNet2MSG` (`kaiming_init_`)."""
     layers: list[nn.Module] = []
     for width in widths:
         layers += [nn.Linear(in_channels, width), nn.ReLU()]
@@ -341,6 +357,7 @@ class PointNet2MSG(nn.Module):
         for skip, mlp in zip(skips, cfg.fp_mlps, strict=True):
             self.fp.append(FeaturePropagation(in_channels + skip, mlp))
             in_channels = mlp[-1]
+        kaiming_init_(self)
 
     def _levels(self, points: Tensor, centres: tuple[Tensor, ...]) -> list[Tensor]:
         """xyz of every level, the cloud first: (B, N, 3), (B, S_1, 3), ..."""
