@@ -16,7 +16,9 @@ import contextlib
 import fcntl
 import json
 import os
+import shutil
 import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -123,10 +125,10 @@ def profile_workspace(params: Path, profile: str) -> Iterator[Path]:
         try:
             yield results
         finally:
-            if lock.is_file():
+            if lock.is_file():  # DVC ran stages: keep what it made them with
                 write_bytes(kept, lock.read_bytes())
-            if params.is_file():
-                write_bytes(results / "params.yaml", params.read_bytes())
+                if params.is_file():
+                    write_bytes(results / "params.yaml", params.read_bytes())
             for path, data in saved.items():
                 if data is None:
                     path.unlink(missing_ok=True)
@@ -134,12 +136,22 @@ def profile_workspace(params: Path, profile: str) -> Iterator[Path]:
                     write_bytes(path, data)
 
 
+def dvc_executable() -> str:
+    """The dvc of this environment (beside the running Python, so `.venv/bin/l2g-exp repro`
+    works without the venv on PATH), else the one on PATH."""
+    beside = Path(sys.executable).parent / "dvc"
+    found = str(beside) if beside.is_file() else shutil.which("dvc")
+    if found is None:
+        raise ConfigError("dvc: not found beside this Python or on PATH; install the project")
+    return found
+
+
 def run_profile(params: Path, profile: str) -> tuple[int, Path]:
     """Run the pipeline on a profile (the command of `repro_command`); returns DVC's exit
     code and the profile's results folder."""
     params = Path(params).resolve()
     env = dict(os.environ, DVC_NO_ANALYTICS=os.environ.get("DVC_NO_ANALYTICS", "1"))
-    cmd = repro_command(params, profile)
+    cmd = [dvc_executable(), *repro_command(params, profile)[1:]]
     if profile == DEFAULT:
         return subprocess.call(cmd, env=env, cwd=params.parent), results_folder(params, profile)
     with profile_workspace(params, profile) as results:

@@ -31,9 +31,15 @@ TINY_MODEL = ModelConfig(
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """An untrained tiny L2G saved as `l2g-exp train` saves one."""
+    """An untrained tiny L2G saved as `l2g-exp train` saves one; its regressor's last layer
+    zeroed, so that every second contact is the normalised box's centre and the grasps on
+    the box's lower half fit the gripper (untrained, the authors' init puts the second
+    contacts at the box's corners, wider than any gripper)."""
     torch.manual_seed(0)
     net = build_model("l2g", TINY_MODEL)
+    with torch.no_grad():
+        net.regressor.c2_head[-1].weight.zero_()
+        net.regressor.c2_head[-1].bias.zero_()
     path = tmp_path_factory.mktemp("run") / "checkpoint.pt"
     save_checkpoint(
         path,
@@ -191,7 +197,7 @@ def test_bad_inputs_are_one_line_errors(checkpoint: Path, cloud: Path, tmp_path:
     assert "--seed -1" in error_line(predict(str(cloud), *model, "--seed", "-1"))
     assert "no checkpoint found" in error_line(predict(str(cloud), "--model", "nowhere"))
     missing = tmp_path / "missing.ply"
-    assert f"{missing}: file not found" in error_line(predict(str(missing), *model))
+    assert f"{missing}: no such file" in error_line(predict(str(missing), *model))
     # nothing was written by any of them
     assert sorted(p.name for p in tmp_path.iterdir()) == ["box.npy", "notes.txt"]
 
