@@ -151,6 +151,8 @@ def run_profile(params: Path, profile: str) -> tuple[int, Path]:
     code and the profile's results folder."""
     params = Path(params).resolve()
     env = dict(os.environ, DVC_NO_ANALYTICS=os.environ.get("DVC_NO_ANALYTICS", "1"))
+    # the stages' `python` must be this environment's, as `dvc` is, venv on PATH or not
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     cmd = [dvc_executable(), *repro_command(params, profile)[1:]]
     if profile == DEFAULT:
         return subprocess.call(cmd, env=env, cwd=params.parent), results_folder(params, profile)
