@@ -55,9 +55,11 @@ def l2g_exp() -> str:
 
 def processes() -> list[tuple[int, int, int, str]]:
     """(pid, ppid, pgid, command line) of every process that has not exited, from ps (a
-    zombie, exited and waiting for its parent to reap it, is left out)."""
+    zombie, exited and waiting for its parent to reap it, is left out). -ww: the whole
+    command line, not cut at a terminal's width (a longer checkout path pushed
+    "huey_consumer" past the cut)."""
     out = subprocess.run(
-        ["ps", "-eo", "pid=,ppid=,pgid=,stat=,args="], capture_output=True, text=True, check=True
+        ["ps", "-ww", "-eo", "pid=,ppid=,pgid=,stat=,args="], capture_output=True, text=True, check=True
     ).stdout
     rows = []
     for line in out.splitlines():
