@@ -301,48 +301,11 @@ stages:
           cache: false
   # The studies (l2g/studies.py): every run trains (data/runs/<key>-<seed>) and is evaluated
   # like the main runs on the synthetic test split; MLflow experiment = the study.
-  reference:   # the ablation's and sweeps' reference: the main run's checkpoint at studies.steps
+  reference:   # the ablation's and sweeps' reference: the main run's settings, studies.steps
     matrix:
       model: ${studies.models}
       seed: ${train.seeds}
     cmd: python stages/study.py ${item.model}.ref ${item.seed}
-    deps:
-      - stages/study.py
-      - l2g/studies.py
-      - l2g/train.py
-      - l2g/losses.py
-      - l2g/evaluate.py
-      - l2g/models/__init__.py
-      - l2g/models/geometry.py
-      - l2g/models/pointnet2.py
-      - l2g/models/l2g_net.py
-      - l2g/models/encoders.py
-      - l2g/models/gpnet.py
-      - l2g/models/deco.py
-      - l2g/pretrain.py
-      - ${paths.data}/pretrain/deco.pt
-      - l2g/dataset.py
-      - l2g/grasp.py
-      - l2g/render.py
-      - l2g/tracking.py
-      - l2g/sim
-      - ${paths.data}/synthetic/manifest.json
-      - ${paths.data}/synthetic/views
-      - ${paths.data}/synthetic/grasps
-      - ${paths.data}/synthetic/urdf
-      - ${paths.data}/runs/${item.model}-${item.seed}
-    params:
-      - evaluate
-      - studies.steps
-    outs:
-      - ${paths.data}/eval/${item.model}.ref-${item.seed}
-      - ${paths.reports}/metrics/${item.model}.ref-${item.seed}-synthetic.json:
-          cache: false
-  ablation:    # L2G's sampler variants, studies.steps
-    matrix:
-      variant: ${studies.ablation}
-      seed: ${train.seeds}
-    cmd: python stages/study.py l2g.${item.variant} ${item.seed}
     deps: &study_deps  # the study stages' code and data (robustness, fractions too)
       - stages/study.py
       - l2g/studies.py
@@ -394,6 +357,21 @@ stages:
       - evaluate
       - studies.steps
     outs:
+      - ${paths.data}/runs/${item.model}.ref-${item.seed}:
+          persist: true
+      - ${paths.data}/eval/${item.model}.ref-${item.seed}
+      - ${paths.reports}/train/${item.model}.ref-${item.seed}.json:
+          cache: false
+      - ${paths.reports}/metrics/${item.model}.ref-${item.seed}-synthetic.json:
+          cache: false
+  ablation:    # L2G's sampler variants, studies.steps
+    matrix:
+      variant: ${studies.ablation}
+      seed: ${train.seeds}
+    cmd: python stages/study.py l2g.${item.variant} ${item.seed}
+    deps: *study_deps
+    params: *study_params
+    outs:
       - ${paths.data}/runs/l2g.${item.variant}-${item.seed}:
           persist: true
       - ${paths.data}/eval/l2g.${item.variant}-${item.seed}
@@ -433,7 +411,8 @@ stages:
           cache: false
       - ${paths.reports}/metrics/${item.model}.nn${item.nn}-${item.seed}-synthetic.json:
           cache: false
-  fractions:   # fraction x train.steps steps on that share of the training objects
+  fractions:   # fraction x train.steps steps (at least studies.steps) on that share of the
+               # training objects
     matrix:
       model: ${studies.fraction_models}
       fraction: ${studies.fractions}
@@ -465,6 +444,7 @@ stages:
       - train.checkpoint_every
       - train.log_every
       - evaluate
+      - studies.steps
       - studies.data_seed
     outs:
       - ${paths.data}/runs/${item.model}.f${item.fraction}-${item.seed}:

@@ -115,12 +115,12 @@ timing:               # the time-complexity study: every model on the same cloud
   clouds: 20
   warmup: 3
 studies:              # the paper's Fig. 4 (l2g/studies.py), on the synthetic test split
-  steps: 300          # the ablation and M / nn runs' budget; their L2G / L2G+DeCo reference is
-                      # the main run's checkpoint at this step (README: the budget)
+  steps: 300          # the ablation's, the M / nn runs' and their reference's budget, the
+                      # fractions' floor; each annealed within its steps (README: the studies)
   ablation: [no_sample, fps, no_proj]
   models: [l2g, l2g_deco]   # swept over m and nn (the profile's own values: the reference)
   m: [50, 200]
   nn: [10, 40]
   fraction_models: [l2g, gpnet, l2g_deco, gpnet_deco]
-  fractions: [0.25, 0.5]    # fraction x train.steps steps each (equal epochs); 1: the main runs
+  fractions: [0.25, 0.5]    # fraction x train.steps steps, at least studies.steps; 1: the main runs
   data_seed: 0

@@ -509,7 +509,8 @@ PAPER_CLAIMS: tuple[PaperClaim, ...] = (
                "every nn of the sweep (" + STUDY_BUDGET.format("GPNet+DeCo") + ")",
                "Robustness", over=_sweep("l2g_deco", "nn", GPNET_DECO)),
     PaperClaim("l2g@fraction>gpnet@fraction", "L2G outperforms GPNet at every training "
-               "fraction (the fractions study's, each trained for equal epochs, and 1: the "
+               "fraction (the fractions study's, each trained for its fraction of the main "
+               "runs' steps with the study budget as a floor, and 1: the "
                "main runs)", "Sample complexity", over=_fractions(L2G, GPNET)),
     PaperClaim("l2g@0.25>gpnet@1", "L2G trained on 0.25 of the data beats GPNet on all of "
                "it", "Sample complexity", _beats(_on(L2G, study="fractions", fraction=0.25),

@@ -532,7 +532,7 @@ def validate_cmd(
         ...,
         exists=True,
         dir_okay=False,
-        help="A checkpoint.pt (or step-<n>.pt) of any model.",
+        help="A checkpoint.pt of any model.",
     ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,

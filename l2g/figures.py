@@ -242,7 +242,7 @@ def study_figures(
                 folder / "fractions.png",
                 ks,
                 "fraction of the training data",
-                "Sample complexity (equal epochs; 1: the main runs)",
+                "Sample complexity (1: the main runs)",
             )
         )
     return written

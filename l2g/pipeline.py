@@ -881,12 +881,10 @@ def train_stage(
 ) -> dict:
     """Train one (model, seed) into data/runs/<run>/checkpoint.pt (resuming an interrupted
     run), log it to MLflow, write reports/train/<run>.json and the training curves as
-    reports/recordings/train-<run>.rrd. The models the robustness study sweeps also keep
-    their checkpoint at step studies.steps (the studies' reference)."""
+    reports/recordings/train-<run>.rrd."""
     from l2g.studies import main_fields
 
     name = run_name(model, seed)
-    keep = config.studies.steps < config.train.steps and model in config.studies.models
     return _train_run(
         config,
         model,
@@ -897,7 +895,6 @@ def train_stage(
         data_root,
         reports_root,
         progress,
-        snapshots=(config.studies.steps,) if keep else (),
         recording=True,
     )
 
@@ -912,7 +909,6 @@ def _train_run(
     data_root: Path,
     reports_root: Path,
     progress: bool,
-    snapshots: tuple[int, ...] = (),
     recording: bool = False,
 ) -> dict:
     """One training run into data/runs/<name>/: MLflow (experiment fields["study"]), its
@@ -936,7 +932,6 @@ def _train_run(
         pretrained=pretrained_path(data_root) if MODELS[model][2] == "pretrained" else None,
         experiment=str(fields["study"]),
         label=name,
-        snapshots=snapshots,
         cache=cache_folder(data_root),
     )
     report = {
@@ -1133,30 +1128,20 @@ def study_stage(
     workers: int = 1,
     progress: bool = True,
 ) -> dict[str, dict]:
-    """One run of a study (`l2g.studies`, key e.g. l2g.fps): trained into data/runs/<key>-<seed>
-    (the reference: the main run's checkpoint at studies.steps, not retrained), then
-    evaluated like the main runs on the synthetic test split (`evaluate_run`); MLflow
+    """One run of a study (`l2g.studies`, key e.g. l2g.fps): trained into data/runs/<key>-<seed>,
+    then evaluated like the main runs on the synthetic test split (`evaluate_run`); MLflow
     experiment = the study."""
-    from l2g.studies import parse_key, reference_checkpoint
+    from l2g.studies import parse_key
 
     run = parse_key(key)
     name = run.name(seed)
     fields = run.fields(config)
     dvc_stage = study_dvc_stage(key, seed)
-    if run.study == "reference":
-        main_dir = Path(data_root) / "runs" / run_name(run.model, seed)
-        checkpoint = reference_checkpoint(main_dir, config.studies.steps, config.train.steps)
-        if not checkpoint.is_file():
-            raise FileNotFoundError(
-                f"{checkpoint}: the main {run.model} run has no checkpoint at step "
-                f"{config.studies.steps}; run `dvc repro` (its train stage keeps it)"
-            )
-    else:
-        _train_run(
-            run.config(config), run.model, seed, name, fields, dvc_stage, data_root,
-            reports_root, progress,
-        )  # fmt: skip
-        checkpoint = Path(data_root) / "runs" / name / "checkpoint.pt"
+    _train_run(
+        run.config(config), run.model, seed, name, fields, dvc_stage, data_root, reports_root,
+        progress,
+    )  # fmt: skip
+    checkpoint = Path(data_root) / "runs" / name / "checkpoint.pt"
     return evaluate_run(
         config, run.model, seed, name, checkpoint, fields, dvc_stage, ("synthetic",),
         data_root, reports_root, workers, progress,

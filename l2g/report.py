@@ -163,6 +163,11 @@ def table_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                                 "seeds": n,
                             }
                         )
+            for metric, values in _view_counts(runs).items():
+                mean, std, n = _stat(values)
+                rows.append({"table": table, "test_set": test_set, "model": model,
+                             "metric": metric, "k": "", "mean": mean, "std": std,
+                             "seeds": n})  # fmt: skip
             baseline += [r["random_candidate"]["success"] for r in runs[:1]]
         if baseline:
             mean, _, _ = _stat(baseline)
@@ -179,6 +184,22 @@ def table_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 }
             )
     return rows
+
+
+def _view_counts(runs: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
+    """Per run: its views without a grasp (after the score filter) and the grasps it keeps
+    per view (mean over views), the two figures beside each row of the tables."""
+    return {
+        "views_without_grasps": [float(r["views_without_grasps"]) for r in runs],
+        "grasps_per_view": [float(r["grasps_per_view"]["mean"]) for r in runs],
+    }
+
+
+def _count(mean: float | None, std: float | None, seeds: int, digits: int = 1) -> str:
+    if mean is None:
+        return "-"
+    text = f"{mean:.{digits}f}"
+    return f"{text} ± {std:.{digits}f}" if seeds > 1 else text
 
 
 def _pct(mean: float | None, std: float | None, seeds: int) -> str:
@@ -231,6 +252,7 @@ def render_markdown(
             header = ["model"]
             for _, name in BLOCKS:
                 header += [f"{name.split('@')[0]} @{k}" for k in ks]
+            header += ["views without a grasp", "grasps kept per view"]
             lines += ["", caption] if caption else [""]
             lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
             for model in models:
@@ -244,11 +266,14 @@ def render_markdown(
                     for k in ks:
                         r = index.get((table, model, name, str(k)))
                         cells.append(_pct(r["mean"], r["std"], r["seeds"]) if r else "-")
+                for metric, digits in (("views_without_grasps", 0), ("grasps_per_view", 1)):
+                    r = index.get((table, model, metric, ""))
+                    cells.append(_count(r["mean"], r["std"], r["seeds"], digits) if r else "-")
                 lines.append("| " + " | ".join(cells) + " |")
             base = index.get((table, RANDOM, "sim_success", ""))
             if base and suffix == "":
                 cells = [RANDOM] + [_pct(base["mean"], 0.0, 1)] * len(ks)
-                cells += ["-"] * (2 * len(ks))
+                cells += ["-"] * (2 * len(ks) + 2)
                 lines.append("| " + " | ".join(cells) + " |")
         without = [
             f"{MODEL_NAMES.get(m['model'], m['model'])} s{m['seed']}: {m['views_without_grasps']}"
@@ -349,11 +374,12 @@ def study_lines(metrics: Sequence[dict[str, Any]]) -> list[str]:
     lines = [
         "## Studies: the runs of the paper's Fig. 4",
         "",
-        "Simulation success@k of every study run. The reference runs are the main L2G and "
-        "L2G+DeCo runs' own checkpoints at the study budget (default M and nn): the point "
-        "the sampling ablation and the M / nn sweeps compare with, at the same budget. "
-        "Fraction 1 of the fractions study is the main runs (Table I); each fraction is "
-        "trained for that fraction of the main runs' steps (equal epochs). M and nn do not "
+        "Simulation success@k of every study run. The reference runs are L2G and L2G+DeCo "
+        "with the main runs' settings (default M and nn) trained for the study budget: the "
+        "point the sampling ablation and the M / nn sweeps compare with, at the same budget. "
+        "Every study run anneals its lr within its own steps. Fraction 1 of the fractions "
+        "study is the main runs (Table I); each fraction is trained for that fraction of the "
+        "main runs' steps, at least the study budget (the steps column). M and nn do not "
         "apply to GPNet. Plots: reports/figures/ablation.png, sweep-m.png, sweep-nn.png, "
         "fractions.png; the claims they bear on: reports/claims.md.",
     ]
@@ -363,7 +389,8 @@ def study_lines(metrics: Sequence[dict[str, Any]]) -> list[str]:
             continue
         ks = sorted({int(k) for _, runs in rows for k in _ks(runs)})
         header = ["study", "model", "variant", "M", "nn", "fraction", "steps"]
-        header += [f"simulation success @{k}" for k in ks] + ["seeds"]
+        header += [f"simulation success @{k}" for k in ks]
+        header += ["views without a grasp", "grasps kept per view", "seeds"]
         lines += ["", f"On the {title}.", ""]
         lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
         for f, runs in rows:
@@ -373,6 +400,9 @@ def study_lines(metrics: Sequence[dict[str, Any]]) -> list[str]:
             cells += [f"{f['fraction']:g}", "-" if f["steps"] is None else str(f["steps"])]
             for k in ks:
                 cells.append(_pct(*_stat([r["sim_success"].get(str(k)) for r in runs])))
+            counts = _view_counts(runs)
+            cells.append(_count(*_stat(counts["views_without_grasps"]), digits=0))
+            cells.append(_count(*_stat(counts["grasps_per_view"])))
             lines.append("| " + " | ".join(cells + [str(len(runs))]) + " |")
     return lines + [""]
 

@@ -6,15 +6,15 @@ add `-<seed>`):
   network with that variant (l2g.models.l2g_net.VARIANTS), trained for studies.steps;
 - `l2g.m50`, `l2g_deco.nn40`: robustness to M and nn (study "robustness"), one of the two
   changed from the profile's value, studies.steps;
+- `l2g.ref`: the reference of the ablation and the sweeps (study "reference"): the main
+  run's model and settings trained for studies.steps like them;
 - `gpnet.f0.25`: sample complexity (study "fractions"), trained on that share of each
   category's training objects (`l2g.dataset.fraction_subset`, drawn from studies.data_seed)
-  for fraction x train.steps steps, the lr halved after the same share of the run and the
-  temperature's lr divided by the fraction: equal epochs and the same schedule per epoch, as
-  the authors' fixed 500 epochs over their smaller splits;
-- `l2g.ref`: the reference of the ablation and the sweeps (study "reference"): the main run's
-  own checkpoint at step studies.steps, evaluated like every study run. The lr schedule and
-  the batches are per step, so it is what a studies.steps-step run would give.
-The fraction 1 point of the fractions study is the main run.
+  for fraction x train.steps steps but at least studies.steps (`StudyRun.steps`).
+Every study run keeps the main runs' schedule in proportion to its own length (`annealed`):
+the lr halved as many times, the temperature at its floor after the same share of the run,
+so a shorter run ends annealed instead of stopping mid-schedule. The fraction 1 point of the
+fractions study is the main run.
 """
 
 from __future__ import annotations
@@ -23,9 +23,8 @@ import dataclasses
 import math
 import re
 from dataclasses import dataclass
-from pathlib import Path
 
-from l2g.config import MODELS, Config, ConfigError
+from l2g.config import MODELS, Config, ConfigError, TrainConfig
 
 STUDIES = ("main", "reference", "ablation", "robustness", "fractions")
 _KEY = re.compile(
@@ -49,9 +48,16 @@ class StudyRun:
         return f"{self.key}-{seed}"
 
     def steps(self, config: Config) -> int:
-        """Its optimiser steps: fraction x train.steps (fractions study), else studies.steps."""
+        """Its optimiser steps: studies.steps, or for the fractions study fraction x
+        train.steps with studies.steps as a floor (never above train.steps).
+
+        The floor is a stated deviation from equal epochs (the authors train every fraction
+        for 500 epochs): at this budget a quarter of the main run's steps ends before the
+        models have learned anything, so the study measured the budget, not the data. The
+        floor is the studies' budget, which the sampling ablation is run at."""
         if self.study == "fractions":
-            return scaled(config.train.steps, self.fraction)
+            steps = max(scaled(config.train.steps, self.fraction), config.studies.steps)
+            return min(steps, config.train.steps)
         return config.studies.steps
 
     def config(self, config: Config) -> Config:
@@ -60,19 +66,11 @@ class StudyRun:
         l2g = dataclasses.replace(
             l2g, variant=self.variant, m=self.m or l2g.m, nn=self.nn or l2g.nn
         )
-        train = config.train
+        train = annealed(config.train, self.steps(config))
         if self.study == "fractions":
             train = dataclasses.replace(
-                train,
-                steps=self.steps(config),
-                lr_halve_every=scaled(train.lr_halve_every, self.fraction),
-                t_lr=train.t_lr / self.fraction,  # sigma at its floor after the same epochs
-                checkpoint_every=scaled(train.checkpoint_every, self.fraction),
-                fraction=self.fraction,
-                data_seed=config.studies.data_seed,
+                train, fraction=self.fraction, data_seed=config.studies.data_seed
             )
-        else:
-            train = dataclasses.replace(train, steps=config.studies.steps)
         model = dataclasses.replace(config.model, l2g=l2g)
         # the derived run's own studies.steps cannot exceed its (shorter) training
         studies = dataclasses.replace(config.studies, steps=min(config.studies.steps, train.steps))
@@ -85,8 +83,25 @@ class StudyRun:
 
 
 def scaled(value: int, fraction: float) -> int:
-    """max(1, round(fraction x value)): a step count of the fractions study."""
+    """max(1, round(fraction x value)): a step count scaled to a shorter run."""
     return max(1, int(math.floor(fraction * value + 0.5)))
+
+
+def annealed(train: TrainConfig, steps: int) -> TrainConfig:
+    """The training settings of a `steps`-step run on the schedule of train.steps, scaled:
+    the lr halved every lr_halve_every x steps / train.steps steps (as many halvings), the
+    temperature's lr times train.steps / steps (sigma at its floor after the same share of
+    the run), checkpoints at the same shares. At steps = train.steps: train itself."""
+    if steps == train.steps:
+        return train
+    share = steps / train.steps
+    return dataclasses.replace(
+        train,
+        steps=steps,
+        lr_halve_every=scaled(train.lr_halve_every, share),
+        t_lr=train.t_lr / share,
+        checkpoint_every=scaled(train.checkpoint_every, share),
+    )
 
 
 def main_fields(config: Config) -> dict[str, object]:
@@ -135,11 +150,3 @@ def study_runs(config: Config) -> list[StudyRun]:
     keys += [f"{model}.nn{nn}" for model in s.models for nn in s.nn]
     keys += [f"{model}.f{f:g}" for model in s.fraction_models for f in s.fractions]
     return [parse_key(k) for k in keys]
-
-
-def reference_checkpoint(run_dir: Path, step: int, final_step: int) -> Path:
-    """The main run's checkpoint at `step`: its final one when step is the run's last, else
-    the snapshot the train stage keeps (`l2g.train.snapshot_path`)."""
-    from l2g.train import snapshot_path
-
-    return run_dir / "checkpoint.pt" if step == final_step else snapshot_path(run_dir, step)

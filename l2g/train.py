@@ -45,7 +45,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import shutil
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -806,11 +805,6 @@ class TrainResult:
     run_id: str | None
 
 
-def snapshot_path(run_dir: Path, step: int) -> Path:
-    """The copy of a run's checkpoint kept at `step` (the studies' reference)."""
-    return Path(run_dir) / f"step-{step}.pt"
-
-
 def train(
     cfg: Config,
     name: str,
@@ -823,15 +817,14 @@ def train(
     pretrained: Path | None = None,
     experiment: str = "main",
     label: str | None = None,
-    snapshots: Sequence[int] = (),
     cache: Path | None = None,
 ) -> TrainResult:
     """Train model `name` with `seed` on the synthetic set's train split (train.fraction of
     its objects; validation on its val split), resuming from run_dir/checkpoint.pt when it
     belongs to the same run. pretrained: the pretrain_deco stage's weights, needed by the
     models that start from them. experiment, label, tags: the MLflow experiment, run name
-    (train-<label>) and extra tags. snapshots: steps at which a copy of the checkpoint is kept
-    (`snapshot_path`). cache: the folder of the per-view precomputation cache (None: none)."""
+    (train-<label>) and extra tags. cache: the folder of the per-view precomputation cache
+    (None: none)."""
     from tqdm import tqdm
 
     tc = cfg.train
@@ -866,11 +859,7 @@ def train(
             payload = load_checkpoint(ckpt_path, name)
         except CheckpointError:
             payload = None
-        lost = payload is not None and any(
-            step <= payload["step"] and not snapshot_path(run_dir, step).is_file()
-            for step in snapshots
-        )  # a finished run without a snapshot it should keep: trained again to make it
-        if payload is not None and payload.get("run_hash") == key and not lost:
+        if payload is not None and payload.get("run_hash") == key:
             net.load_state_dict(payload["state_dict"])
             optimiser.load_state_dict(payload["optimiser"])
             start, history = payload["step"], payload["history"]
@@ -995,11 +984,8 @@ def train(
             if tracker is not None:
                 tracker.log_metrics(run_id, {k: v for k, v in row.items() if k != "step"}, done)
             bar.set_postfix(loss=f"{row['loss']:.3f}")
-        if done % tc.checkpoint_every == 0 or done == tc.steps or done in snapshots:
+        if done % tc.checkpoint_every == 0 or done == tc.steps:
             checkpoint(done)
-        if done in snapshots:  # a copy, written whole or not at all
-            with atomic_path(snapshot_path(run_dir, done)) as tmp:
-                shutil.copyfile(ckpt_path, tmp)
         bar.update(1)
     bar.close()
 

@@ -59,7 +59,10 @@ def processes() -> list[tuple[int, int, int, str]]:
     command line, not cut at a terminal's width (a longer checkout path pushed
     "huey_consumer" past the cut)."""
     out = subprocess.run(
-        ["ps", "-ww", "-eo", "pid=,ppid=,pgid=,stat=,args="], capture_output=True, text=True, check=True
+        ["ps", "-ww", "-eo", "pid=,ppid=,pgid=,stat=,args="],
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout
     rows = []
     for line in out.splitlines():

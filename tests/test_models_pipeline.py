@@ -363,13 +363,12 @@ def test_every_study_is_trained_evaluated_tracked_and_drawn(smoke_repo: Path):
         want = study_run.fields(config)
         assert {k: m[k] for k in want} == want and m["test_set"] == "synthetic-test", name
         assert not (smoke_repo / SMOKE_REPORTS / "metrics" / f"{name}-external.json").exists()
-        if study_run.study != "reference":  # the main run's checkpoint at that step
-            t = json.loads((smoke_repo / SMOKE_REPORTS / "train" / f"{name}.json").read_text())
-            assert t["steps"] == want["steps"] and t["study"] == study_run.study, name
-    ref = load_checkpoint(smoke_repo / SMOKE_DATA / "runs" / "l2g-0" / "step-6.pt")
-    assert ref["step"] == config.studies.steps == 6
+        t = json.loads((smoke_repo / SMOKE_REPORTS / "train" / f"{name}.json").read_text())
+        assert t["steps"] == want["steps"] and t["study"] == study_run.study, name
+    ref = load_checkpoint(smoke_repo / SMOKE_DATA / "runs" / "l2g.ref-0" / "checkpoint.pt")
+    assert ref["step"] == config.studies.steps == 6  # its own run, annealed within its steps
     half = json.loads((smoke_repo / SMOKE_REPORTS / "train" / "gpnet.f0.5-0.json").read_text())
-    assert half["steps"] == 6 and half["fraction"] == 0.5  # equal epochs: half of 12
+    assert half["steps"] == 6 and half["fraction"] == 0.5  # half of 12, the floor 6
 
     for study in ("ablation", "robustness", "fractions"):
         exp = client.get_experiment_by_name(study)

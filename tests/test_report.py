@@ -56,6 +56,11 @@ def test_tables_read_only_the_main_runs() -> None:
     l2g = models[("l2g", "sim_success", 10)]
     assert l2g["mean"] == pytest.approx(0.7) and l2g["seeds"] == 2  # the two main seeds only
     assert models[("gpnet", "sim_success", 10)]["seeds"] == 1
+    assert models[("l2g", "views_without_grasps", "")]["mean"] == 0.0
+    assert models[("l2g", "grasps_per_view", "")]["mean"] == 3.0
+    table = report.render_markdown(rows, RUNS, [], "p", "abc")
+    assert "| views without a grasp | grasps kept per view |" in table
+    assert "| 0 ± 0 | 3.0 ± 0.0 |" in table  # L2G's two seeds
     assert {r["table"] for r in rows} == {"Table I"}
     assert report.table_rows(RUNS[:3]) == rows
 
@@ -77,6 +82,8 @@ def test_the_studies_table_lists_every_study_run() -> None:
     lines = "\n".join(report.study_lines(RUNS))
     assert "## Studies" in lines
     assert "| reference | L2G | full | 100 | 20 | 1 | 400 | 90.0 ± 0.0 |" in lines
+    # views without a grasp and grasps kept per view beside every row, then the seeds
+    assert "| 90.0 ± 0.0 | 0 ± 0 | 3.0 ± 0.0 | 2 |" in lines
     assert "| robustness | L2G | full | 50 | 20 | 1 | 400 | 20.0 |" in lines
     assert "| fractions | GPNet | full | - | - | 0.25 | 250 | 5.0 |" in lines  # no M, nn
     # without the reference run, the robustness label names both keys

@@ -1,5 +1,5 @@
-"""The studies' runs (l2g.studies): keys, their configs, the reference snapshot, the
-per-view precomputation cache and the DVC stages that run them."""
+"""The studies' runs (l2g.studies): keys, their configs and schedules, the per-view
+precomputation cache and the DVC stages that run them."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import yaml
 
 import l2g.train as T
 from l2g.config import Config, ConfigError, check_studies, load_config
-from l2g.studies import main_fields, parse_key, study_runs
+from l2g.studies import annealed, main_fields, parse_key, study_runs
 from tests.test_train import tiny_config, tiny_data  # noqa: F401 (fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +59,9 @@ def test_run_configs_change_only_what_the_study_varies():
 
     fps = parse_key("l2g.fps").config(cfg)
     assert fps.model.l2g == dataclasses.replace(base_l2g, variant="fps")
-    assert fps.train == dataclasses.replace(base_train, steps=cfg.studies.steps)
+    assert fps.train == annealed(base_train, cfg.studies.steps)
+    assert parse_key("l2g.ref").config(cfg).train == fps.train
+    assert parse_key("l2g.ref").config(cfg).model == cfg.model
 
     m = parse_key("l2g_deco.m50").config(cfg)
     assert m.model.l2g == dataclasses.replace(base_l2g, m=50) and m.model.deco == cfg.model.deco
@@ -67,9 +69,12 @@ def test_run_configs_change_only_what_the_study_varies():
     quarter = parse_key("gpnet.f0.25").config(cfg)
     t = quarter.train
     assert (t.fraction, t.data_seed) == (0.25, cfg.studies.data_seed)
-    assert t.steps == round(0.25 * base_train.steps)  # equal epochs
-    assert t.lr_halve_every == round(0.25 * base_train.lr_halve_every)
-    assert t.t_lr == pytest.approx(base_train.t_lr / 0.25)
+    # a quarter of 800 steps, raised to the studies' floor of 300
+    assert t.steps == max(round(0.25 * base_train.steps), cfg.studies.steps) == 300
+    assert t == dataclasses.replace(
+        annealed(base_train, t.steps), fraction=0.25, data_seed=cfg.studies.data_seed
+    )
+    assert parse_key("gpnet.f0.5").config(cfg).train.steps == round(0.5 * base_train.steps)
     assert (t.lr, t.batch_size) == (base_train.lr, base_train.batch_size)
     fields = parse_key("gpnet.f0.25").fields(cfg)
     assert fields["study"] == "fractions" and fields["steps"] == t.steps
@@ -93,20 +98,35 @@ def test_profiles_keep_the_studies_within_the_main_runs():
         )
 
 
-def test_main_run_keeps_the_reference_snapshot(tiny_data: Path, tmp_path: Path):  # noqa: F811
-    cfg = tiny_config()
-    run = tmp_path / "run"
-    T.train(cfg, "l2g", 0, tiny_data, run, progress=False, snapshots=(3,))
-    snapshot = T.load_checkpoint(T.snapshot_path(run, 3))
-    short = T.train(tiny_config(steps=3), "l2g", 0, tiny_data, tmp_path / "short", progress=False)
-    # the schedule is per step: the 6-step run at step 3 is the 3-step run
-    weights = T.load_checkpoint(short.checkpoint)["state_dict"]
-    assert snapshot["step"] == 3
-    assert all(torch.equal(weights[k], snapshot["state_dict"][k]) for k in weights)
+def test_a_shorter_run_anneals_within_its_own_steps():
+    train = Config().train
+    train = dataclasses.replace(
+        train, steps=800, lr_halve_every=160, t_lr=0.01, checkpoint_every=200
+    )
+    assert annealed(train, 800) == train
+    short = annealed(train, 300)
+    assert (short.steps, short.lr_halve_every, short.checkpoint_every) == (300, 60, 75)
+    assert short.t_lr == pytest.approx(0.01 * 800 / 300)  # sigma at its floor at the same share
 
-    T.snapshot_path(run, 3).unlink()  # a finished run missing its snapshot trains again
-    again = T.train(cfg, "l2g", 0, tiny_data, run, progress=False, snapshots=(3,))
-    assert T.snapshot_path(run, 3).is_file() and again.history[0]["step"] == 1
+    def final_lr(t) -> float:  # the training loop's schedule at the last step
+        return t.lr * 0.5 ** ((t.steps - 1) // t.lr_halve_every)
+
+    assert final_lr(short) == final_lr(train) == train.lr / 16  # annealed as the main run
+    assert final_lr(dataclasses.replace(train, steps=300)) == train.lr / 2  # was: mid-schedule
+    assert (short.lr, short.batch_size, short.weight_decay) == (train.lr, train.batch_size,
+                                                                train.weight_decay)  # fmt: skip
+
+
+def test_fraction_steps_have_the_studies_floor_and_the_main_runs_ceiling():
+    cfg = Config()
+    cfg = dataclasses.replace(
+        cfg,
+        train=dataclasses.replace(cfg.train, steps=800),
+        studies=dataclasses.replace(cfg.studies, steps=300),
+    )
+    steps = {f: parse_key(f"l2g.f{f}").steps(cfg) for f in (0.1, 0.25, 0.5, 0.9)}
+    assert steps == {0.1: 300, 0.25: 300, 0.5: 400, 0.9: 720}
+    assert parse_key("l2g.fps").steps(cfg) == parse_key("l2g.ref").steps(cfg) == 300
 
 
 def test_fraction_runs_train_on_the_subset(tiny_data: Path, tmp_path: Path):  # noqa: F811
@@ -164,10 +184,10 @@ def test_dvc_study_stages_name_every_key_that_shapes_a_run():
         "deco_models",
         "seeds",
     }
-    for name in ("ablation", "robustness_m", "robustness_nn", "fractions"):
+    for name in ("reference", "ablation", "robustness_m", "robustness_nn", "fractions"):
         params = set(stages[name]["params"])
         assert {f"train.{k}" for k in per_run} <= params, name
         assert {"model.l2g", "model.gpnet", "model.deco", "evaluate"} <= params, name
         assert "cmd" in stages[name] and "stages/study.py" in stages[name]["cmd"]
-    assert "studies.steps" in stages["reference"]["params"]
+        assert "studies.steps" in params, name  # the runs' length, the fractions' floor
     assert "studies.data_seed" in stages["fractions"]["params"]
