@@ -927,10 +927,10 @@ def _train_run(
         Path(data_root),
         Path(data_root) / "runs" / name,
         tracker,
-        tags={"dvc_stage": dvc_stage},
+        tags={"dvc_stage": dvc_stage, "study": str(fields["study"])},
         progress=progress,
         pretrained=pretrained_path(data_root) if MODELS[model][2] == "pretrained" else None,
-        experiment=str(fields["study"]),
+        experiment=study_experiments(str(fields["study"]))[0],
         label=name,
         cache=cache_folder(data_root),
     )
@@ -1098,8 +1098,9 @@ def evaluate_run(
 
 def study_experiments(study: str) -> tuple[str, ...]:
     """The MLflow experiments a study's runs are logged to: its own, and for the reference
-    (the main run at the study budget, which the ablation and the sweeps compare with)
-    both of those, so that each experiment's compare view holds the whole study."""
+    (the main run's settings at the study budget, which the ablation and the sweeps compare
+    with) both of those, so that each experiment's compare view holds the whole study. A
+    reference's training run is logged once, to the first (tagged study=reference)."""
     return ("ablation", "robustness") if study == "reference" else (study,)
 
 
