@@ -19,7 +19,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-EXPERIMENTS = ("main", "ablation", "robustness", "fractions", "timing")  # one per study
+EXPERIMENTS = ("main", "ablation", "robustness", "fractions", "timing", "budget")  # one per study
 # MLflow 3 marks an experiment's kind with this tag (its UI's kind selector writes it); without
 # it, a UI that goes by the tag infers one and may open the GenAI pages (traces, evaluations).
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"

@@ -46,7 +46,7 @@ import dataclasses
 import hashlib
 import json
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -818,13 +818,16 @@ def train(
     experiment: str = "main",
     label: str | None = None,
     cache: Path | None = None,
+    on_checkpoint: Callable[[int, float, torch.nn.Module], None] | None = None,
 ) -> TrainResult:
     """Train model `name` with `seed` on the synthetic set's train split (train.fraction of
     its objects; validation on its val split), resuming from run_dir/checkpoint.pt when it
     belongs to the same run. pretrained: the pretrain_deco stage's weights, needed by the
     models that start from them. experiment, label, tags: the MLflow experiment, run name
     (train-<label>) and extra tags. cache: the folder of the per-view precomputation cache
-    (None: none)."""
+    (None: none). on_checkpoint(step, training seconds, net): called after each checkpoint
+    is written (the budget study evaluates the network there; it must leave the network's
+    weights as they are, and training resumes in train mode)."""
     from tqdm import tqdm
 
     tc = cfg.train
@@ -986,6 +989,9 @@ def train(
             bar.set_postfix(loss=f"{row['loss']:.3f}")
         if done % tc.checkpoint_every == 0 or done == tc.steps:
             checkpoint(done)
+            if on_checkpoint is not None:
+                on_checkpoint(done, seconds, net)
+                net.train()
         bar.update(1)
     bar.close()
 
