@@ -307,3 +307,17 @@ def test_coacd_and_hull_parts():
     assert 2 <= len(parts) <= 16 and all(p.is_convex for p in parts)
     assert not points_inside_parts([[0.0, 0.0, 0.0]], parts).any()  # the hole stays open
     assert points_inside_parts([[0.0, 0.0, 0.0]], hull).all()
+
+
+def test_union_keeps_separate_solids_and_merges_touching_ones():
+    from l2g.objects.collision import UNION_GAP, union_mesh
+
+    a = trimesh.creation.box((0.02, 0.02, 0.02))
+    apart, touching = a.copy(), a.copy()
+    apart.apply_translation((0.1, 0.0, 0.0))
+    touching.apply_translation((0.015, 0.0, 0.0))
+    two = union_mesh([a, apart])  # two solids: both kept, in one watertight mesh
+    assert two.body_count == 2 and two.is_watertight
+    assert two.volume == pytest.approx(2 * (0.02 + 2 * UNION_GAP) ** 3, rel=0.05)
+    one = union_mesh([a, touching])
+    assert one.body_count == 1 and one.volume < two.volume

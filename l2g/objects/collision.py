@@ -124,7 +124,11 @@ def union_mesh(parts: Sequence[trimesh.Trimesh], gap: float = UNION_GAP) -> trim
         manifolds.append(to_manifold(convex_hull(grown)))
     union = manifold3d.Manifold.batch_boolean(manifolds, manifold3d.OpType.Add)
     solid = [c for c in union.decompose() if c.volume() > MIN_COMPONENT_VOLUME]
-    return from_manifold(manifold3d.Manifold.compose(solid) if len(solid) > 1 else solid[0])
+    if len(solid) == 1:
+        return from_manifold(solid[0])
+    # the kept components together: their union, disjoint as decompose left them
+    # (Manifold.compose, the same for disjoint solids, is gone from manifold3d 4)
+    return from_manifold(manifold3d.Manifold.batch_boolean(solid, manifold3d.OpType.Add))
 
 
 _DIRECTIONS_26 = np.array(
