@@ -124,3 +124,14 @@ studies:              # the paper's Fig. 4 (l2g/studies.py), on the synthetic te
   fraction_models: [l2g, gpnet, l2g_deco, gpnet_deco]
   fractions: [0.25, 0.5]    # fraction x train.steps steps, at least studies.steps; 1: the main runs
   data_seed: 0
+budget:               # the budget study (l2g-exp budget, l2g/budget.py; outside the default chain):
+  seconds: 240.0      # training seconds per run, about a main run's here (README: the budget study)
+  evals: 4            # validation points per run, evenly spaced
+  probe_steps: 8      # steps timed to size a run
+  views_per_object: 2 # the first 2 views of each validation object
+  models: [l2g, gpnet, l2g_deco, gpnet_deco]
+  settings:           # what each setting changes (points also scales m and nn)
+    default: {}
+    small: {points: 1024, npoint_factor: 0.125}  # half the points, SA centres still 1/8
+    wide: {width_factor: 1.0}                    # the paper's encoder widths
+    batch12: {batch_size: 12}                    # fewer, larger steps

@@ -297,3 +297,168 @@ def _time_model(
         result["proposals_mean"] = float(np.mean([p.proposals for p in preds]))
         result["scored_mean"] = float(np.mean([p.proposals - p.capped for p in preds]))
     return result
+
+
+def bench_step(
+    config: Config,
+    models: list[str],
+    data_root: Path,
+    steps: int = 20,
+    warmup: int = 3,
+    top: int = 12,
+    progress: bool = False,
+) -> dict[str, dict]:
+    """Where a training step's time goes: each model's step on the profile's training views
+    (its batch size, its cloud), split into batching, forward, backward and optimiser (mean
+    ms over `steps` after `warmup`), the forward time of each of the network's top-level
+    parts (module hooks), and the `top` operators by self CPU time under torch.profiler over
+    as many further steps.
+
+    The DeCo models start from the pretrain stage's weights when they exist (else fresh,
+    said in "weights"); what training computes once per view (the frozen encoder's
+    features, PointNet++'s sampling and grouping indices, GPNet's proposals) is computed
+    before the timed steps, as the train stage does.
+    """
+    from l2g.train import flush_denormal_arithmetic
+
+    flush_denormal_arithmetic()
+    return {
+        name: _StepBench(config, name, data_root, progress).run(steps, warmup, top)
+        for name in models
+    }
+
+
+class _StepBench:
+    """One model's training step, set up as the train stage sets it up, timed by phase."""
+
+    PHASES = ("batch", "forward", "backward", "optimiser")
+
+    def __init__(self, config: Config, name: str, data_root: Path, progress: bool) -> None:
+        import torch
+
+        from l2g.config import MODELS
+        from l2g.pipeline import pretrained_path
+        from l2g.train import (
+            L2GNet,
+            batch_schedule,
+            build_model,
+            frozen_encoder,
+            load_examples,
+            load_pretrained_encoder,
+            precompute_features,
+            precompute_gpnet,
+            precompute_indices,
+            resolve_device,
+        )
+
+        self.name, self.progress, self.tc = name, progress, config.train
+        self.config, self.device = config, resolve_device(config.train.device)
+        torch.manual_seed(0)
+        self.net = net = build_model(name, config.model)
+        self.weights = "fresh"
+        if MODELS[name][2] == "pretrained" and pretrained_path(data_root).is_file():
+            load_pretrained_encoder(net, pretrained_path(data_root), config.model)
+            self.weights = str(pretrained_path(data_root))
+        is_l2g = isinstance(net, L2GNet)
+        objects, _ = load_examples(
+            Path(data_root) / "synthetic", "train", config.model.points, 0,
+            config.train.visible_radius, not is_l2g,
+        )  # fmt: skip
+        examples = [ex for views in objects for ex in views]
+        if progress:
+            print(f"{name}: precomputing {len(examples)} training views", file=sys.stderr)
+        if frozen_encoder(name, config.model):  # what training computes once, not timed
+            net.encoder.requires_grad_(False)
+            precompute_features(net, examples, self.device)
+        else:
+            precompute_indices(net, examples)
+        if not is_l2g:
+            precompute_gpnet(examples, net.cfg, 0)
+        net.to(self.device).train()
+        self.optimiser = torch.optim.Adam(
+            [p for p in net.parameters() if p.requires_grad],
+            lr=self.tc.lr,
+            weight_decay=self.tc.weight_decay,
+        )
+        self.batches = batch_schedule(objects, self.tc.batch_size, 0, 0)
+        self.phases = dict.fromkeys(self.PHASES, 0.0)
+        self.parts: dict[str, float] = {}
+        self._starts: dict[str, float] = {}
+
+    def step(self, i: int, timed: bool) -> None:
+        from l2g.train import _step_metrics, flush_denormals_, make_batch
+
+        rng = np.random.default_rng([0, i, 0xC1A55])
+        t0 = time.perf_counter()
+        batch = make_batch(self.net, next(self.batches), self.tc, rng, self.device)
+        t1 = time.perf_counter()
+        loss, _ = _step_metrics(self.net, batch, self.tc)
+        t2 = time.perf_counter()
+        self.optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        t3 = time.perf_counter()
+        self.optimiser.step()
+        flush_denormals_(self.net)
+        t4 = time.perf_counter()
+        if timed:
+            for key, dt in zip(self.PHASES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
+                self.phases[key] += dt
+
+    def _hook_parts(self) -> list:
+        def before(part: str):
+            return lambda _m, _i: self._starts.__setitem__(part, time.perf_counter())
+
+        def after(part: str):
+            def add(_m, _i, _o) -> None:
+                elapsed = time.perf_counter() - self._starts[part]
+                self.parts[part] = self.parts.get(part, 0.0) + elapsed
+
+            return add
+
+        hooks = []
+        for part, module in self.net.named_children():
+            hooks.append(module.register_forward_pre_hook(before(part)))
+            hooks.append(module.register_forward_hook(after(part)))
+        return hooks
+
+    def run(self, steps: int, warmup: int, top: int) -> dict:
+        import torch
+        from torch.profiler import ProfilerActivity, profile
+
+        for i in range(warmup):
+            self.step(i, False)
+        hooks = self._hook_parts()
+        for i in range(warmup, warmup + steps):
+            self.step(i, True)
+            if self.progress:
+                print(f"\r{self.name}: step {i + 1 - warmup}/{steps}", end="", file=sys.stderr)
+        for hook in hooks:
+            hook.remove()
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for i in range(warmup + steps, warmup + 2 * steps):
+                self.step(i, False)
+        if self.progress:
+            print(file=sys.stderr)
+        ops = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)
+        total_us = sum(e.self_cpu_time_total for e in ops) or 1.0
+        ms = {k: 1000 * v / steps for k, v in self.phases.items()}
+        parts = sorted(self.parts.items(), key=lambda kv: -kv[1])
+        return {
+            "weights": self.weights,
+            "batch_size": self.tc.batch_size,
+            "points": self.config.model.points,
+            "threads": torch.get_num_threads(),
+            "steps": steps,
+            "step_ms": sum(ms.values()),
+            "phases_ms": ms,
+            "forward_parts_ms": {k: 1000 * v / steps for k, v in parts},
+            "top_ops": [
+                {
+                    "op": e.key,
+                    "self_share": e.self_cpu_time_total / total_us,
+                    "self_ms_per_step": e.self_cpu_time_total / 1000 / steps,
+                    "calls_per_step": e.count / steps,
+                }
+                for e in ops[:top]
+            ],
+        }

@@ -460,6 +460,49 @@ def bench_infer(
         )
 
 
+@bench_app.command("step")
+def bench_step(
+    model: list[str] = typer.Option(
+        None, "--model", help="Only this model (repeatable); default: every model of the profile."
+    ),
+    steps: int = typer.Option(20, min=1, help="Timed steps (and as many profiled)."),
+    warmup: int = typer.Option(3, min=0, help="Untimed steps first."),
+    top: int = typer.Option(12, min=1, help="Operators listed by self CPU time."),
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path | None = ProfileDataOpt,
+    as_json: bool = JsonOpt,
+) -> None:
+    """Where a training step's time goes, per model: batching, forward, backward, optimiser;
+    the forward time of each part of the network; the top operators (torch.profiler). On the
+    profile's training views (its batch size and cloud)."""
+    from l2g.bench import bench_step as run
+    from l2g.dataset import DataSet
+
+    cfg = _config(params, profile)
+    data_root, _ = _roots(cfg, data_root)
+    names = [_model(m) for m in model] if model else [*cfg.train.models, *cfg.train.deco_models]
+    DataSet(data_root / "synthetic").read_manifest()
+    _device(cfg.train.device, "train.device")
+    result = run(cfg, names, data_root, steps=steps, warmup=warmup, top=top, progress=True)
+    if as_json:
+        typer.echo(json.dumps(result))
+        return
+    for name, r in result.items():
+        phases = ", ".join(f"{k} {v:.1f}" for k, v in r["phases_ms"].items())
+        parts = ", ".join(f"{k} {v:.1f}" for k, v in r["forward_parts_ms"].items())
+        typer.echo(
+            f"{name} (batch {r['batch_size']} of {r['points']} points, {r['threads']} threads, "
+            f"weights {r['weights']}): {r['step_ms']:.1f} ms a step ({phases} ms); forward by "
+            f"part: {parts} ms"
+        )
+        for op in r["top_ops"]:
+            typer.echo(
+                f"  {op['op']:<32} {100 * op['self_share']:5.1f}%  "
+                f"{op['self_ms_per_step']:7.1f} ms a step  {op['calls_per_step']:.0f} calls"
+            )
+
+
 # ------------------------------------------------------------------ models
 
 
@@ -491,6 +534,68 @@ def train_cmd(
     _device(cfg.train.device, "train.device")
     report = train_stage(cfg, model, seed, data_root, reports_root)
     typer.echo(json.dumps({k: report[k] for k in ("model", "seed", "steps", "seconds")}))
+
+
+@app.command("budget")
+def budget_cmd(
+    models: list[str] = typer.Option(
+        [], "--model", help="Only this model (repeatable; default: budget.models)."
+    ),
+    settings: list[str] = typer.Option(
+        [], "--setting", help="Only this setting of budget.settings (repeatable; default: all)."
+    ),
+    seconds: float | None = typer.Option(
+        None, "--seconds", min=0.001, help="Training seconds per run (default: budget.seconds)."
+    ),
+    force: bool = typer.Option(False, "--force", help="Run again what has finished."),
+    report_only: bool = typer.Option(
+        False, "--report-only", help="Only rewrite budget.md and the PNGs from finished runs."
+    ),
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path | None = ProfileDataOpt,
+    reports_root: Path | None = ReportsOpt,
+    workers: int | None = WorkersOpt,
+) -> None:
+    """The budget study on the validation objects (l2g/budget.py): each model under each
+    setting trained for a fixed time, validation curves against training seconds, then
+    <reports>/budget.md and one PNG per model. Finished runs are kept and reused."""
+    import dataclasses
+
+    from l2g.budget import budget_run, runs, write_report
+    from l2g.dataset import DataSet
+    from l2g.pipeline import project_root
+    from l2g.tracking import Tracker, git_commit
+
+    cfg = _config(params, profile)
+    if seconds is not None:
+        cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, seconds=seconds))
+    data_root, reports_root = _roots(cfg, data_root, reports_root)
+    todo = runs(cfg, [_model(m) for m in models], settings)
+    if not report_only:
+        DataSet(data_root / "synthetic").read_manifest()
+        _device(cfg.train.device, "train.device")
+        tracker = Tracker(root=project_root(reports_root))
+        for model, name, setting in todo:
+            try:
+                run = budget_run(
+                    cfg, model, name, setting, data_root, reports_root, tracker,
+                    _workers(workers), force=force,
+                )  # fmt: skip
+            except FileNotFoundError as err:  # DeCo's weights not pretrained yet
+                fail(str(err))
+            end = run["curve"][-1]
+            typer.echo(
+                f"{run['run']}: {run['steps']} steps in {run['train_seconds']:.0f} s, val "
+                f"success@10 {100 * end['success_zero']['10']:.1f}% (no grasp as 0), "
+                f"{end['views_without_grasps']} of {end['views']} views without a grasp, "
+                f"last quarter {100 * (run['last_quarter_change'] or 0):+.1f} points"
+            )
+    try:
+        written = write_report(reports_root, cfg.profile, git_commit(project_root(reports_root)))
+    except ValueError as err:  # no finished run, or a file that is not one
+        fail(str(err))
+    typer.echo(f"budget report: {written[0]} ({len(written) - 1} PNG)")
 
 
 @app.command("evaluate")

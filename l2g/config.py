@@ -11,11 +11,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import Any, ClassVar, Literal, get_args, get_origin
 
 import yaml
 
@@ -393,6 +395,81 @@ class StudiesConfig:
 
 
 @dataclass(frozen=True)
+class BudgetSetting:
+    """One setting of the budget study: what it changes from the profile (None: the
+    profile's value). points scales m and nn with it (m / N and nn / N kept, as the
+    profiles do); lr_halvings: how many times the lr is halved over the run (the profile's
+    train.steps / lr_halve_every otherwise). Keys left out of params.yaml are None."""
+
+    SPARSE: ClassVar[bool] = True  # params.yaml lists only what a setting changes
+
+    points: int | None = None
+    npoint_factor: float | None = None
+    width_factor: float | None = None
+    batch_size: int | None = None
+    lr: float | None = None
+    lr_halvings: int | None = None
+    t_lr: float | None = None
+    sigma_floor: float | None = None
+
+    def __post_init__(self) -> None:
+        for key in ("points", "batch_size"):
+            value = getattr(self, key)
+            if value is not None and value < 1:
+                raise ConfigError(f"budget setting {key} must be >= 1, got {value}")
+        for key in ("npoint_factor", "width_factor"):
+            value = getattr(self, key)
+            if value is not None and not 0 < value <= 1:
+                raise ConfigError(f"budget setting {key} must be in (0, 1], got {value}")
+        for key in ("lr", "t_lr", "sigma_floor"):
+            value = getattr(self, key)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"budget setting {key} must be a finite number > 0, got {value}")
+        if self.lr_halvings is not None and self.lr_halvings < 0:
+            raise ConfigError(f"budget setting lr_halvings must be >= 0, got {self.lr_halvings}")
+
+
+@dataclass(frozen=True)
+class BudgetConfig:
+    """The budget study (`l2g-exp budget`, l2g/budget.py; not part of the default chain):
+    each model of `models` trained under each setting for `seconds` of training time (the
+    steps sized from a timed probe of `probe_steps` steps, the schedule annealed within them),
+    evaluated on the synthetic set's validation objects (the first `views_per_object` views
+    of each) at `evals` evenly spaced points of the run. Never on a test object."""
+
+    seconds: float = 240.0
+    evals: int = 4
+    probe_steps: int = 8
+    views_per_object: int = 2
+    models: tuple[str, ...] = ("l2g", "gpnet", "l2g_deco", "gpnet_deco")
+    settings: dict[str, BudgetSetting] = field(
+        default_factory=lambda: {
+            "default": BudgetSetting(),
+            # half the points (and m, nn), SA centres at the same 1/8 of the cloud
+            "small": BudgetSetting(points=1024, npoint_factor=0.125),
+            "wide": BudgetSetting(width_factor=1.0),  # the paper's widths
+            "batch12": BudgetSetting(batch_size=12),  # fewer, larger steps
+        }
+    )
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.seconds) and self.seconds > 0):
+            raise ConfigError(f"budget.seconds must be a finite number > 0, got {self.seconds}")
+        if self.evals < 2 or self.probe_steps < 1 or self.views_per_object < 0:
+            raise ConfigError("budget.evals must be >= 2, probe_steps >= 1, views_per_object >= 0")
+        unknown = sorted(set(self.models) - set(MODELS))
+        if unknown or not self.models:
+            raise ConfigError(f"budget.models: unknown or none {unknown}; known {sorted(MODELS)}")
+        if not self.settings:
+            raise ConfigError("budget.settings must name at least one setting")
+        for name in self.settings:
+            if not re.fullmatch(r"[A-Za-z0-9_-]+", name):
+                raise ConfigError(
+                    f"budget.settings: {name!r} is not a plain name (letters, digits, - _)"
+                )
+
+
+@dataclass(frozen=True)
 class PathsConfig:
     """Where a profile's outputs live, relative to the repository root. The default profile
     writes data/ and reports/ (its results are the committed ones); every other profile has
@@ -434,6 +511,7 @@ class Config:
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     studies: StudiesConfig = field(default_factory=StudiesConfig)
+    budget: BudgetConfig = field(default_factory=BudgetConfig)
 
 
 def stage_hash(*sections: Any) -> str:
@@ -513,7 +591,7 @@ def _build(cls: type, data: dict, source: str, prefix: str = "") -> Any:
                 f"{source}: unknown key '{prefix}{key}'; expected one of {sorted(names)}"
             )
     missing = sorted(names - set(data))
-    if missing:
+    if missing and not getattr(cls, "SPARSE", False):
         raise ConfigError(f"{source}: missing key(s) {[prefix + m for m in missing]}")
     kwargs = {key: _coerce(data[key], hints[key], f"{prefix}{key}", source) for key in data}
     try:
@@ -598,6 +676,23 @@ def _read_yaml(path: Path) -> dict:
     return data
 
 
+def as_params(value: Any) -> Any:
+    """A config (or any part of it) as the params dict that builds it: dataclasses.asdict,
+    except that a sparse class (a budget setting) lists only the keys it sets."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        sparse = getattr(value, "SPARSE", False)
+        return {
+            f.name: as_params(getattr(value, f.name))
+            for f in dataclasses.fields(value)
+            if not (sparse and getattr(value, f.name) is None)
+        }
+    if isinstance(value, dict):
+        return {k: as_params(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [as_params(v) for v in value]
+    return value
+
+
 def default_params() -> dict:
     """The dataclass defaults as a params dict (used to check params.yaml mirrors them)."""
-    return json.loads(json.dumps(dataclasses.asdict(Config())))
+    return json.loads(json.dumps(as_params(Config())))

@@ -64,3 +64,10 @@ studies:
   m: [12]
   nn: [4]
   fractions: [0.5]
+budget:
+  seconds: 2.0
+  evals: 2
+  probe_steps: 2
+  views_per_object: 1
+  settings:
+    small: {points: 256}

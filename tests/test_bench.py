@@ -91,3 +91,26 @@ def test_bench_infer_times_the_runs_checkpoint_and_says_fresh_weights(tmp_path: 
     lines = out.stdout.splitlines()
     assert lines[0].startswith("gpnet (fresh weights, untrained; at most 20 proposals a cloud, ")
     assert lines[-1].startswith("fresh weights: gpnet (no ") and "l2g-exp train" in lines[-1]
+
+
+def test_bench_step_splits_each_models_step_and_names_its_top_operators(smoke_repo: Path):
+    from tests.conftest import SMOKE_DATA
+
+    out = CliRunner().invoke(
+        app,
+        ["bench", "step", "--params", str(smoke_repo / "params.yaml"), "--profile", "smoke",
+         "--data-root", str(smoke_repo / SMOKE_DATA), "--model", "l2g", "--model", "gpnet_deco",
+         "--steps", "2", "--warmup", "1", "--top", "5", "--json"],
+    )  # fmt: skip
+    assert out.exit_code == 0, out.output
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert set(result) == {"l2g", "gpnet_deco"}
+    for name, r in result.items():
+        assert set(r["phases_ms"]) == {"batch", "forward", "backward", "optimiser"}
+        assert r["step_ms"] == sum(r["phases_ms"].values()) and r["step_ms"] > 0
+        assert 0 < sum(r["forward_parts_ms"].values()) <= r["phases_ms"]["forward"] + 1e-6
+        assert len(r["top_ops"]) == 5 and all(0 < op["self_share"] <= 1 for op in r["top_ops"])
+        assert r["batch_size"] == 2 and r["points"] == 512, name  # the smoke profile's
+    assert "encoder" in result["l2g"]["forward_parts_ms"]
+    assert result["gpnet_deco"]["weights"].endswith("deco.pt")  # the pretrain stage's
+    assert "encoder" not in result["gpnet_deco"]["forward_parts_ms"]  # frozen: precomputed
