@@ -178,3 +178,14 @@ def test_the_budget_study_on_the_smoke_profile(smoke_repo: Path, tmp_path: Path)
 def test_budget_setting_defaults_are_the_profile(tmp_path: Path):
     cfg = dataclasses.replace(Config(), profile="p")
     assert B.setting_config(cfg, cfg.budget.settings["default"]) == cfg
+
+
+def test_the_budget_stage_is_outside_the_default_chain():
+    import yaml
+
+    root = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+    assert "budget" not in root  # `dvc repro` leaves it out; `dvc repro budget/dvc.yaml` runs it
+    stage = yaml.safe_load((ROOT / "budget" / "dvc.yaml").read_text())["stages"]["budget"]
+    assert stage["wdir"] == ".." and stage["cmd"] == "l2g-exp budget"
+    assert {"budget", "model", "train", "evaluate"} <= set(stage["params"])
+    assert "data/pretrain/deco.pt" in stage["deps"] and "l2g/budget.py" in stage["deps"]
