@@ -40,6 +40,7 @@ from l2g.tracking import params_hash
 
 FLAT = 0.03  # the plateau test: the last quarter changes validation success@10 by at most this
 K = "10"  # the k of the budget's headline figure, validation simulation success@10
+MAX_STEPS_FACTOR = 50  # a budget run takes at most this many times the main runs' steps
 
 
 def setting_config(config: Config, setting: BudgetSetting) -> Config:
@@ -112,10 +113,15 @@ def run_key(model: str, name: str) -> str:
     return f"{model}.{name}"
 
 
-def sized_steps(seconds: float, per_step: float, evals: int, log_every: int) -> tuple[int, int]:
-    """(steps, evaluate every): the steps that fill `seconds` at `per_step`, as `evals`
-    equal parts whose length is a multiple of the logging interval (at least one each)."""
-    steps = max(evals, int(seconds / max(per_step, 1e-9)))
+def sized_steps(
+    seconds: float, per_step: float, evals: int, log_every: int, most: int
+) -> tuple[int, int]:
+    """(steps, evaluate every): the steps that fill `seconds` at `per_step` (at most `most`),
+    as `evals` equal parts whose length is a multiple of the logging interval (at least one
+    step each)."""
+    if not (math.isfinite(per_step) and per_step > 0):
+        raise ValueError(f"the probe measured {per_step} s a step; cannot size the run")
+    steps = max(evals, min(most, int(seconds / per_step)))
     log = max(1, min(log_every, steps // evals))
     every = max(log, (steps // evals) // log * log)
     return every * evals, every
@@ -136,20 +142,23 @@ def last_quarter_change(curve: Sequence[dict[str, Any]]) -> float | None:
 def _probe(
     cfg: Config, model: str, seed: int, data_root: Path, cache: Path, pretrained: Path | None
 ) -> float:
-    """Seconds per training step of `cfg` (probe_steps steps of a throwaway run)."""
+    """Seconds per training step of `cfg`: a throwaway run of probe_steps + 1 steps, timed
+    by the loop's own clock after its first step (which pays the warm-up)."""
     from l2g.train import train
 
-    steps = cfg.budget.probe_steps
+    steps = cfg.budget.probe_steps + 1
     probe = dataclasses.replace(
-        cfg,
-        train=dataclasses.replace(cfg.train, steps=steps, checkpoint_every=steps, log_every=steps),
+        cfg,  # the hook at every step; the validation losses only once, at the end
+        train=dataclasses.replace(cfg.train, steps=steps, checkpoint_every=1, log_every=steps),
     )
+    clock: list[float] = []
     with tempfile.TemporaryDirectory(prefix="l2g-budget-probe-") as tmp:
-        result = train(
+        train(
             probe, model, seed, data_root, Path(tmp) / "run", None, progress=False,
             pretrained=pretrained, cache=cache,
+            on_checkpoint=lambda _step, seconds, _net: clock.append(seconds),
         )  # fmt: skip
-    return float(result.report["seconds"]) / steps
+    return (clock[-1] - clock[0]) / (steps - 1)
 
 
 def budget_run(
@@ -206,7 +215,8 @@ def budget_run(
     device = resolve_device(cfg.train.device)
     flush_denormal_arithmetic()
     per_step = _probe(cfg, model, seed, data_root, cache, pretrained)
-    steps, every = sized_steps(budget.seconds, per_step, budget.evals, cfg.train.log_every)
+    most = MAX_STEPS_FACTOR * config.train.steps
+    steps, every = sized_steps(budget.seconds, per_step, budget.evals, cfg.train.log_every, most)
     tc = dataclasses.replace(
         annealed(cfg.train, steps),
         checkpoint_every=every,
@@ -270,7 +280,7 @@ def budget_run(
         "seed": seed,
         "params_hash": digest,
         "budget_seconds": budget.seconds,
-        "probe_seconds_per_step": round(per_step, 4),
+        "probe_seconds_per_step": float(f"{per_step:.4g}"),
         "steps": steps,
         # the loop's own clock at its last step (the training report rounds it to 0.1 s)
         "train_seconds": curve[-1]["seconds"] if curve else float(result.report["seconds"]),

@@ -65,10 +65,13 @@ def test_runs_skip_a_setting_that_changes_nothing_a_model_uses():
 
 
 def test_a_run_is_sized_to_its_budget_in_equal_parts():
-    assert B.sized_steps(240.0, 0.3, 4, 10) == (800, 200)
-    steps, every = B.sized_steps(100.0, 0.37, 4, 10)  # 270 steps fit: 4 parts of 60
+    assert B.sized_steps(240.0, 0.3, 4, 10, 10**6) == (800, 200)
+    steps, every = B.sized_steps(100.0, 0.37, 4, 10, 10**6)  # 270 steps fit: 4 parts of 60
     assert (steps, every) == (240, 60) and every % 10 == 0
-    assert B.sized_steps(1.0, 10.0, 4, 10) == (4, 1)  # at least one step a part
+    assert B.sized_steps(1.0, 10.0, 4, 10, 10**6) == (4, 1)  # at least one step a part
+    assert B.sized_steps(240.0, 1e-6, 4, 10, 600) == (600, 150)  # never past `most`
+    with pytest.raises(ValueError, match="cannot size the run"):
+        B.sized_steps(240.0, 0.0, 4, 10, 600)  # a probe rounded to nothing
 
 
 def _point(step: int, success: float, empty: int = 0, views: int = 32) -> dict:
@@ -144,6 +147,7 @@ def test_the_budget_study_on_the_smoke_profile(smoke_repo: Path, tmp_path: Path)
     assert set(runs) == {f"{m}.{s}" for m in families for s in ("default", "small")}
     for run in runs.values():
         assert len(run["curve"]) == 2 and run["steps"] % 2 == 0  # budget.evals: 2
+        assert 0.0 < run["probe_seconds_per_step"] < 2.0 and run["steps"] <= 50 * 12
         assert [p["step"] for p in run["curve"]] == [run["steps"] // 2, run["steps"]]
         end = run["curve"][-1]
         assert end["views"] == 3  # one view of each of the 3 validation objects
