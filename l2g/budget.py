@@ -21,7 +21,7 @@ Nothing here reads a test object. Each run's curve is kept in <reports>/budget/<
 (a finished run with the same settings is not run again), and `write_report` draws one
 PNG per model and writes <reports>/budget.md: every setting's final figures, how much its
 last quarter of training changed validation success@10 (the plateau test: at most 3
-points), and the setting each model would take with the reason.
+points), and the setting each model would take (`choose`) with the reason.
 """
 
 from __future__ import annotations
@@ -329,13 +329,17 @@ def final(run: dict[str, Any]) -> dict[str, Any]:
 
 def choose(model_runs: Sequence[dict[str, Any]]) -> tuple[dict[str, Any], str]:
     """The setting a model would take and why: the highest final validation success@10 with
-    views without a grasp as zero, among the runs on their plateau when any is."""
-    flat = [r for r in model_runs if r["flat"]]
-    pool = flat or list(model_runs)
-    best = max(pool, key=lambda r: (final(r)["success_zero"][K], -final(r)["views_without_grasps"]))
+    views without a grasp as zero. A run flat at a low level is no better for being flat,
+    so the plateau test does not filter; it says whether more budget would still move the
+    chosen one."""
+    best = max(
+        model_runs, key=lambda r: (final(r)["success_zero"][K], -final(r)["views_without_grasps"])
+    )
     score = 100 * final(best)["success_zero"][K]
     why = f"the highest final validation success@{K} (no grasp as 0), {score:.1f}%, " + (
-        "among the runs on their plateau" if flat else "though no run reached its plateau"
+        "on its plateau"
+        if best["flat"]
+        else "not yet on its plateau (a longer budget would still change it)"
     )
     return best, why
 

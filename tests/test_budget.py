@@ -98,13 +98,14 @@ def test_the_plateau_test_reads_the_last_quarter():
     assert B.last_quarter_change(curve[:1]) is None
 
 
-def test_the_choice_prefers_runs_on_their_plateau():
+def test_the_choice_is_the_best_final_figure_and_says_whether_it_is_flat():
     rising = _run("l2g", "wide", [0.1, 0.3, 0.5, 0.7], width_factor=1.0)  # best, still rising
     flat = _run("l2g", "small", [0.4, 0.5, 0.6, 0.61], points=1024)
-    best, why = B.choose([rising, flat])
-    assert best is flat and "among the runs on their plateau" in why
-    best, why = B.choose([rising])
-    assert best is rising and "no run reached its plateau" in why
+    stuck = _run("l2g", "default", [0.1, 0.1, 0.1, 0.1])  # flat at a low level: no better
+    best, why = B.choose([rising, flat, stuck])
+    assert best is rising and "not yet on its plateau" in why
+    best, why = B.choose([flat, stuck])
+    assert best is flat and "61.0%, on its plateau" in why
 
 
 def test_the_report_has_every_setting_the_choice_and_a_png_per_model(tmp_path: Path):
