@@ -27,6 +27,7 @@ points), and the setting each model would take (`choose`) with the reason.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tempfile
 import time
@@ -192,12 +193,10 @@ def budget_run(
         "seconds": budget.seconds,
         "evals": budget.evals,
         "views_per_object": budget.views_per_object,
-        "config": dataclasses.asdict(dataclasses.replace(cfg, budget=budget)),
+        "config": dataclasses.asdict(cfg),
     }
     digest = params_hash(identity)
     if path.is_file() and not force:
-        import json
-
         try:
             done = json.loads(path.read_text())
         except ValueError:
@@ -308,8 +307,6 @@ def budget_run(
 
 def read_runs(reports_root: Path, profile: str | None = None) -> list[dict[str, Any]]:
     """Every finished budget run under <reports>/budget/ (of `profile` when given)."""
-    import json
-
     out = []
     for path in sorted((Path(reports_root) / "budget").glob("*.json")):
         try:
