@@ -149,8 +149,6 @@ stages:
       - train.device
       - train.checkpoint_every
       - train.log_every
-      - studies.steps     # the checkpoint kept at this step (the studies' reference)
-      - studies.models
     outs:
       - ${paths.data}/runs/${item.model}-${item.seed}:
           persist: true    # the checkpoint: an interrupted run resumes from it
@@ -209,8 +207,6 @@ stages:
       - train.device
       - train.checkpoint_every
       - train.log_every
-      - studies.steps     # the checkpoint kept at this step (the studies' reference)
-      - studies.models
     outs:
       - ${paths.data}/runs/${item.model}-${item.seed}:
           persist: true    # the checkpoint: an interrupted run resumes from it

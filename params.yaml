@@ -40,13 +40,13 @@ annotate:
   sim_mode: fast      # fast | faithful (the GPNet simulator's 1 mm closing steps)
   seed: 0
 model:                # l2g/models; the paper's sizes are in profiles/paper.yaml
-  points: 2048        # each view resampled to this many points (paper: the whole view, ~10^4)
-  encoder:            # PointNet++ MSG: SA npoints and MLP widths times these factors
-    npoint_factor: 0.25 # SA centres 256/64/16/4 of 2048 points, 1/8 (paper: 1024 of ~10^4)
+  points: 1024        # each view resampled to this many points (paper: the whole view, ~10^4);
+  encoder:            # chosen by the budget study (README: the budget study)
+    npoint_factor: 0.125 # SA centres 128/32/8/2 of 1024 points, 1/8 (paper: 1024 of ~10^4)
     width_factor: 0.5   # 64-d point / 576-d global features (paper, 1.0: 128 / 1152)
   l2g:
-    m: 100            # sampled contacts; m / N = 500 / 10^4 as the paper
-    nn: 20            # neighbourhood size; nn / N = 100 / 10^4 as the paper
+    m: 50             # sampled contacts; m / N = 500 / 10^4 as the paper
+    nn: 10            # neighbourhood size; nn / N = 100 / 10^4 as the paper
     k: 10
     t_init: 1.0
     sigma_floor: 0.01
@@ -98,7 +98,10 @@ train:                # l2g/train.py
   data_seed: 0        # which objects a fraction keeps (nested, stratified; not the seed)
   device: auto
 evaluate:             # l2g/evaluate.py
-  score_min: 0.5
+  score_min: 0.5      # the authors' threshold; the metrics at it are reported beside
+  calibrate: true     # L2G's threshold: the largest multiple of 0.05 up to 0.5 that leaves
+  calibrate_max_empty: 0.1  # at most 10% of the validation views without a grasp (README:
+  calibrate_step: 0.05      # the threshold); GPNet thresholds inside, before its NMS
   max_width: 0.085
   ks: [10, 30, 50, 100]
   max_distance: 0.025
@@ -119,19 +122,20 @@ studies:              # the paper's Fig. 4 (l2g/studies.py), on the synthetic te
                       # fractions' floor; each annealed within its steps (README: the studies)
   ablation: [no_sample, fps, no_proj]
   models: [l2g, l2g_deco]   # swept over m and nn (the profile's own values: the reference)
-  m: [50, 200]
-  nn: [10, 40]
+  m: [25, 100]        # half and twice the profile's m and nn
+  nn: [5, 20]
   fraction_models: [l2g, gpnet, l2g_deco, gpnet_deco]
   fractions: [0.25, 0.5]    # fraction x train.steps steps, at least studies.steps; 1: the main runs
   data_seed: 0
 budget:               # the budget study (l2g-exp budget, l2g/budget.py; outside the default chain):
   seconds: 240.0      # training seconds per run, about a main run's here (README: the budget study)
   evals: 4            # validation points per run, evenly spaced
-  probe_steps: 8      # steps timed to size a run
+  probe_steps: 8      # steps timed (their median) after as many warm-up steps, to size a run
   views_per_object: 2 # the first 2 views of each validation object
   models: [l2g, gpnet, l2g_deco, gpnet_deco]
   settings:           # what each setting changes (points also scales m and nn)
     default: {}
-    small: {points: 1024, npoint_factor: 0.125}  # half the points, SA centres still 1/8
+    small: {points: 512, npoint_factor: 0.0625}  # half the points, SA centres still 1/8
+    large: {points: 2048, npoint_factor: 0.25}   # twice (the default before the study)
     wide: {width_factor: 1.0}                    # the paper's encoder widths
     batch12: {batch_size: 12}                    # fewer, larger steps

@@ -35,6 +35,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from l2g.config import MODELS, BudgetSetting, Config, ConfigError
 from l2g.io import write_json, write_text
 from l2g.tracking import params_hash
@@ -143,11 +145,14 @@ def last_quarter_change(curve: Sequence[dict[str, Any]]) -> float | None:
 def _probe(
     cfg: Config, model: str, seed: int, data_root: Path, cache: Path, pretrained: Path | None
 ) -> float:
-    """Seconds per training step of `cfg`: a throwaway run of probe_steps + 1 steps, timed
-    by the loop's own clock after its first step (which pays the warm-up)."""
+    """Seconds per training step of `cfg`: a throwaway run of 2 x probe_steps steps, the
+    median step of the second half by the loop's own clock. The first steps pay a warm-up
+    (allocations, the mapped cache's first reads) that made an 8-step mean up to 2.7x a
+    run's real step (L2G+DeCo at 1024 points: 0.51 s against 0.19), and single steps
+    vary, so neither the warm-up nor a slow step sizes the run."""
     from l2g.train import train
 
-    steps = cfg.budget.probe_steps + 1
+    steps = 2 * cfg.budget.probe_steps
     probe = dataclasses.replace(
         cfg,  # the hook at every step; the validation losses only once, at the end
         train=dataclasses.replace(cfg.train, steps=steps, checkpoint_every=1, log_every=steps),
@@ -159,7 +164,7 @@ def _probe(
             pretrained=pretrained, cache=cache,
             on_checkpoint=lambda _step, seconds, _net: clock.append(seconds),
         )  # fmt: skip
-    return (clock[-1] - clock[0]) / (steps - 1)
+    return float(np.median(np.diff(clock)[-cfg.budget.probe_steps :]))
 
 
 def budget_run(

@@ -122,11 +122,11 @@ class EncoderConfig:
     """The PointNet++ MSG encoder's size against the paper's (REFERENCE.md): every SA layer's
     npoint (1024, 256, 64, 16) times npoint_factor, every MLP width times width_factor. The
     default profile halves the widths (64-d point and 576-d global features instead of 128 and
-    1152) and quarters the npoints (256 centres of its 2048 points, 1/8 of the cloud, the
+    1152) and takes 1/8 of the npoints (128 centres of its 1024 points, 1/8 of the cloud, the
     authors' 1024 of ~10^4 being 1/10) to train inside a CPU session; profiles/paper.yaml uses
     1.0 and 1.0."""
 
-    npoint_factor: float = 0.25
+    npoint_factor: float = 0.125
     width_factor: float = 0.5
 
     def __post_init__(self) -> None:
@@ -140,11 +140,11 @@ class L2GModelConfig:
 
     The authors feed the whole back-projected view (~10^4 points; our 640 x 480 views have a
     median of 10^4 object points too) with m = 500 contacts and nn = 100 neighbours. Profiles
-    that feed fewer points keep m / N and nn / N (0.05 and 0.01): 100 and 20 at N = 2048.
+    that feed fewer points keep m / N and nn / N (0.05 and 0.01): 50 and 10 at N = 1024.
     """
 
-    m: int = 100
-    nn: int = 20
+    m: int = 50
+    nn: int = 10
     k: int = 10  # cloud points each sampled point is softly projected onto (SampleNet)
     t_init: float = 1.0
     sigma_floor: float = 0.01  # squared normalised units
@@ -203,7 +203,7 @@ class GPNetModelConfig:
 class ModelConfig:
     """What the networks see and how big they are."""
 
-    points: int = 2048  # fixed cloud size: each view is resampled to this many points
+    points: int = 1024  # fixed cloud size: each view is resampled to this many points
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     deco: DeCoModelConfig = field(default_factory=DeCoModelConfig)
     l2g: L2GModelConfig = field(default_factory=L2GModelConfig)
@@ -319,9 +319,17 @@ class EvaluateConfig:
     views_per_object: the first this many views of each test object (0: every view).
     proposal_cap: GPNet scores at most this many of a cloud's proposals, drawn at random
     (0: every one, the authors'); how many were left out is in the metrics. The timing
-    stage always scores every proposal."""
+    stage always scores every proposal.
+    score_min: the authors' score threshold. With calibrate, an L2G model's threshold is
+    instead the largest multiple of calibrate_step up to score_min that leaves at most
+    calibrate_max_empty of the validation views without a grasp (l2g.evaluate.calibrate);
+    its metrics at score_min are computed from the same predictions and reported beside.
+    GPNet thresholds inside its inference, before its NMS: it keeps score_min."""
 
     score_min: float = 0.5
+    calibrate: bool = True
+    calibrate_max_empty: float = 0.1  # share of the validation views
+    calibrate_step: float = 0.05
     max_width: float = 0.085  # m
     ks: tuple[int, ...] = (10, 30, 50, 100)  # top-k% levels
     max_distance: float = 0.025  # m, rule-based match: centre distance (strict <)
@@ -337,6 +345,12 @@ class EvaluateConfig:
     def __post_init__(self) -> None:
         if self.views_per_object < 0 or self.proposal_cap < 0:
             raise ConfigError("evaluate.views_per_object, evaluate.proposal_cap must be >= 0")
+        if not 0.0 <= self.score_min <= 1.0:
+            raise ConfigError("evaluate.score_min must be in [0, 1]")
+        if not 0.0 <= self.calibrate_max_empty < 1.0:
+            raise ConfigError("evaluate.calibrate_max_empty must be in [0, 1)")
+        if not 0.0 < self.calibrate_step <= 1.0:
+            raise ConfigError("evaluate.calibrate_step must be in (0, 1]")
         if not self.ks or min(self.ks) < 1 or max(self.ks) > 100:
             raise ConfigError("evaluate.ks must be percentages in [1, 100]")
         if self.sim_per_view < 0 or self.record_views_per_object < 1:
@@ -375,8 +389,8 @@ class StudiesConfig:
     steps: int = 300
     ablation: tuple[Literal["no_sample", "fps", "no_proj"], ...] = ("no_sample", "fps", "no_proj")
     models: tuple[str, ...] = ("l2g", "l2g_deco")
-    m: tuple[int, ...] = (50, 200)
-    nn: tuple[int, ...] = (10, 40)
+    m: tuple[int, ...] = (25, 100)
+    nn: tuple[int, ...] = (5, 20)
     fraction_models: tuple[str, ...] = ("l2g", "gpnet", "l2g_deco", "gpnet_deco")
     fractions: tuple[float, ...] = (0.25, 0.5)
     data_seed: int = 0
@@ -439,14 +453,15 @@ class BudgetConfig:
 
     seconds: float = 240.0
     evals: int = 4
-    probe_steps: int = 8
+    probe_steps: int = 8  # timed after as many warm-up steps (their median)
     views_per_object: int = 2
     models: tuple[str, ...] = ("l2g", "gpnet", "l2g_deco", "gpnet_deco")
     settings: dict[str, BudgetSetting] = field(
         default_factory=lambda: {
             "default": BudgetSetting(),
             # half the points (and m, nn), SA centres at the same 1/8 of the cloud
-            "small": BudgetSetting(points=1024, npoint_factor=0.125),
+            "small": BudgetSetting(points=512, npoint_factor=0.0625),
+            "large": BudgetSetting(points=2048, npoint_factor=0.25),  # twice, the former default
             "wide": BudgetSetting(width_factor=1.0),  # the paper's widths
             "batch12": BudgetSetting(batch_size=12),  # fewer, larger steps
         }

@@ -297,6 +297,91 @@ def predict_set(
     return out
 
 
+def threshold_grid(ceiling: float, step: float) -> list[float]:
+    """ceiling, ceiling - step, ... down to 0 (rounded to 1e-6), descending."""
+    n = int(np.floor(ceiling / step + 1e-9))
+    grid = [round(ceiling - i * step, 6) for i in range(n + 1)]
+    return grid if grid[-1] == 0.0 else [*grid, 0.0]
+
+
+def calibrate(
+    predictor: Predictor, data_root: Path, test_set: str, cfg: EvaluateConfig
+) -> dict[str, Any]:
+    """The score threshold for a model that keeps too few grasps at the authors' 0.5: the
+    largest t of `threshold_grid(cfg.score_min, cfg.calibrate_step)` that leaves at most
+    cfg.calibrate_max_empty of the validation views of `test_set` (the first
+    cfg.views_per_object of each validation object) without a grasp, else the grid's last, 0.
+    Chosen on the validation objects only; the predictor's own threshold is used for
+    nothing (every grasp it keeps after its width and height filters counts). Returns the
+    threshold, the empty share at each grid value and the views counted."""
+    ds, objects = test_objects(data_root, test_set, "val")
+    if not objects:
+        raise ValueError(f"{ds.root}: no validation objects to calibrate the threshold on")
+    saved, predictor.score_min = predictor.score_min, 0.0
+    try:
+        predictions = predict_set(predictor, ds, objects, cfg.seed, 0, cfg.views_per_object)
+    finally:
+        predictor.score_min = saved
+    best = np.array([p.scores[0] if len(p.scores) else -np.inf for _, _, p, _ in predictions])
+    return {"split": f"{test_set}-val", **choose_threshold(best, cfg)}
+
+
+def choose_threshold(best: np.ndarray, cfg: EvaluateConfig) -> dict[str, Any]:
+    """From each validation view's best score (-inf: no grasp at any score), the largest
+    grid threshold leaving at most cfg.calibrate_max_empty of the views without a grasp
+    (a view keeps a grasp at t when its best score is >= t), else 0."""
+    grid = threshold_grid(cfg.score_min, cfg.calibrate_step)
+    empty = {t: float((best < t).mean()) for t in grid}
+    chosen = next((t for t in grid if empty[t] <= cfg.calibrate_max_empty + 1e-12), grid[-1])
+    return {
+        "threshold": chosen,
+        "views": int(len(best)),
+        "max_empty": cfg.calibrate_max_empty,
+        "empty_share": {f"{t:.2f}": v for t, v in empty.items()},
+    }
+
+
+def _view_row(
+    obj: dict,
+    v: int,
+    pred: Prediction,
+    n: int,
+    outcome: np.ndarray,
+    grasps: Mapping[str, np.ndarray],
+    rate: float,
+    cfg: EvaluateConfig,
+) -> dict[str, Any]:
+    """One view's metrics from the first n of its score-sorted predictions (all of them, or
+    the prefix that a higher threshold keeps) and their simulation outcomes."""
+    pos = grasps["success"]
+    max_angle = np.deg2rad(cfg.max_angle_deg)
+    row: dict[str, Any] = {
+        "object": obj["id"],
+        "category": obj["category"],
+        "view": v,
+        "grasps": int(n),
+        "simulated": int((outcome[:n] >= 0).sum()),
+        "inference_ms": 1000.0 * pred.seconds,
+        "proposals": pred.proposals,
+        "proposals_capped": pred.capped,
+        "random_candidate": rate,
+        "sim_success": sim_metrics(outcome[:n], cfg.ks),
+    }
+    for symmetric, suffix in ((True, ""), (False, "_strict")):
+        match = match_matrix(
+            pred.centres[:n],
+            pred.quaternions_wxyz[:n],
+            grasps["centres"][pos],
+            grasps["quats_wxyz"][pos],
+            cfg.max_distance,
+            max_angle,
+            symmetric,
+        )
+        success, coverage = rule_metrics(match, cfg.ks)
+        row["rule_success" + suffix], row["coverage" + suffix] = success, coverage
+    return row
+
+
 def evaluate_set(
     predictor: Predictor,
     data_root: Path,
@@ -306,9 +391,14 @@ def evaluate_set(
     workers: int = 1,
     progress: bool = False,
     split: str = "test",
+    also_at: float | None = None,
 ) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[str, Any]]]:
     """Predict, simulate and score one test set (or its `split`). Returns (summary, per-view
-    rows, per-view records with the arrays for prediction files and recordings)."""
+    rows, per-view records with the arrays for prediction files and recordings).
+
+    also_at: a second, higher score threshold (the authors' 0.5 when the predictor's was
+    calibrated lower). Its predictions are the score-sorted prefix of the same ones, so the
+    same simulation serves both; its summary is under "authors_threshold"."""
     from l2g.sim.parallel import simulate_objects
 
     ds, objects = test_objects(data_root, test_set, split)
@@ -324,8 +414,7 @@ def evaluate_set(
         jobs.append((ds.urdf(obj["id"]), pred.centres[pick], pred.quaternions_wxyz[pick]))
     results = simulate_objects(jobs, workers=workers, mode=cfg.sim_mode, progress=progress)
     grasps_cache: dict[str, dict[str, np.ndarray]] = {}
-    rows, records = [], []
-    max_angle = np.deg2rad(cfg.max_angle_deg)
+    rows, rows_at, records = [], [], []
     for (obj, v, pred, cleaned), pick, sim in zip(predictions, picks, results, strict=True):
         if obj["id"] not in grasps_cache:
             grasps_cache[obj["id"]] = read_npz(
@@ -334,32 +423,11 @@ def evaluate_set(
         grasps = grasps_cache[obj["id"]]
         outcome = np.full(len(pred.scores), -1, dtype=np.int8)
         outcome[pick] = sim
-        pos = grasps["success"]
-        row: dict[str, Any] = {
-            "object": obj["id"],
-            "category": obj["category"],
-            "view": v,
-            "grasps": int(len(pred.scores)),
-            "simulated": int(len(pick)),
-            "inference_ms": 1000.0 * pred.seconds,
-            "proposals": pred.proposals,
-            "proposals_capped": pred.capped,
-            "random_candidate": random_candidate_rate(cleaned, grasps, radius),
-            "sim_success": sim_metrics(outcome, cfg.ks),
-        }
-        for symmetric, suffix in ((True, ""), (False, "_strict")):
-            match = match_matrix(
-                pred.centres,
-                pred.quaternions_wxyz,
-                grasps["centres"][pos],
-                grasps["quats_wxyz"][pos],
-                cfg.max_distance,
-                max_angle,
-                symmetric,
-            )
-            success, coverage = rule_metrics(match, cfg.ks)
-            row["rule_success" + suffix], row["coverage" + suffix] = success, coverage
-        rows.append(row)
+        rate = random_candidate_rate(cleaned, grasps, radius)
+        rows.append(_view_row(obj, v, pred, len(pred.scores), outcome, grasps, rate, cfg))
+        if also_at is not None:
+            n_at = int((pred.scores >= also_at).sum())  # sorted: the first n_at
+            rows_at.append(_view_row(obj, v, pred, n_at, outcome, grasps, rate, cfg))
         records.append(
             {
                 "name": f"{obj['id']}/view_{v}",
@@ -371,6 +439,9 @@ def evaluate_set(
             }
         )
     summary = aggregate(rows, cfg.ks)
+    summary["score_min"] = float(predictor.score_min)
+    if also_at is not None:
+        summary["authors_threshold"] = {"score_min": float(also_at), **aggregate(rows_at, cfg.ks)}
     summary["test_set"] = f"synthetic-{split}" if test_set == "synthetic" else test_set
     summary["views_per_object"] = cfg.views_per_object
     summary["proposal_cap"] = cfg.proposal_cap

@@ -958,6 +958,12 @@ def _flat_metrics(summary: dict, prefix: str) -> dict[str, float]:
     for k, v in summary["counted_as_zero"]["sim_success"].items():
         out[f"{prefix}/sim_success_zero_{k}"] = v
     out[f"{prefix}/views_without_grasps"] = summary["views_without_grasps"]
+    out[f"{prefix}/score_min"] = summary.get("score_min", 0.5)
+    authors = summary.get("authors_threshold")
+    if authors:  # the authors' 0.5, from the same predictions
+        for k, v in authors["sim_success"].items():
+            out[f"{prefix}/at_0.5/sim_success_{k}"] = v
+        out[f"{prefix}/at_0.5/views_without_grasps"] = authors["views_without_grasps"]
     out[f"{prefix}/random_candidate"] = summary["random_candidate"]["success"]
     if summary["inference_ms"]:
         out[f"{prefix}/inference_ms_median"] = summary["inference_ms"]["median"]
@@ -1015,7 +1021,8 @@ def evaluate_run(
     recording reports/recordings/<name>-<set>.rrd; one MLflow run in each experiment of the
     study (`study_experiments`)."""
     from l2g.config import MODELS
-    from l2g.evaluate import Predictor, evaluate_set
+    from l2g.evaluate import Predictor, calibrate, evaluate_set
+    from l2g.models.gpnet import GPNet
     from l2g.recording import record_predictions
     from l2g.tracking import Tracker
     from l2g.train import flush_denormal_arithmetic, model_from_checkpoint, resolve_device
@@ -1027,6 +1034,11 @@ def evaluate_run(
     predictor = Predictor(
         net, model_cfg, ecfg.score_min, ecfg.max_width, device, proposal_cap=ecfg.proposal_cap
     )
+    calibration = None  # GPNet thresholds inside its inference, before its NMS
+    if ecfg.calibrate and not isinstance(net, GPNet):
+        calibration = calibrate(predictor, Path(data_root), "synthetic", ecfg)
+        predictor.score_min = calibration["threshold"]
+    also_at = ecfg.score_min if predictor.score_min < ecfg.score_min else None
     tracker = Tracker(root=project_root(reports_root))
     described = {
         "model": model,
@@ -1056,11 +1068,13 @@ def evaluate_run(
             config.train.visible_radius,
             workers=workers,
             progress=progress,
+            also_at=also_at,
         )
         summary = {
             **described,
             "run": name,
             **summary,
+            "calibration": calibration,
             "profile": config.profile,
             "commit": git_commit(Path.cwd()),
             "device": str(device),

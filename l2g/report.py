@@ -102,8 +102,9 @@ def headline(metrics: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """The figures DVC tracks as metrics (reports/headline.json, what `dvc metrics show` and
     `dvc exp show` print): per test set (synthetic, external) and main model, the mean over
     seeds of simulation success@k and coverage@k at each k, views without a grasp
-    (`empty_views`), grasps kept per view and the median inference ms. Per-object and
-    per-view figures stay in reports/metrics/."""
+    (`empty_views`), grasps kept per view, the median inference ms, the score threshold
+    (`score_min`: L2G's calibrated) and success@10 and empty views at the authors' 0.5
+    (`..._authors`). Per-object and per-view figures stay in reports/metrics/."""
     out: dict[str, Any] = {}
     main = main_runs(metrics)
     for test_set in sorted({m["test_set"] for m in main}, key=lambda t: t != "synthetic-test"):
@@ -114,6 +115,12 @@ def headline(metrics: Sequence[dict[str, Any]]) -> dict[str, Any]:
                 for k in runs[0][block]:
                     row[f"{name}@{k}"] = _stat([r[block].get(k) for r in runs])[0]
             row["empty_views"] = _stat([r["views_without_grasps"] for r in runs])[0]
+            row["score_min"] = _stat([r.get("score_min", 0.5) for r in runs])[0]
+            authors = [_block(r, "authors_threshold") for r in runs]
+            row["success@10_authors"] = _stat(
+                [a["sim_success"].get("10") for a in authors]
+            )[0]
+            row["empty_views_authors"] = _stat([a["views_without_grasps"] for a in authors])[0]
             row["grasps_per_view"] = _stat([r["grasps_per_view"]["mean"] for r in runs])[0]
             row["ms"] = _stat([r["inference_ms"]["median"] for r in runs])[0]
             short = test_set.removesuffix("-test")
@@ -143,13 +150,13 @@ def table_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             if ts != test_set:
                 continue
             ks = sorted({k for r in runs for k in r["sim_success"]}, key=int)
-            for variant, source in (("", None), ("_zero", "counted_as_zero")):
+            for variant, source in VARIANT_SOURCES:
                 for metric in ("sim_success", "rule_success", "coverage") + (
                     "rule_success_strict",
                     "coverage_strict",
                 ):
                     for k in ks:
-                        vals = [(r[source] if source else r).get(metric, {}).get(k) for r in runs]
+                        vals = [_block(r, source).get(metric, {}).get(k) for r in runs]
                         mean, std, n = _stat(vals)
                         rows.append(
                             {
@@ -186,12 +193,31 @@ def table_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+# The tables' variants: metric suffix -> where in a metrics JSON its figures are.
+VARIANT_SOURCES = (("", None), ("_zero", "counted_as_zero"), ("_authors", "authors_threshold"))
+
+
+def _block(run: dict[str, Any], source: str | None) -> dict[str, Any]:
+    """A run's figures for one variant. A run evaluated at the authors' threshold itself
+    (GPNet, or an L2G model whose calibrated threshold is 0.5) has no separate block."""
+    if source is None:
+        return run
+    if source == "authors_threshold":
+        return run.get(source) or run
+    return run[source]
+
+
 def _view_counts(runs: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
     """Per run: its views without a grasp (after the score filter) and the grasps it keeps
-    per view (mean over views), the two figures beside each row of the tables."""
+    per view (mean over views), the two figures beside each row of the tables, the same at
+    the authors' threshold, and the score threshold the run was evaluated at."""
+    authors = [_block(r, "authors_threshold") for r in runs]
     return {
         "views_without_grasps": [float(r["views_without_grasps"]) for r in runs],
         "grasps_per_view": [float(r["grasps_per_view"]["mean"]) for r in runs],
+        "views_without_grasps_authors": [float(a["views_without_grasps"]) for a in authors],
+        "grasps_per_view_authors": [float(a["grasps_per_view"]["mean"]) for a in authors],
+        "score_min": [float(r.get("score_min", 0.5)) for r in runs],
     }
 
 
@@ -245,15 +271,19 @@ def render_markdown(
         which = f"the first {per_object} of each object" if per_object else "all views"
         lines += [f"## {table}: {title}", "", f"{views} test views, {which}."]
         for suffix, caption in (
-            ("", ""),
+            ("", "At each model's score threshold (column \"score ≥\"): L2G's calibrated on "
+                 "the validation views, GPNet's the authors' 0.5."),
             ("_strict", "Authors' strict rule variant (finger orders distinct)."),
             ("_zero", "Views without grasps counted as zero."),
+            ("_authors", "At the authors' score threshold, 0.5, for every model: the same "
+                         "predictions cut higher (views without a grasp left out)."),
         ):
             header = ["model"]
             for _, name in BLOCKS:
                 header += [f"{name.split('@')[0]} @{k}" for k in ks]
             header += ["views without a grasp", "grasps kept per view"]
-            lines += ["", caption] if caption else [""]
+            header += ["score ≥"] if suffix == "" else []
+            lines += ["", caption]
             lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
             for model in models:
                 cells = [MODEL_NAMES.get(model, model)]
@@ -261,19 +291,24 @@ def render_markdown(
                     name = metric
                     if suffix == "_strict":
                         name = metric if metric == "sim_success" else f"{metric}_strict"
-                    elif suffix == "_zero":
-                        name = f"{metric}_zero"
+                    elif suffix in ("_zero", "_authors"):
+                        name = f"{metric}{suffix}"
                     for k in ks:
                         r = index.get((table, model, name, str(k)))
                         cells.append(_pct(r["mean"], r["std"], r["seeds"]) if r else "-")
-                for metric, digits in (("views_without_grasps", 0), ("grasps_per_view", 1)):
+                counts = (("views_without_grasps", 0), ("grasps_per_view", 1))
+                if suffix == "_authors":
+                    counts = tuple((f"{m}_authors", d) for m, d in counts)
+                elif suffix == "":
+                    counts += (("score_min", 2),)
+                for metric, digits in counts:
                     r = index.get((table, model, metric, ""))
                     cells.append(_count(r["mean"], r["std"], r["seeds"], digits) if r else "-")
                 lines.append("| " + " | ".join(cells) + " |")
             base = index.get((table, RANDOM, "sim_success", ""))
             if base and suffix == "":
                 cells = [RANDOM] + [_pct(base["mean"], 0.0, 1)] * len(ks)
-                cells += ["-"] * (2 * len(ks) + 2)
+                cells += ["-"] * (2 * len(ks) + 3)
                 lines.append("| " + " | ".join(cells) + " |")
         without = [
             f"{MODEL_NAMES.get(m['model'], m['model'])} s{m['seed']}: {m['views_without_grasps']}"
@@ -377,7 +412,8 @@ def study_lines(metrics: Sequence[dict[str, Any]]) -> list[str]:
         "Simulation success@k of every study run. The reference runs are L2G and L2G+DeCo "
         "with the main runs' settings (default M and nn) trained for the study budget: the "
         "point the sampling ablation and the M / nn sweeps compare with, at the same budget. "
-        "Every study run anneals its lr within its own steps. Fraction 1 of the fractions "
+        "Every study run anneals its lr within its own steps, and each L2G run is evaluated "
+        "at its own score threshold, calibrated on the validation views (score ≥). Fraction 1 of the fractions "
         "study is the main runs (Table I); each fraction is trained for that fraction of the "
         "main runs' steps, at least the study budget (the steps column). M and nn do not "
         "apply to GPNet. Plots: reports/figures/ablation.png, sweep-m.png, sweep-nn.png, "
@@ -390,7 +426,7 @@ def study_lines(metrics: Sequence[dict[str, Any]]) -> list[str]:
         ks = sorted({int(k) for _, runs in rows for k in _ks(runs)})
         header = ["study", "model", "variant", "M", "nn", "fraction", "steps"]
         header += [f"simulation success @{k}" for k in ks]
-        header += ["views without a grasp", "grasps kept per view", "seeds"]
+        header += ["views without a grasp", "grasps kept per view", "score ≥", "seeds"]
         lines += ["", f"On the {title}.", ""]
         lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
         for f, runs in rows:
@@ -403,6 +439,7 @@ def study_lines(metrics: Sequence[dict[str, Any]]) -> list[str]:
             counts = _view_counts(runs)
             cells.append(_count(*_stat(counts["views_without_grasps"]), digits=0))
             cells.append(_count(*_stat(counts["grasps_per_view"])))
+            cells.append(_count(*_stat(counts["score_min"]), digits=2))
             lines.append("| " + " | ".join(cells + [str(len(runs))]) + " |")
     return lines + [""]
 

@@ -4,7 +4,7 @@ A study run is named by a key `<model>.<setting>` (the run folder, metrics and M
 add `-<seed>`):
 - `l2g.fps`, `l2g.no_sample`, `l2g.no_proj`: the sampling ablation (study "ablation"), L2G's
   network with that variant (l2g.models.l2g_net.VARIANTS), trained for studies.steps;
-- `l2g.m50`, `l2g_deco.nn40`: robustness to M and nn (study "robustness"), one of the two
+- `l2g.m25`, `l2g_deco.nn20`: robustness to M and nn (study "robustness"), one of the two
   changed from the profile's value, studies.steps;
 - `l2g.ref`: the reference of the ablation and the sweeps (study "reference"): the main
   run's model and settings trained for studies.steps like them;

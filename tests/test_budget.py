@@ -21,10 +21,12 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_a_setting_changes_only_what_it_names_and_keeps_m_and_nn_in_proportion():
     cfg = Config()
     assert B.setting_config(cfg, BudgetSetting()) == cfg
-    small = B.setting_config(cfg, BudgetSetting(points=1024, npoint_factor=0.125))
-    assert small.model.points == 1024 and small.model.encoder.npoint_factor == 0.125
-    assert (small.model.l2g.m, small.model.l2g.nn) == (50, 10)  # 100, 20 at 2048 points
-    assert small.train == cfg.train and small.model.gpnet == cfg.model.gpnet
+    large = B.setting_config(cfg, BudgetSetting(points=2048, npoint_factor=0.25))
+    assert large.model.points == 2048 and large.model.encoder.npoint_factor == 0.25
+    assert (large.model.l2g.m, large.model.l2g.nn) == (100, 20)  # 50, 10 at 1024 points
+    small = B.setting_config(cfg, BudgetSetting(points=512, npoint_factor=0.0625))
+    assert (small.model.l2g.m, small.model.l2g.nn) == (25, 5)
+    assert large.train == cfg.train and large.model.gpnet == cfg.model.gpnet
     tuned = B.setting_config(cfg, BudgetSetting(batch_size=12, lr=2e-3, lr_halvings=0, t_lr=0.1))
     assert (tuned.train.batch_size, tuned.train.lr, tuned.train.t_lr) == (12, 2e-3, 0.1)
     assert tuned.train.lr_halve_every == cfg.train.steps  # never halved within the run
@@ -35,7 +37,8 @@ def test_a_setting_changes_only_what_it_names_and_keeps_m_and_nn_in_proportion()
 def test_params_settings_list_only_their_changes():
     params = default_params()
     assert params["budget"]["settings"]["default"] == {}
-    assert params["budget"]["settings"]["small"] == {"points": 1024, "npoint_factor": 0.125}
+    assert params["budget"]["settings"]["small"] == {"points": 512, "npoint_factor": 0.0625}
+    assert params["budget"]["settings"]["large"] == {"points": 2048, "npoint_factor": 0.25}
     data = json.loads(json.dumps(params))
     data["budget"]["settings"]["bad"] = {"batch_size": 0}
     with pytest.raises(ConfigError, match="batch_size must be >= 1"):
@@ -56,7 +59,8 @@ def test_runs_skip_a_setting_that_changes_nothing_a_model_uses():
     assert ("l2g_deco", "wide") not in keys  # DeCo has no PointNet++ encoder to widen
     assert ("l2g_deco", "small") in keys and ("gpnet_deco", "batch12") in keys
     assert [k for k in keys if k[0] == "gpnet"] == [
-        ("gpnet", "default"), ("gpnet", "small"), ("gpnet", "wide"), ("gpnet", "batch12")
+        ("gpnet", "default"), ("gpnet", "small"), ("gpnet", "large"), ("gpnet", "wide"),
+        ("gpnet", "batch12"),
     ]  # fmt: skip
     with pytest.raises(ConfigError, match="not in budget.settings"):
         B.runs(cfg, settings=["nope"])

@@ -6,14 +6,16 @@ import numpy as np
 import pytest
 import torch
 
-from l2g.config import ModelConfig
+from l2g.config import ConfigError, EvaluateConfig, ModelConfig
 from l2g.evaluate import (
     Predictor,
     aggregate,
+    choose_threshold,
     match_matrix,
     rule_metrics,
     sim_metrics,
     sim_subsample,
+    threshold_grid,
 )
 from l2g.grasp import contacts_to_pose, finger_swap, quat_wxyz_to_matrix, top_count
 
@@ -201,3 +203,29 @@ def test_predictor_keeps_gpnet_grasps_in_metres():
     gap = np.linalg.norm(pred.contacts[:, 0, None] - pred.cloud[None], axis=-1).min(1)
     assert gap.max() < 1e-6
     assert (pred.centres[:, 2] > 0).all() and (pred.widths < 0.085).all()
+
+
+def test_threshold_grid_runs_from_the_ceiling_down_to_zero():
+    assert threshold_grid(0.5, 0.05) == [0.5, 0.45, 0.4, 0.35, 0.3, 0.25, 0.2, 0.15, 0.1, 0.05, 0.0]
+    assert threshold_grid(0.0, 0.05) == [0.0]
+    assert threshold_grid(0.12, 0.05) == [0.12, 0.07, 0.02, 0.0]
+
+
+def test_choose_threshold_takes_the_largest_that_leaves_few_views_empty():
+    cfg = EvaluateConfig(score_min=0.5, calibrate_max_empty=0.1)
+    # 20 views: 17 with a grasp scored >= 0.5, one best at 0.33, one at 0.12, one with none
+    best = np.array([0.9] * 17 + [0.33, 0.12, -np.inf])
+    out = choose_threshold(best, cfg)
+    assert out["threshold"] == 0.3  # 0.5 .. 0.35 leave 3 of 20 (15%) empty, 0.3 leaves 2
+    assert out["empty_share"]["0.50"] == pytest.approx(0.15)
+    assert out["empty_share"]["0.30"] == pytest.approx(0.10)
+    assert out["views"] == 20
+    # a model that keeps grasps everywhere keeps the authors' threshold
+    assert choose_threshold(np.full(8, 0.7), cfg)["threshold"] == 0.5
+    # none reaches the share: the lowest, 0 (every grasp the filters keep)
+    assert choose_threshold(np.full(8, -np.inf), cfg)["threshold"] == 0.0
+    assert EvaluateConfig(score_min=0.4).score_min == 0.4
+    with pytest.raises(ConfigError):
+        EvaluateConfig(calibrate_max_empty=1.0)
+    with pytest.raises(ConfigError):
+        EvaluateConfig(score_min=1.5)

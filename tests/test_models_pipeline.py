@@ -410,3 +410,48 @@ def test_validate_evaluates_the_validation_objects_and_writes_nothing(
         "bad.pt"
         in _fails(["l2g-exp", "validate", str(bad), "--profile", "smoke"], smoke_repo).stderr
     )
+
+
+def test_the_authors_threshold_is_the_prefix_of_the_calibrated_predictions(smoke_repo: Path):
+    """One evaluation at a low threshold with `also_at` gives, for the higher threshold, what
+    a separate evaluation at it gives: the same predictions cut, the same simulations."""
+    from dataclasses import replace
+
+    from l2g.config import load_config
+    from l2g.evaluate import Predictor, calibrate, evaluate_set
+    from l2g.train import model_from_checkpoint
+
+    config = load_config(smoke_repo / SMOKE_PARAMS)
+    net, model_cfg, _ = model_from_checkpoint(
+        smoke_repo / SMOKE_DATA / "runs" / RUN / "checkpoint.pt", "l2g", "cpu"
+    )
+    ecfg = replace(config.evaluate, views_per_object=2, warmup=0)
+    scores = np.concatenate(
+        [
+            read_npz(p, ("scores",))["scores"]
+            for p in (smoke_repo / SMOKE_DATA / "eval" / RUN / "synthetic" / "predictions").glob(
+                "*.npz"
+            )
+        ]
+    )
+    high = float(np.quantile(scores, 0.8))  # between the scores a few steps of training give
+    args = (smoke_repo / SMOKE_DATA, "synthetic", ecfg, config.train.visible_radius)
+    low, _, _ = evaluate_set(Predictor(net, model_cfg, 0.0), *args, also_at=high)
+    alone, _, _ = evaluate_set(Predictor(net, model_cfg, high), *args)
+    cut = low["authors_threshold"]
+    assert cut["score_min"] == high and alone["score_min"] == high and low["score_min"] == 0.0
+    assert cut["views_without_grasps"] == alone["views_without_grasps"] > 0
+    assert low["views_without_grasps"] < alone["views_without_grasps"]
+    for name in ("sim_success", "rule_success", "coverage", "coverage_strict"):
+        assert cut[name] == alone[name]
+        assert cut["counted_as_zero"][name] == alone["counted_as_zero"][name]
+    assert cut["grasps_per_view"] == alone["grasps_per_view"]
+    # calibrated on the validation views, never above the authors' threshold
+    out = calibrate(Predictor(net, model_cfg, 0.9), smoke_repo / SMOKE_DATA, "synthetic",
+                    replace(ecfg, score_min=0.5))  # fmt: skip
+    assert out["split"] == "synthetic-val" and out["threshold"] <= 0.5
+    assert out["empty_share"][f"{out['threshold']:.2f}"] <= 0.1 or out["threshold"] == 0.0
+    metrics = json.loads((smoke_repo / SMOKE_REPORTS / "metrics" / f"{RUN}-synthetic.json").read_text())
+    assert metrics["calibration"]["threshold"] == metrics["score_min"] == 0.0  # smoke: score_min 0
+    gpnet = json.loads((smoke_repo / SMOKE_REPORTS / "metrics" / "gpnet-0-synthetic.json").read_text())
+    assert gpnet["calibration"] is None and gpnet["score_min"] == config.evaluate.score_min

@@ -65,6 +65,30 @@ def test_tables_read_only_the_main_runs() -> None:
     assert report.table_rows(RUNS[:3]) == rows
 
 
+def test_a_calibrated_run_shows_its_threshold_and_the_authors_figures_beside() -> None:
+    low = metrics("l2g", 0.6)
+    low["score_min"] = 0.3
+    authors = metrics("l2g", 0.9)
+    authors["views_without_grasps"], authors["grasps_per_view"] = 5, {"mean": 1.0, "median": 0.0}
+    low["authors_threshold"] = {"score_min": 0.5, **authors}
+    runs = [low, metrics("gpnet", 0.5)]  # GPNet: at 0.5 itself, no separate block
+    rows = {(r["model"], r["metric"], r["k"]): r for r in report.table_rows(runs)
+            if r["table"] == "Table I"}  # fmt: skip
+    assert rows[("l2g", "sim_success", 10)]["mean"] == pytest.approx(0.6)
+    assert rows[("l2g", "sim_success_authors", 10)]["mean"] == pytest.approx(0.9)
+    assert rows[("l2g", "views_without_grasps_authors", "")]["mean"] == 5
+    assert rows[("l2g", "score_min", "")]["mean"] == 0.3
+    assert rows[("gpnet", "sim_success_authors", 10)]["mean"] == pytest.approx(0.5)
+    assert rows[("gpnet", "score_min", "")]["mean"] == 0.5
+    text = report.render_markdown(report.table_rows(runs), runs, [], "p", "c")
+    assert "At the authors' score threshold, 0.5" in text
+    assert "| L2G | 60.0 | 60.0 | 60.0 | 60.0 |" in text and "| 0 | 3.0 | 0.30 |" in text
+    assert "| L2G | 90.0 | 90.0 | 90.0 | 90.0 |" in text and "| 5 | 1.0 |" in text
+    head = report.headline(runs)["synthetic"]["l2g"]
+    assert head["score_min"] == 0.3 and head["success@10_authors"] == 0.9
+    assert head["empty_views_authors"] == 5
+
+
 def test_the_studies_table_lists_every_study_run() -> None:
     rows = report.study_rows(RUNS)
     labels = list(dict.fromkeys(r["model"] for r in rows))
@@ -83,7 +107,7 @@ def test_the_studies_table_lists_every_study_run() -> None:
     assert "## Studies" in lines
     assert "| reference | L2G | full | 100 | 20 | 1 | 400 | 90.0 ± 0.0 |" in lines
     # views without a grasp and grasps kept per view beside every row, then the seeds
-    assert "| 90.0 ± 0.0 | 0 ± 0 | 3.0 ± 0.0 | 2 |" in lines
+    assert "| 90.0 ± 0.0 | 0 ± 0 | 3.0 ± 0.0 | 0.50 ± 0.00 | 2 |" in lines
     assert "| robustness | L2G | full | 50 | 20 | 1 | 400 | 20.0 |" in lines
     assert "| fractions | GPNet | full | - | - | 0.25 | 250 | 5.0 |" in lines  # no M, nn
     # without the reference run, the robustness label names both keys
@@ -183,4 +207,5 @@ def test_headline_holds_the_main_runs_figures_only() -> None:
     assert row["success@10"] == pytest.approx(0.7) and row["coverage@100"] == pytest.approx(0.7)
     assert row["empty_views"] == 0 and row["grasps_per_view"] == 3.0 and row["ms"] == 20.0
     assert set(row) == {*(f"{b}@{k}" for b in ("success", "coverage") for k in KS),
-                        "empty_views", "grasps_per_view", "ms"}  # fmt: skip
+                        "empty_views", "grasps_per_view", "ms", "score_min", "success@10_authors",
+                        "empty_views_authors"}  # fmt: skip

@@ -50,7 +50,7 @@ def test_every_study_run_of_the_default_profile():
             + len(s.fraction_models) * len(s.fractions)
         )
     )
-    assert {"l2g.ref", "l2g.fps", "l2g_deco.nn40", "gpnet.f0.25"} <= set(keys)
+    assert {"l2g.ref", "l2g.fps", "l2g_deco.nn20", "l2g.m25", "gpnet.f0.25"} <= set(keys)
 
 
 def test_run_configs_change_only_what_the_study_varies():
@@ -63,8 +63,8 @@ def test_run_configs_change_only_what_the_study_varies():
     assert parse_key("l2g.ref").config(cfg).train == fps.train
     assert parse_key("l2g.ref").config(cfg).model == cfg.model
 
-    m = parse_key("l2g_deco.m50").config(cfg)
-    assert m.model.l2g == dataclasses.replace(base_l2g, m=50) and m.model.deco == cfg.model.deco
+    m = parse_key("l2g_deco.m100").config(cfg)
+    assert m.model.l2g == dataclasses.replace(base_l2g, m=100) and m.model.deco == cfg.model.deco
 
     quarter = parse_key("gpnet.f0.25").config(cfg)
     t = quarter.train
