@@ -426,15 +426,10 @@ def test_the_authors_threshold_is_the_prefix_of_the_calibrated_predictions(smoke
         smoke_repo / SMOKE_DATA / "runs" / RUN / "checkpoint.pt", "l2g", "cpu"
     )
     ecfg = replace(config.evaluate, views_per_object=2, warmup=0)
-    scores = np.concatenate(
-        [
-            read_npz(p, ("scores",))["scores"]
-            for p in (smoke_repo / SMOKE_DATA / "eval" / RUN / "synthetic" / "predictions").glob(
-                "*.npz"
-            )
-        ]
-    )
-    high = float(np.quantile(scores, 0.8))  # between the scores a few steps of training give
+    folder = smoke_repo / SMOKE_DATA / "eval" / RUN / "synthetic" / "predictions"
+    best = [read_npz(p, ("scores",))["scores"] for p in sorted(folder.glob("*.npz"))]
+    best = sorted(float(s[0]) for s in best if len(s))
+    high = best[len(best) // 2]  # about half of the views keep no grasp this high
     args = (smoke_repo / SMOKE_DATA, "synthetic", ecfg, config.train.visible_radius)
     low, _, _ = evaluate_set(Predictor(net, model_cfg, 0.0), *args, also_at=high)
     alone, _, _ = evaluate_set(Predictor(net, model_cfg, high), *args)
