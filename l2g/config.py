@@ -34,7 +34,29 @@ CATEGORIES = (
 
 
 class ConfigError(ValueError):
-    """A params file has an unknown, missing or mistyped key."""
+    """A params file has an unknown, missing or mistyped key, or a value out of range."""
+
+
+POSITIVE, NON_NEGATIVE = "> 0", ">= 0"
+
+
+DEVICE = re.compile(r"auto|cpu|cuda(:\d+)?")
+
+
+def _device(value: str, key: str) -> None:
+    if not DEVICE.fullmatch(value):
+        raise ConfigError(f"{key} must be auto, cpu, cuda or cuda:N, got {value!r}")
+
+
+def _ranges(obj: Any, section: str, **rules: str) -> None:
+    """Each named field of `obj` (a number, or a tuple of numbers) is POSITIVE or
+    NON_NEGATIVE; the error names the key as params.yaml spells it. Floats are finite
+    already (`_coerce`)."""
+    for name, rule in rules.items():
+        value = getattr(obj, name)
+        for v in value if isinstance(value, tuple) else (value,):
+            if not (v > 0 if rule == POSITIVE else v >= 0):
+                raise ConfigError(f"{section}.{name} must be {rule}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -54,9 +76,10 @@ class SyntheticObjectsConfig:
             raise ConfigError(
                 f"objects.synthetic.categories: unknown {unknown}; known {CATEGORIES}"
             )
-        for split in ("train", "val", "test"):
-            if getattr(self, split) < 0:
-                raise ConfigError(f"objects.synthetic.{split} must be >= 0")
+        if not self.categories or len(set(self.categories)) != len(self.categories):
+            raise ConfigError("objects.synthetic.categories must name each category once, at least one")
+        _ranges(self, "objects.synthetic", train=POSITIVE, val=NON_NEGATIVE, test=NON_NEGATIVE,
+                seed=NON_NEGATIVE, density=POSITIVE)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -69,6 +92,10 @@ class ExternalObjectsConfig:
     drop_density: float = 500.0  # kg/m^3, realistic, for finding resting poses only
     density: float = 2.0  # kg/m^3, the simulator's labelling density (as the synthetic set)
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        _ranges(self, "objects.external", count=POSITIVE, max_poses=POSITIVE, drops=POSITIVE,
+                drop_density=POSITIVE, density=POSITIVE, seed=NON_NEGATIVE)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -96,6 +123,15 @@ class RenderConfig:
             raise ConfigError(f"render.elevation_deg must satisfy 0 < lo <= hi <= 90, got {lo, hi}")
         if self.views < 1:
             raise ConfigError("render.views must be >= 1")
+        _ranges(self, "render", width=POSITIVE, height=POSITIVE, distance=POSITIVE,
+                noise_std=NON_NEGATIVE, seed=NON_NEGATIVE)  # fmt: skip
+        if self.width < 16 or self.height < 16:
+            raise ConfigError(f"render: width and height must be >= 16 pixels, got "
+                              f"{self.width} x {self.height}")  # fmt: skip
+        if not 0.0 < self.fov_y_deg < 180.0:
+            raise ConfigError(f"render.fov_y_deg must be in (0, 180), got {self.fov_y_deg}")
+        if self.distance[0] > self.distance[1]:
+            raise ConfigError(f"render.distance must satisfy lo <= hi, got {self.distance}")
 
 
 @dataclass(frozen=True)
@@ -115,6 +151,7 @@ class AnnotateConfig:
             raise ConfigError("annotate.candidates must be >= annotate.angles >= 1")
         if not 0.0 <= self.enclosing_share <= 1.0:
             raise ConfigError("annotate.enclosing_share must be in [0, 1]")
+        _ranges(self, "annotate", mu=POSITIVE, max_width=POSITIVE, seed=NON_NEGATIVE)
 
 
 @dataclass(frozen=True)
@@ -151,6 +188,10 @@ class L2GModelConfig:
     neighbour_xyz: bool = True  # coordinates beside the features the heads gather (deviation)
     # the sampling ablation (l2g.models.l2g_net.VARIANTS); "full" is L2G, set by the ablation study
     variant: Literal["full", "no_sample", "fps", "no_proj"] = "full"
+
+    def __post_init__(self) -> None:
+        _ranges(self, "model.l2g", m=POSITIVE, nn=POSITIVE, k=POSITIVE, t_init=POSITIVE,
+                sigma_floor=POSITIVE)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -212,6 +253,10 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.points < 16:
             raise ConfigError("model.points must be >= 16")
+        for key in ("m", "nn", "k"):
+            if getattr(self.l2g, key) > self.points:
+                raise ConfigError(f"model.l2g.{key} ({getattr(self.l2g, key)}) must be <= "
+                                  f"model.points ({self.points})")  # fmt: skip
 
 
 # The trained models: name -> (network, encoder, encoder initialisation). "pretrained" starts
@@ -248,6 +293,8 @@ class PretrainConfig:
             raise ConfigError("pretrain: shapes, val_shapes, steps >= 1 and batch_size >= 2")
         if self.points < 32 or self.noise <= 0 or self.lr <= 0:
             raise ConfigError("pretrain: points >= 32, noise > 0, lr > 0")
+        _ranges(self, "pretrain", seed=NON_NEGATIVE)
+        _device(self.device, "pretrain.device")
 
 
 @dataclass(frozen=True)
@@ -295,8 +342,15 @@ class TrainConfig:
             unknown = sorted(set(getattr(self, key)) - set(known))
             if unknown:
                 raise ConfigError(f"train.{key}: unknown {unknown}; known {known}")
+        if not self.models and not self.deco_models:
+            raise ConfigError("train.models and train.deco_models: at least one model to train")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ConfigError(f"train.seeds must list each seed once, at least one, got {self.seeds}")
         if min(self.steps, self.batch_size, self.checkpoint_every, self.log_every) < 1:
             raise ConfigError("train.steps, batch_size, checkpoint_every, log_every must be >= 1")
+        _ranges(self, "train", seeds=NON_NEGATIVE, lr=POSITIVE, weight_decay=NON_NEGATIVE,
+                t_lr=NON_NEGATIVE, visible_radius=POSITIVE, data_seed=NON_NEGATIVE)  # fmt: skip
+        _device(self.device, "train.device")
         if self.lr_halve_every < 1 or self.classifier_grasps < 1:
             raise ConfigError("train.lr_halve_every and classifier_grasps must be >= 1")
         if not 0.0 <= self.classifier_positive <= 1.0:
@@ -347,6 +401,10 @@ class EvaluateConfig:
             raise ConfigError("evaluate.views_per_object, evaluate.proposal_cap must be >= 0")
         if not 0.0 <= self.score_min <= 1.0:
             raise ConfigError("evaluate.score_min must be in [0, 1]")
+        _ranges(self, "evaluate", max_width=POSITIVE, max_distance=POSITIVE, warmup=NON_NEGATIVE,
+                seed=NON_NEGATIVE)  # fmt: skip
+        if not 0.0 < self.max_angle_deg <= 180.0:
+            raise ConfigError(f"evaluate.max_angle_deg must be in (0, 180], got {self.max_angle_deg}")
         if not 0.0 <= self.calibrate_max_empty < 1.0:
             raise ConfigError("evaluate.calibrate_max_empty must be in [0, 1)")
         if not 0.0 < self.calibrate_step <= 1.0:
@@ -398,6 +456,7 @@ class StudiesConfig:
     def __post_init__(self) -> None:
         if self.steps < 1 or min((*self.m, *self.nn), default=1) < 1:
             raise ConfigError("studies.steps, studies.m and studies.nn must be >= 1")
+        _ranges(self, "studies", data_seed=NON_NEGATIVE)
         if any(not 0.0 < f < 1.0 for f in self.fractions):
             raise ConfigError("studies.fractions must lie in (0, 1) (1 is the main run)")
         l2g_nets = {name for name, spec in MODELS.items() if spec[0] == "l2g"}
@@ -589,6 +648,8 @@ def _coerce(value: Any, tp: Any, name: str, source: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{source}: '{name}' must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{source}: '{name}' must be a finite number, got {value!r}")
         return float(value)
     if tp in (int, str, bool):
         if type(value) is not tp:
@@ -676,11 +737,31 @@ def load_config(params: str | Path = "params.yaml", profile: str | Path | None =
     return check_paths(check_studies(config, source), source)
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """yaml.safe_load that refuses a key given twice in one mapping (PyYAML keeps the last,
+    so a duplicated key would silently override the first)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r}", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
 def _read_yaml(path: Path) -> dict:
     if not path.exists():
         raise ConfigError(f"{path}: file not found")
+    if path.is_dir():
+        raise ConfigError(f"{path}: a directory, not a params file")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 (safe loader)
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file") from None
     except yaml.YAMLError as err:
         where = getattr(err, "problem_mark", None)
         at = f" at line {where.line + 1}, column {where.column + 1}" if where else ""

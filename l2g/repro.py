@@ -52,6 +52,13 @@ def repro_command(params: Path, profile: str) -> list[str]:
     """`dvc repro` for the default profile; `dvc exp run -S ...` with another's keys."""
     if profile == DEFAULT:
         load_config(params)
+        folder = Path(params).resolve().parent
+        if Path(params).name != "params.yaml" or not (folder / "dvc.yaml").is_file():
+            raise ConfigError(
+                f"{params}: `dvc repro` reads the params.yaml beside dvc.yaml, so --params "
+                "must be a project's params.yaml; to run other settings, pass them as a "
+                "profile (--profile FILE, a YAML of overrides: a DVC experiment)"
+            )
         return ["dvc", "repro"]
     return [
         "dvc",

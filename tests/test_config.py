@@ -59,3 +59,70 @@ def test_invalid_values_are_refused():
     data["annotate"]["sim_mode"] = "slow"
     with pytest.raises(ConfigError, match="sim_mode"):
         config_from_dict(data)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("render.width", 0, r"render\.width must be > 0"),
+        ("render.height", 8, r"render: width and height must be >= 16 pixels"),
+        ("render.width", -640, r"render\.width must be > 0"),
+        ("render.noise_std", float("inf"), r"'render\.noise_std' must be a finite number"),
+        ("render.fov_y_deg", 180.0, r"render\.fov_y_deg must be in \(0, 180\)"),
+        ("render.distance", [0.6, 0.45], r"render\.distance must satisfy lo <= hi"),
+        ("train.lr", -1.0, r"train\.lr must be > 0"),
+        ("train.lr", float("nan"), r"'train\.lr' must be a finite number"),
+        ("train.weight_decay", -1e-4, r"train\.weight_decay must be >= 0"),
+        ("train.seeds", [], r"train\.seeds must list each seed once"),
+        ("train.seeds", [0, 0], r"train\.seeds must list each seed once"),
+        ("train.seeds", [-1], r"train\.seeds must be >= 0"),
+        ("train.device", "tpu", r"train\.device must be auto, cpu, cuda or cuda:N"),
+        ("pretrain.device", "cuda:x", r"pretrain\.device must be"),
+        ("objects.synthetic.categories", [], r"objects\.synthetic\.categories must name"),
+        ("objects.synthetic.train", 0, r"objects\.synthetic\.train must be > 0"),
+        ("objects.synthetic.density", 0.0, r"objects\.synthetic\.density must be > 0"),
+        ("objects.external.count", 0, r"objects\.external\.count must be > 0"),
+        ("annotate.mu", 0.0, r"annotate\.mu must be > 0"),
+        ("model.l2g.m", 0, r"model\.l2g\.m must be > 0"),
+        ("model.l2g.m", 5000, r"model\.l2g\.m \(5000\) must be <= model\.points \(1024\)"),
+        ("evaluate.max_angle_deg", 0.0, r"evaluate\.max_angle_deg must be in \(0, 180\]"),
+        ("evaluate.max_distance", -0.01, r"evaluate\.max_distance must be > 0"),
+        ("evaluate.score_min", float("nan"), r"'evaluate\.score_min' must be a finite number"),
+    ],
+)
+def test_values_out_of_range_are_refused_with_their_key(key, value, message):
+    data = default_params()
+    *path, last = key.split(".")
+    node = data
+    for part in path:
+        node = node[part]
+    node[last] = value
+    with pytest.raises(ConfigError, match=message):
+        config_from_dict(data, "p.yaml")
+
+
+def test_a_key_given_twice_is_refused(tmp_path):
+    text = (ROOT / "params.yaml").read_text().replace(
+        "  views: 5\n", "  views: 5\n  views: 7\n", 1
+    )
+    (tmp_path / "params.yaml").write_text(text)
+    with pytest.raises(ConfigError, match=r"params\.yaml: not valid YAML at line \d+.*duplicate key 'views'"):
+        load_config(tmp_path / "params.yaml")
+    (tmp_path / "p.yaml").write_text("train:\n  steps: 10\ntrain:\n  steps: 20\n")
+    with pytest.raises(ConfigError, match="duplicate key 'train'"):
+        load_config(ROOT / "params.yaml", tmp_path / "p.yaml")
+    (tmp_path / "folder.yaml").mkdir()
+    with pytest.raises(ConfigError, match="a directory, not a params file"):
+        load_config(tmp_path / "folder.yaml")
+
+
+def test_repro_refuses_a_params_file_dvc_would_not_read(tmp_path):
+    from l2g.repro import repro_command
+
+    assert repro_command(ROOT / "params.yaml", "default") == ["dvc", "repro"]
+    other = tmp_path / "mine.yaml"
+    other.write_text((ROOT / "params.yaml").read_text())
+    with pytest.raises(ConfigError, match=r"mine\.yaml: `dvc repro` reads the params\.yaml"):
+        repro_command(other, "default")
+    with pytest.raises(ConfigError, match="file not found"):
+        repro_command(tmp_path / "missing" / "params.yaml", "default")
