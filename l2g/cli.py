@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import re
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -85,6 +86,9 @@ class OneLineErrors(TyperGroup):
         except UsageError as err:  # the top level's own: `l2g-exp --bad`
             fail(f"{err.format_message().rstrip('.')} (see `l2g-exp --help`)")
 
+
+SET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")  # an imported set's folder under data/
+RESERVED_FOLDERS = ("runs", "eval", "cache", "pretrain", "profiles")  # data/'s own folders
 
 app = typer.Typer(
     cls=OneLineErrors,
@@ -192,6 +196,8 @@ def _data_stage(
     from l2g.dataset import DatasetError
     from l2g.pipeline import run_data_stage
 
+    if not SET_NAME.fullmatch(set_name):
+        fail(f"SET {set_name!r}: a set's folder name under --data-root (letters, digits, - and _)")
     cfg = _config(params, profile)
     data_root, reports_root = _roots(cfg, data_root, reports_root)
     try:
@@ -258,10 +264,13 @@ def data_import(
     from l2g.io import write_json
     from l2g.pipeline import DATA_SETS, import_meshes
 
-    if name in DATA_SETS:
-        fail(f"--name {name}: a built-in set; choose another name")
-    if not name or name in (".", "..") or "/" in name or "\\" in name:
-        fail(f"--name {name!r}: the set's folder name under --data-root, without '/'")
+    if not SET_NAME.fullmatch(name):
+        fail(
+            f"--name {name!r}: a set's name is its folder under --data-root: letters, digits, "
+            "'-' and '_', starting with a letter or digit"
+        )
+    if name in DATA_SETS or name in RESERVED_FOLDERS:
+        fail(f"--name {name}: a built-in set or folder of data/; choose another name")
     if scale is not None and not scale > 0:
         fail(f"--scale {scale}: must be > 0 (0.001 for meshes in millimetres)")
     if not mesh_dir.is_dir():

@@ -109,6 +109,28 @@ def check_cloud(points: np.ndarray, source: str, min_points: int = 1) -> np.ndar
     return points
 
 
+def check_surface(
+    points: np.ndarray, source: str, min_points: int = 32, min_spread: float = 0.002
+) -> None:
+    """Raise CloudError, naming `source`, for a cloud with no surface to grasp: fewer than
+    `min_points` distinct points (to the micrometre), or points on a line (their spread
+    across the line, the second principal axis's standard deviation, under `min_spread` m).
+    A flat cloud (a thin object seen face on) passes."""
+    distinct = np.unique(np.round(points, 6), axis=0)
+    if len(distinct) < min_points:
+        raise CloudError(
+            f"{source}: only {len(distinct)} distinct points of {len(points)}, needs at least "
+            f"{min_points}: a cloud of repeated points has no surface to grasp"
+        )
+    spread = np.linalg.svd(distinct - distinct.mean(axis=0), compute_uv=False)
+    spread = spread / np.sqrt(len(distinct))
+    if spread[1] < min_spread:
+        raise CloudError(
+            f"{source}: the points lie on a line ({1000 * spread[1]:.2f} mm across it, needs "
+            f"{1000 * min_spread:.0f}): no surface to grasp"
+        )
+
+
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply the homogeneous transform T: (4, 4) to points: (P, 3); returns (P, 3)."""
     return points @ T[:3, :3].T + T[:3, 3]

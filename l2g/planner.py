@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from l2g.cloud_io import read_cloud, table_frame_from_camera
+from l2g.cloud_io import check_surface, read_cloud, table_frame_from_camera
 from l2g.evaluate import Prediction, Predictor
 from l2g.grasp import (
     SIM_OFFSET,
@@ -132,7 +132,15 @@ def load_predictor(spec: str, device: str = "auto", data_root: Path = Path("data
     """The predictor of a trained model (see `resolve_model`), keeping every grasp whatever
     its score (`plan` applies the threshold); device as `check_device`."""
     dev = check_device(device)
-    net, model_cfg, _ = model_from_checkpoint(resolve_model(spec, data_root), None, dev)
+    path = resolve_model(spec, data_root)
+    net, model_cfg, _ = model_from_checkpoint(path, None, dev)
+    broken = [name for name, t in net.state_dict().items() if t.is_floating_point()
+              and not torch.isfinite(t).all()]  # fmt: skip
+    if broken:
+        raise CheckpointError(
+            f"{path}: {len(broken)} weight tensors hold NaN or infinite values (e.g. "
+            f"{broken[0]}): the training diverged or the file was altered; retrain it"
+        )
     return Predictor(net, model_cfg, score_min=0.0, device=dev)
 
 
@@ -169,6 +177,7 @@ def plan(
     score_min, in [0, 1]."""
     check_settings(score_min=score_min, seed=seed)
     points = read_cloud(cloud_path, min_points=MIN_POINTS)
+    check_surface(points, str(cloud_path), MIN_POINTS)
     to_input = np.eye(4)
     if camera_frame:
         points, cam_to_table = table_frame_from_camera(points, seed=seed, source=str(cloud_path))

@@ -148,6 +148,28 @@ CASES = [
         ["--name", "../mine"],
     ),
     (
+        "import under a relative path to a built-in set",
+        ["data", "import", "{t}/folder", "--name", "./synthetic", "--params", "{p}"],
+        ["--name './synthetic'", "letters, digits"],
+    ),
+    (
+        "import under an absolute path",
+        ["data", "import", "{t}/folder", "--name", "/tmp/x", "--params", "{p}"],
+        ["--name '/tmp/x'"],
+    ),
+    ("import with an empty name", ["data", "import", "{t}/folder", "--name", "", "--params", "{p}"],
+     ["--name ''"]),  # fmt: skip
+    (
+        "import into data/'s own folder",
+        ["data", "import", "{t}/folder", "--name", "runs", "--params", "{p}"],
+        ["--name runs", "built-in set or folder"],
+    ),
+    (
+        "a data stage on a set outside the data root",
+        ["data", "render", "../elsewhere", "--params", "{p}", "--data-root", "{t}/data"],
+        ["SET '../elsewhere'"],
+    ),
+    (
         "import at scale 0",
         ["data", "import", "{t}/folder", "--name", "m", "--scale", "0", "--params", "{p}"],
         ["--scale"],

@@ -202,6 +202,31 @@ def test_bad_inputs_are_one_line_errors(checkpoint: Path, cloud: Path, tmp_path:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["box.npy", "notes.txt"]
 
 
+def test_a_cloud_with_no_surface_and_a_diverged_checkpoint_are_refused(
+    checkpoint: Path, tmp_path: Path
+):
+    model = ["--model", str(checkpoint)]
+    one = tmp_path / "one.npy"
+    np.save(one, np.tile([[0.0, 0.0, 0.05]], (2000, 1)))
+    line = error_line(predict(str(one), *model))
+    assert f"{one}: only 1 distinct points of 2000" in line
+    t = np.linspace(-0.05, 0.05, 2000)
+    line_cloud = tmp_path / "line.npy"
+    np.save(line_cloud, np.stack([t, 0 * t, 0.02 + 0 * t], axis=1))
+    assert f"{line_cloud}: the points lie on a line" in error_line(predict(str(line_cloud), *model))
+    flat = tmp_path / "flat.npy"  # a thin sheet seen face on is a surface
+    rng = np.random.default_rng(0)
+    np.save(flat, np.c_[rng.uniform(-0.03, 0.03, (500, 2)), np.full(500, 0.04)])
+    assert predict(str(flat), *model).exit_code == 0
+    payload = torch.load(checkpoint, weights_only=True)
+    key = next(iter(payload["state_dict"]))
+    payload["state_dict"][key] = torch.full_like(payload["state_dict"][key], float("nan"))
+    diverged = tmp_path / "diverged.pt"
+    save_checkpoint(diverged, payload)
+    line = error_line(predict(str(flat), "--model", str(diverged)))
+    assert f"{diverged}: 1 weight tensors hold NaN or infinite values" in line
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="the machine has a GPU")
 def test_cuda_without_a_gpu_is_refused(checkpoint: Path, cloud: Path):
     out = CliRunner().invoke(app, ["predict", str(cloud), "--model", str(checkpoint),
