@@ -640,6 +640,81 @@ def evaluate_cmd(
         typer.echo(f"{test_set}: sim success {s['sim_success']}, rule success {s['rule_success']}")
 
 
+@app.command("score")
+def score_cmd(
+    predictions: Path = typer.Argument(
+        ..., help="A folder of <object>_v<view>.npz files: centres, quaternions_wxyz, scores."
+    ),
+    name: str = typer.Option(..., "--name", help="The method's name: its row in the tables."),
+    set_name: str = typer.Option(
+        "synthetic", "--set", help="The set whose views they are (synthetic, external, yours)."
+    ),
+    split: str = typer.Option("test", "--split", help="The set's split: test (or val)."),
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path | None = ProfileDataOpt,
+    reports_root: Path | None = ReportsOpt,
+    workers: int | None = WorkersOpt,
+) -> None:
+    """Score any method's grasps with the evaluate stage's metrics (l2g/score.py): every
+    grasp simulated and matched to the annotations of the set's `split` views (the profile's
+    evaluate settings: its views per object, k levels, match tests). Writes
+    <reports>/metrics/scored.NAME-SET.json (a row of the tables at the next report) and an
+    MLflow run score-NAME-SET in the experiment "main", tagged stage=score."""
+    from dataclasses import asdict
+
+    from l2g.config import MODELS
+    from l2g.dataset import DatasetError
+    from l2g.io import write_json
+    from l2g.pipeline import _flat_metrics, project_root
+    from l2g.score import ScoreError, score_set
+    from l2g.tracking import Tracker, git_commit
+
+    if not SET_NAME.fullmatch(name) or name.split("-")[0].split(".")[0] in MODELS:
+        fail(
+            f"--name {name!r}: a plain name (letters, digits, - and _) that is not one of the "
+            f"suite's models {sorted(MODELS)}, whose runs' files it would mix with"
+        )
+    if not SET_NAME.fullmatch(set_name):
+        fail(f"--set {set_name!r}: a set's folder name under --data-root")
+    if split not in ("test", "val"):
+        fail(f"--split {split!r}: test or val")
+    cfg = _config(params, profile)
+    data_root, reports_root = _roots(cfg, data_root, reports_root)
+    ecfg = cfg.evaluate
+    try:
+        summary, rows = score_set(
+            predictions, data_root, set_name, ecfg, cfg.train.visible_radius, split,
+            _workers(workers), progress=True,
+        )  # fmt: skip
+    except (ScoreError, DatasetError) as err:
+        fail(str(err))
+    summary = {
+        "model": name, "encoder": "-", "seed": 0, "study": "main", "variant": "full",
+        "fraction": 1.0, "m": None, "nn": None, "steps": None, "run": f"scored.{name}",
+        "scored": str(Path(predictions).resolve()), **summary, "profile": cfg.profile,
+        "commit": git_commit(project_root(reports_root)),
+    }  # fmt: skip
+    short = summary["test_set"]
+    path = reports_root / "metrics" / f"scored.{name}-{set_name}.json"
+    write_json(path, summary)
+    tracker = Tracker(root=project_root(reports_root))
+    run_id = tracker.start("main", f"score-{name}-{set_name}",  # beside the models it joins
+                           {"stage": "score", "model": name, "test_set": short,
+                            "profile": cfg.profile}, {"evaluate": asdict(ecfg)})  # fmt: skip
+    tracker.log_metrics(run_id, _flat_metrics(summary, set_name))
+    tracker.log_artifact(run_id, path, "metrics")
+    tracker.finish(run_id)
+    k = str(ecfg.ks[0])
+    ok, zero = summary["sim_success"][k], summary["counted_as_zero"]["sim_success"][k]
+    typer.echo(
+        f"{name} on {short}: {summary['views']} views ({summary['views_without_file']} without a "
+        f"file), {summary['views_without_grasps']} without a grasp; simulation success@{k} "
+        f"{'-' if ok is None else f'{100 * ok:.1f}'}% ({100 * (zero or 0):.1f}% with those as 0)"
+        f" -> {path}"
+    )
+
+
 @app.command("validate")
 def validate_cmd(
     checkpoint: Path = typer.Argument(

@@ -122,7 +122,7 @@ def headline(metrics: Sequence[dict[str, Any]]) -> dict[str, Any]:
             )[0]
             row["empty_views_authors"] = _stat([a["views_without_grasps"] for a in authors])[0]
             row["grasps_per_view"] = _stat([r["grasps_per_view"]["mean"] for r in runs])[0]
-            row["ms"] = _stat([r["inference_ms"]["median"] for r in runs])[0]
+            row["ms"] = _stat([(r["inference_ms"] or {}).get("median") for r in runs])[0]
             short = test_set.removesuffix("-test")
             out.setdefault(short, {})[model] = {
                 k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()
