@@ -292,6 +292,80 @@ def data_import(
         typer.echo(f"  skipped {skip['source']}: {skip['reason']}")
 
 
+@data_app.command("import-released")
+def data_import_released(
+    path: Path = typer.Argument(..., help="A released data folder (ShapeNetSem-8, YCB-8, ...)."),
+    name: str = typer.Option(..., "--name", help="The set's name: data/NAME/."),
+    resolution: int = typer.Option(
+        224,
+        "--resolution",
+        min=0,
+        help="Depth maps resized to this square, as the authors' "
+        "loader (224); 0 keeps each map's own size.",
+    ),
+    val_share: float = typer.Option(
+        0.1,
+        "--val-share",
+        min=0.0,
+        max=0.5,
+        help="Share of the training list held out as validation objects (the release has none).",
+    ),
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path | None = ProfileDataOpt,
+    reports_root: Path | None = ReportsOpt,
+) -> None:
+    """Read the released benchmark's layout (l2g/released.py) into a set of the suite:
+    depth back-projected as the authors' loader, candidates and labels, URDFs and meshes.
+    Then `l2g-exp score` or the evaluate stage run on it like any set."""
+    from l2g.io import write_json
+    from l2g.pipeline import DATA_SETS
+    from l2g.released import ReleasedError, import_released
+
+    if not SET_NAME.fullmatch(name) or name in DATA_SETS or name in RESERVED_FOLDERS:
+        fail(f"--name {name!r}: a new set's folder name (letters, digits, - and _), not a "
+             "built-in set or folder of data/")  # fmt: skip
+    cfg = _config(params, profile)
+    data_root, reports_root = _roots(cfg, data_root, reports_root)
+    try:
+        report = import_released(path, data_root / name, resolution, val_share)
+    except ReleasedError as err:
+        fail(str(err))
+    write_json(reports_root / "data" / f"objects-{name}.json", report)
+    typer.echo(
+        f"{report['objects']} objects in {data_root / name} ({report['splits']}); "
+        f"{len(report['skipped'])} skipped"
+    )
+    for skip in report["skipped"]:
+        typer.echo(f"  skipped {skip['id']}: {skip['reason']}")
+
+
+@data_app.command("export-released")
+def data_export_released(
+    set_name: str = typer.Argument(..., metavar="SET", help="A set of the suite."),
+    path: Path = typer.Argument(..., help="The folder to write the released layout into."),
+    params: Path = ParamsOpt,
+    profile: str | None = ProfileOpt,
+    data_root: Path | None = ProfileDataOpt,
+) -> None:
+    """Write a set in the released benchmark's layout (depth maps, CameraInfo, candidates
+    with the simulator's +15 mm offset, labels, URDFs, split lists), for the authors' code."""
+    from l2g.dataset import DatasetError
+    from l2g.released import ReleasedError, export_released
+
+    if not SET_NAME.fullmatch(set_name):
+        fail(f"SET {set_name!r}: a set's folder name under --data-root")
+    if path.exists() and any(path.iterdir()):
+        fail(f"{path}: not empty; export into a new folder")
+    cfg = _config(params, profile)
+    data_root, _ = _roots(cfg, data_root)
+    try:
+        report = export_released(data_root / set_name, path)
+    except (ReleasedError, DatasetError) as err:
+        fail(str(err))
+    typer.echo(f"{report['objects']} objects of {set_name} -> {path} ({report['splits']})")
+
+
 @data_app.command("stats")
 def data_stats(data_root: Path = DataRootOpt, as_json: bool = JsonOpt) -> None:
     """Objects, views, candidates, outcome histogram and positive rate per category."""

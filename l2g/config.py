@@ -77,7 +77,9 @@ class SyntheticObjectsConfig:
                 f"objects.synthetic.categories: unknown {unknown}; known {CATEGORIES}"
             )
         if not self.categories or len(set(self.categories)) != len(self.categories):
-            raise ConfigError("objects.synthetic.categories must name each category once, at least one")
+            raise ConfigError(
+                "objects.synthetic.categories must name each category once, at least one"
+            )
         _ranges(self, "objects.synthetic", train=POSITIVE, val=NON_NEGATIVE, test=NON_NEGATIVE,
                 seed=NON_NEGATIVE, density=POSITIVE)  # fmt: skip
 
@@ -345,7 +347,9 @@ class TrainConfig:
         if not self.models and not self.deco_models:
             raise ConfigError("train.models and train.deco_models: at least one model to train")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            raise ConfigError(f"train.seeds must list each seed once, at least one, got {self.seeds}")
+            raise ConfigError(
+                f"train.seeds must list each seed once, at least one, got {self.seeds}"
+            )
         if min(self.steps, self.batch_size, self.checkpoint_every, self.log_every) < 1:
             raise ConfigError("train.steps, batch_size, checkpoint_every, log_every must be >= 1")
         _ranges(self, "train", seeds=NON_NEGATIVE, lr=POSITIVE, weight_decay=NON_NEGATIVE,
@@ -404,7 +408,9 @@ class EvaluateConfig:
         _ranges(self, "evaluate", max_width=POSITIVE, max_distance=POSITIVE, warmup=NON_NEGATIVE,
                 seed=NON_NEGATIVE)  # fmt: skip
         if not 0.0 < self.max_angle_deg <= 180.0:
-            raise ConfigError(f"evaluate.max_angle_deg must be in (0, 180], got {self.max_angle_deg}")
+            raise ConfigError(
+                f"evaluate.max_angle_deg must be in (0, 180], got {self.max_angle_deg}"
+            )
         if not 0.0 <= self.calibrate_max_empty < 1.0:
             raise ConfigError("evaluate.calibrate_max_empty must be in [0, 1)")
         if not 0.0 < self.calibrate_step <= 1.0:

@@ -117,9 +117,7 @@ def headline(metrics: Sequence[dict[str, Any]]) -> dict[str, Any]:
             row["empty_views"] = _stat([r["views_without_grasps"] for r in runs])[0]
             row["score_min"] = _stat([r.get("score_min", 0.5) for r in runs])[0]
             authors = [_block(r, "authors_threshold") for r in runs]
-            row["success@10_authors"] = _stat(
-                [a["sim_success"].get("10") for a in authors]
-            )[0]
+            row["success@10_authors"] = _stat([a["sim_success"].get("10") for a in authors])[0]
             row["empty_views_authors"] = _stat([a["views_without_grasps"] for a in authors])[0]
             row["grasps_per_view"] = _stat([r["grasps_per_view"]["mean"] for r in runs])[0]
             row["ms"] = _stat([(r["inference_ms"] or {}).get("median") for r in runs])[0]
@@ -271,12 +269,18 @@ def render_markdown(
         which = f"the first {per_object} of each object" if per_object else "all views"
         lines += [f"## {table}: {title}", "", f"{views} test views, {which}."]
         for suffix, caption in (
-            ("", "At each model's score threshold (column \"score ≥\"): L2G's calibrated on "
-                 "the validation views, GPNet's the authors' 0.5."),
+            (
+                "",
+                "At each model's score threshold (column \"score ≥\"): L2G's calibrated on "
+                "the validation views, GPNet's the authors' 0.5.",
+            ),
             ("_strict", "Authors' strict rule variant (finger orders distinct)."),
             ("_zero", "Views without grasps counted as zero."),
-            ("_authors", "At the authors' score threshold, 0.5, for every model: the same "
-                         "predictions cut higher (views without a grasp left out)."),
+            (
+                "_authors",
+                "At the authors' score threshold, 0.5, for every model: the same "
+                "predictions cut higher (views without a grasp left out).",
+            ),
         ):
             header = ["model"]
             for _, name in BLOCKS:
@@ -413,11 +417,12 @@ def study_lines(metrics: Sequence[dict[str, Any]]) -> list[str]:
         "with the main runs' settings (default M and nn) trained for the study budget: the "
         "point the sampling ablation and the M / nn sweeps compare with, at the same budget. "
         "Every study run anneals its lr within its own steps, and each L2G run is evaluated "
-        "at its own score threshold, calibrated on the validation views (score ≥). Fraction 1 of the fractions "
-        "study is the main runs (Table I); each fraction is trained for that fraction of the "
-        "main runs' steps, at least the study budget (the steps column). M and nn do not "
-        "apply to GPNet. Plots: reports/figures/ablation.png, sweep-m.png, sweep-nn.png, "
-        "fractions.png; the claims they bear on: reports/claims.md.",
+        "at its own score threshold, calibrated on the validation views (score ≥). "
+        "Fraction 1 of the fractions study is the main runs (Table I); each fraction is "
+        "trained for that fraction of the main runs' steps, at least the study budget (the "
+        "steps column). M and nn do not apply to GPNet. Plots: reports/figures/ablation.png, "
+        "sweep-m.png, sweep-nn.png, fractions.png; the claims they bear on: "
+        "reports/claims.md.",
     ]
     for _, test_set, title in TABLES:
         rows = [(f, runs) for f, runs in groups if f["test_set"] == test_set]

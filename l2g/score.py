@@ -128,7 +128,9 @@ def score_set(
             views.append((obj, v, pred, clean_cloud(view_points(raw, v).astype(np.float64))))
     jobs, picks = [], []
     for obj, v, pred, _ in views:
-        pick = sim_subsample(len(pred.scores), cfg.sim_per_view, view_rng(cfg.seed + 1, obj["id"], v))
+        pick = sim_subsample(
+            len(pred.scores), cfg.sim_per_view, view_rng(cfg.seed + 1, obj["id"], v)
+        )
         picks.append(pick)
         jobs.append((ds.urdf(obj["id"]), pred.centres[pick], pred.quaternions_wxyz[pick]))
     results = simulate_objects(jobs, workers=workers, mode=cfg.sim_mode, progress=progress)

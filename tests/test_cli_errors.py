@@ -157,8 +157,11 @@ CASES = [
         ["data", "import", "{t}/folder", "--name", "/tmp/x", "--params", "{p}"],
         ["--name '/tmp/x'"],
     ),
-    ("import with an empty name", ["data", "import", "{t}/folder", "--name", "", "--params", "{p}"],
-     ["--name ''"]),  # fmt: skip
+    (
+        "import with an empty name",
+        ["data", "import", "{t}/folder", "--name", "", "--params", "{p}"],
+        ["--name ''"],
+    ),  # fmt: skip
     (
         "import into data/'s own folder",
         ["data", "import", "{t}/folder", "--name", "runs", "--params", "{p}"],

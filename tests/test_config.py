@@ -102,11 +102,11 @@ def test_values_out_of_range_are_refused_with_their_key(key, value, message):
 
 
 def test_a_key_given_twice_is_refused(tmp_path):
-    text = (ROOT / "params.yaml").read_text().replace(
-        "  views: 5\n", "  views: 5\n  views: 7\n", 1
-    )
+    text = (ROOT / "params.yaml").read_text().replace("  views: 5\n", "  views: 5\n  views: 7\n", 1)
     (tmp_path / "params.yaml").write_text(text)
-    with pytest.raises(ConfigError, match=r"params\.yaml: not valid YAML at line \d+.*duplicate key 'views'"):
+    with pytest.raises(
+        ConfigError, match=r"params\.yaml: not valid YAML at line \d+.*duplicate key 'views'"
+    ):
         load_config(tmp_path / "params.yaml")
     (tmp_path / "p.yaml").write_text("train:\n  steps: 10\ntrain:\n  steps: 20\n")
     with pytest.raises(ConfigError, match="duplicate key 'train'"):

@@ -446,7 +446,11 @@ def test_the_authors_threshold_is_the_prefix_of_the_calibrated_predictions(smoke
                     replace(ecfg, score_min=0.5))  # fmt: skip
     assert out["split"] == "synthetic-val" and out["threshold"] <= 0.5
     assert out["empty_share"][f"{out['threshold']:.2f}"] <= 0.1 or out["threshold"] == 0.0
-    metrics = json.loads((smoke_repo / SMOKE_REPORTS / "metrics" / f"{RUN}-synthetic.json").read_text())
+    metrics = json.loads(
+        (smoke_repo / SMOKE_REPORTS / "metrics" / f"{RUN}-synthetic.json").read_text()
+    )
     assert metrics["calibration"]["threshold"] == metrics["score_min"] == 0.0  # smoke: score_min 0
-    gpnet = json.loads((smoke_repo / SMOKE_REPORTS / "metrics" / "gpnet-0-synthetic.json").read_text())
+    gpnet = json.loads(
+        (smoke_repo / SMOKE_REPORTS / "metrics" / "gpnet-0-synthetic.json").read_text()
+    )
     assert gpnet["calibration"] is None and gpnet["score_min"] == config.evaluate.score_min

@@ -55,9 +55,10 @@ def test_the_score_command_writes_a_table_row_and_an_mlflow_run(smoke_repo: Path
         np.savez(mine / path.name, centres=p["centres"], quaternions_wxyz=p["quaternions_wxyz"],
                  scores=-p["scores"])  # any score range; the order is what counts  # fmt: skip
     reports = tmp_path / "reports"
-    args = ["score", str(mine), "--name", "my_method", "--set", "synthetic", "--params",
-            str(smoke_repo / "params.yaml"), "--profile", "smoke", "--data-root",
-            str(smoke_repo / SMOKE_DATA), "--reports-root", str(reports), "--workers", "1"]  # fmt: skip
+    smoke = ["--params", str(smoke_repo / "params.yaml"), "--profile", "smoke"]
+    roots = ["--data-root", str(smoke_repo / SMOKE_DATA), "--reports-root", str(reports)]
+    args = ["score", str(mine), "--name", "my_method", "--set", "synthetic", *smoke, *roots,
+            "--workers", "1"]  # fmt: skip
     out = CliRunner().invoke(app, args)
     assert out.exit_code == 0, out.output
     assert "my_method on synthetic-test" in out.output and "(1 without a file)" in out.output

@@ -1,0 +1,418 @@
+"""The released benchmark's layout (GPNet's ShapeNetSem-8, L2G's YCB-8 / YCB-76) read into
+the suite's data set format, and a set of the suite written in it (REFERENCE.md, "Released
+layout").
+
+The layout, per shape id:
+  <split>_set.csv                      one "<id>.<ext>" per line (train, test, train_half, ...)
+  images/<id>/CameraInfo.npy           structured: id b"view<v>", position (3,), orientation
+                                       (4,) wxyz, calibration_matrix (9,), camera to world
+  images/<id>/render<v>Depth0001.exr   depth in the R channel; no return: a huge depth
+  point_clouds/<id>/pc<v>.npy          YCB sets: the view's cloud itself, table frame
+  annotations/candidate/<id>_contact.npy (N, 2, 3), _cos.npy (N,), _c.npy (N, 3) centres
+                                       with the simulator's +15 mm along the gripper's Z,
+                                       _q.npy (N, 4) wxyz, _d.npy (N,) widths
+  annotations/simulateResult/<id>.npy  (N,) bool
+  urdf/<id>.urdf                       with the meshes it names, relative to urdf/
+
+Depth is back-projected as the authors' loader does (dataset/sample_grasp_dataset.py and
+depth2points.py of antoalli/L2G): the depth map resized to 224 x 224 by nearest neighbour
+(OpenCV's INTER_NEAREST: source pixel floor(x W / 224)), the intrinsics scaled with it,
+pixel (x, y, d) -> ((x - cx) d / fx, -(y - cy) d / fy, -d), through the camera pose to the
+world; NaN coordinates and those beyond 100 m set to 0; points at or below 2 mm dropped
+(the table). `resolution=0` keeps the depth map's own size (the round trip of a set
+exported here is then lossless to float32 precision).
+
+A grasp is (contacts, cos) in both formats; the suite's centres, quaternions and widths are
+computed from them (`l2g.grasp.contacts_to_pose`), and the released centres, less their
+15 mm offset, are compared with those as a check (reported, never used). The release has
+no validation split: `val_share` of each training list (every k-th id) becomes one.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from l2g.dataset import DataSet, read_npz, view_points
+from l2g.grasp import contacts_to_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from l2g.io import atomic_path, write_npz
+
+AUTHORS_SIZE = 224  # the authors' loader resizes every depth map to 224 x 224
+Z_OFFSET = 0.015  # m: the released centres sit this far along the gripper's +Z
+FAR = 1.0e10  # depth written where a ray hits nothing (> 100 m: the loader zeroes it)
+SHELF = 0.002  # m: the loader keeps points above this height
+CAMERA_DTYPE = np.dtype(
+    [
+        ("id", "S16"),
+        ("position", "<f8", (3,)),
+        ("orientation", "<f8", (4,)),
+        ("calibration_matrix", "<f8", (9,)),
+    ]  # fmt: skip
+)
+SPLITS = {"train": "train", "test": "test"}  # the csv lists read, and the split they give
+VIEW = re.compile(rb"view(\d+)")
+
+
+class ReleasedError(ValueError):
+    """A released folder or file that cannot be read; the message names it."""
+
+
+# ------------------------------------------------------------------------ depth and views
+
+
+def read_exr_depth(path: Path) -> np.ndarray:
+    """(H, W) float32 depth from the R channel of an OpenEXR file (the authors' exr2tiff)."""
+    import OpenEXR
+
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as exr:
+            channels = exr.channels()
+            name = "R" if "R" in channels else next(iter(channels))
+            return np.asarray(channels[name].pixels, dtype=np.float32)
+    except Exception as err:  # OpenEXR raises RuntimeError and others for a bad file
+        raise ReleasedError(f"{path}: not a readable OpenEXR depth map ({err})") from None
+
+
+def write_exr_depth(path: Path, depth: np.ndarray) -> None:
+    """(H, W) depth as float32 R, G and B channels (as the released renders), atomically."""
+    import OpenEXR
+
+    d = np.ascontiguousarray(depth, dtype=np.float32)
+    channels = {c: OpenEXR.Channel(d) for c in "RGB"}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with atomic_path(path, ".exr") as tmp, OpenEXR.File(header, channels) as exr:
+        exr.write(str(tmp))
+
+
+def nearest_resize(depth: np.ndarray, size: int) -> np.ndarray:
+    """OpenCV's INTER_NEAREST to (size, size): destination pixel x takes source column
+    min(floor(x W / size), W - 1), and the same for rows."""
+    h, w = depth.shape
+    cols = np.minimum(np.floor(np.arange(size) * (w / size)).astype(int), w - 1)
+    rows = np.minimum(np.floor(np.arange(size) * (h / size)).astype(int), h - 1)
+    return depth[np.ix_(rows, cols)]
+
+
+def pose_matrix(position: np.ndarray, orientation_wxyz: np.ndarray) -> np.ndarray:
+    """(4, 4) camera to world from a position and a wxyz quaternion (normalised first)."""
+    q = np.asarray(orientation_wxyz, dtype=np.float64)
+    pose = np.eye(4)
+    pose[:3, :3] = quat_wxyz_to_matrix(q / np.linalg.norm(q))
+    pose[:3, 3] = position
+    return pose
+
+
+def back_project(
+    depth: np.ndarray, K: np.ndarray, pose: np.ndarray, resolution: int = AUTHORS_SIZE
+) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """The authors' cloud of one depth map: (points (P, 3) world frame above the shelf,
+    the intrinsics at the resolution used, (width, height)). resolution 0: the map's own."""
+    org_h, org_w = depth.shape
+    if resolution:
+        depth = nearest_resize(depth, resolution)
+    h, w = depth.shape
+    K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+    fx, fy = K[0, 0] * w / org_w, K[1, 1] * h / org_h  # the loader's x org_w / width
+    cx, cy = K[0, 2] * w / org_w, K[1, 2] * h / org_h
+    x, y = np.meshgrid(np.arange(w), np.arange(h))
+    d = depth.astype(np.float64)
+    camera = np.stack([(x - cx) * d / fx, -((y - cy) * d / fy), -d], axis=-1).reshape(-1, 3)
+    with np.errstate(invalid="ignore"):
+        world = camera @ pose[:3, :3].T + pose[:3, 3]
+        world[~np.isfinite(world) | (np.abs(world) > 100.0)] = 0.0
+    scaled = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    return world[world[:, 2] > SHELF], scaled, (w, h)
+
+
+def read_camera_info(path: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """view index -> (camera-to-world pose (4, 4), K (3, 3)) from a CameraInfo.npy."""
+    try:
+        info = np.load(path, allow_pickle=False)
+        names = set(info.dtype.names or ())
+    except Exception as err:
+        raise ReleasedError(f"{path}: not a CameraInfo array ({err})") from None
+    if not {"id", "position", "orientation", "calibration_matrix"} <= names:
+        raise ReleasedError(
+            f"{path}: expected the fields id, position, orientation, calibration_matrix"
+        )
+    out = {}
+    for item in info:
+        match = VIEW.fullmatch(bytes(item["id"]).rstrip(b"\0"))
+        if not match:
+            raise ReleasedError(f"{path}: camera id {item['id']!r} is not view<v>")
+        pose = pose_matrix(item["position"], item["orientation"])
+        out[int(match[1])] = (pose, np.asarray(item["calibration_matrix"], float).reshape(3, 3))
+    return out
+
+
+def camera_info(poses: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """The CameraInfo array of a view file's poses (V, 4, 4) and K (3, 3)."""
+    info = np.zeros(len(poses), dtype=CAMERA_DTYPE)
+    for v, pose in enumerate(poses):
+        info[v] = (f"view{v}".encode(), pose[:3, 3], matrix_to_quat_wxyz(pose[:3, :3]),
+                   np.asarray(K, float).reshape(9))  # fmt: skip
+    return info
+
+
+def depth_map(
+    points: np.ndarray, pose: np.ndarray, K: np.ndarray, size: Sequence[int]
+) -> np.ndarray:
+    """(H, W) float32 z-depth of a view's points, each at the pixel it was cast through (the
+    renderer's rays go through integer pixels); FAR where no point lies."""
+    w, h = int(size[0]), int(size[1])
+    camera = (points.astype(np.float64) - pose[:3, 3]) @ pose[:3, :3]
+    d = -camera[:, 2]
+    cols = np.rint(camera[:, 0] * K[0, 0] / d + K[0, 2]).astype(int)
+    rows = np.rint(-camera[:, 1] * K[1, 1] / d + K[1, 2]).astype(int)
+    inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h) & (d > 0)
+    depth = np.full((h, w), FAR, dtype=np.float32)
+    order = np.argsort(-d[inside])  # the nearer point wins a shared pixel
+    depth[rows[inside][order], cols[inside][order]] = d[inside][order]
+    return depth
+
+
+# ----------------------------------------------------------------------------- import
+
+
+def _split_lists(root: Path) -> dict[str, str]:
+    """id -> split from the <split>_set.csv files (train and test; val if written here)."""
+    splits: dict[str, str] = {}
+    for name in ("train", "val", "test"):
+        path = root / f"{name}_set.csv"
+        if not path.is_file():
+            continue
+        for line in path.read_text().splitlines():
+            shape = line.strip().split(".")[0]
+            if shape:
+                splits[shape] = name
+    if not splits:
+        raise ReleasedError(f"{root}: no train_set.csv or test_set.csv listing the shapes")
+    return splits
+
+
+def _copy_urdf(src: Path, dest_root: Path, shape: str) -> Path:
+    """Copy urdf/<shape>.urdf and every mesh it names (relative paths kept, never outside
+    the set's urdf/ folder); returns the visual mesh's copy (or the first mesh)."""
+    try:
+        tree = ET.parse(src)
+    except ET.ParseError as err:
+        raise ReleasedError(f"{src}: not a URDF ({err})") from None
+    meshes = []
+    for tag in ("visual", "collision"):
+        for node in tree.iter(tag):
+            for mesh in node.iter("mesh"):
+                meshes.append(mesh.get("filename", ""))
+    if not meshes:
+        raise ReleasedError(f"{src}: names no mesh")
+    folder = dest_root / "urdf"
+    for name in dict.fromkeys(meshes):
+        target = (folder / name).resolve()
+        if not target.is_relative_to(folder.resolve()) or not (src.parent / name).is_file():
+            raise ReleasedError(f"{src}: mesh {name!r} is not a file beside it in urdf/")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src.parent / name, target)
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src, folder / f"{shape}.urdf")
+    return folder / meshes[0]
+
+
+def _views(root: Path, shape: str, resolution: int) -> dict[str, np.ndarray]:
+    """The views file of one shape: rendered depth maps back-projected, or YCB's clouds."""
+    clouds, poses, K, size = [], [], np.eye(3), (0, 0)
+    pc_dir = root / "point_clouds" / shape
+    if pc_dir.is_dir():  # YCB: the clouds themselves
+        paths = sorted(pc_dir.glob("pc*.npy"), key=lambda p: int(p.stem[2:] or 0))
+        for path in paths:
+            pc = np.load(path, allow_pickle=False)
+            if pc.ndim != 2 or pc.shape[1] != 3 or not np.isfinite(pc).all():
+                raise ReleasedError(f"{path}: expected a finite (P, 3) cloud")
+            clouds.append(pc[pc[:, 2] > SHELF])
+            poses.append(np.eye(4))
+    else:
+        info_path = root / "images" / shape / "CameraInfo.npy"
+        if not info_path.is_file():
+            raise ReleasedError(f"{info_path}: missing (nor point_clouds/{shape}/)")
+        cameras = read_camera_info(info_path)
+        for v in sorted(cameras):
+            pose, K_raw = cameras[v]
+            exr = root / "images" / shape / f"render{v}Depth0001.exr"
+            if not exr.is_file():
+                raise ReleasedError(f"{exr}: missing (CameraInfo names view{v})")
+            points, K, size = back_project(read_exr_depth(exr), K_raw, pose, resolution)
+            clouds.append(points)
+            poses.append(pose)
+    if not clouds:
+        raise ReleasedError(f"{root}: no view of {shape}")
+    offsets = np.zeros(len(clouds) + 1, dtype=np.int64)
+    offsets[1:] = np.cumsum([len(c) for c in clouds])
+    return {
+        "points": np.concatenate(clouds).astype(np.float32),
+        "offsets": offsets,
+        "camera_poses": np.stack(poses),
+        "K": K,
+        "image_size": np.array(size, dtype=np.int64),
+    }
+
+
+def _grasps(root: Path, shape: str) -> tuple[dict[str, np.ndarray], float]:
+    """The grasps file of one shape and the largest distance (m) between a released centre,
+    less its 15 mm offset, and the centre computed here (NaN without released centres)."""
+    cand = root / "annotations" / "candidate"
+    label_path = root / "annotations" / "simulateResult" / f"{shape}.npy"
+    try:
+        contacts = np.load(cand / f"{shape}_contact.npy", allow_pickle=False).astype(np.float64)
+        cos = np.load(cand / f"{shape}_cos.npy", allow_pickle=False).astype(np.float64).reshape(-1)
+        success = np.load(label_path, allow_pickle=False).astype(bool).reshape(-1)
+    except FileNotFoundError as err:
+        raise ReleasedError(f"{err.filename}: missing") from None
+    if (
+        contacts.ndim != 3
+        or contacts.shape[1:] != (2, 3)
+        or not (len(contacts) == len(cos) == len(success))
+    ):
+        raise ReleasedError(
+            f"{cand / shape}_contact.npy: {contacts.shape} contacts, {cos.shape} cos and "
+            f"{success.shape} labels do not describe one list of grasps"
+        )
+    centres, quats, widths = contacts_to_pose(contacts, cos)
+    offset_error = float("nan")
+    if (cand / f"{shape}_c.npy").is_file() and (cand / f"{shape}_q.npy").is_file():
+        c = np.load(cand / f"{shape}_c.npy", allow_pickle=False).astype(np.float64)
+        q = np.load(cand / f"{shape}_q.npy", allow_pickle=False).astype(np.float64)
+        if c.shape == centres.shape and q.shape == quats.shape and len(c):
+            z = quat_wxyz_to_matrix(q / np.linalg.norm(q, axis=1, keepdims=True))[:, :, 2]
+            offset_error = float(np.linalg.norm(c - Z_OFFSET * z - centres, axis=1).max())
+    arrays = {
+        "contacts": contacts,
+        "cos": cos,
+        "centres": centres,
+        "quats_wxyz": quats,
+        "widths": widths,
+        "success": success,
+        "outcome": np.where(success, 0, 2).astype(np.int8),  # failures: cause not released
+        "sim_seconds": np.float64(0.0),
+    }
+    return arrays, offset_error
+
+
+def import_released(
+    path: Path, root: Path, resolution: int = AUTHORS_SIZE, val_share: float = 0.1
+) -> dict[str, Any]:
+    """The released folder `path` as the suite's set at `root` (manifest, views, grasps,
+    URDFs). A shape that cannot be read is skipped with its reason; returns the report."""
+    path, ds = Path(path), DataSet(Path(root))
+    if not path.is_dir():
+        raise ReleasedError(f"{path}: not a folder")
+    splits = _split_lists(path)
+    train = sorted(s for s, split in splits.items() if split == "train")
+    if val_share > 0 and not any(split == "val" for split in splits.values()):
+        step = max(2, round(1 / val_share))
+        for shape in train[::step]:
+            splits[shape] = "val"
+    objects, skipped, offset_errors = [], [], []
+    for shape in sorted(splits):
+        try:
+            urdf = path / "urdf" / f"{shape}.urdf"
+            if not urdf.is_file():
+                raise ReleasedError(f"{urdf}: missing")
+            views = _views(path, shape, resolution)
+            grasps, offset_error = _grasps(path, shape)
+            mesh = _copy_urdf(urdf, ds.root, shape)
+        except ReleasedError as err:
+            skipped.append({"id": shape, "reason": str(err)})
+            continue
+        write_npz(ds.views(shape), **views, ms_per_view=np.float64(0.0))
+        write_npz(ds.grasps(shape), **grasps)
+        if mesh.suffix == ".obj":
+            ds.mesh(shape).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(mesh, ds.mesh(shape))
+        offset_errors.append(offset_error)
+        objects.append({
+            "id": shape, "category": "released", "split": splits[shape], "source": str(path),
+            "files": {"mesh": f"meshes/{shape}.obj", "urdf": f"urdf/{shape}.urdf"},
+            "views": int(len(views["offsets"]) - 1), "candidates": int(len(grasps["success"])),
+        })  # fmt: skip
+    if not objects:
+        raise ReleasedError(f"{path}: no shape could be read ({len(skipped)} skipped)")
+    config = {"source": str(path.resolve()), "resolution": resolution, "val_share": val_share}
+    ds.write_manifest({"set": ds.name, "kind": "released", "config": config, "objects": objects})
+    finite = [e for e in offset_errors if np.isfinite(e)]
+    return {
+        "set": ds.name,
+        "objects": len(objects),
+        "splits": {s: sum(o["split"] == s for o in objects) for s in ("train", "val", "test")},
+        "skipped": skipped,
+        "centre_check_mm": 1000.0 * max(finite) if finite else None,
+    }
+
+
+# ----------------------------------------------------------------------------- export
+
+
+def export_released(root: Path, path: Path) -> dict[str, Any]:
+    """The suite's set at `root` written in the released layout under `path`: depth maps
+    from its views (each point at its pixel), CameraInfo, candidates (centres with the
+    +15 mm offset), labels, URDFs with their meshes, the split lists (val as val_set.csv)."""
+    ds, path = DataSet(Path(root)), Path(path)
+    objects = ds.objects()
+    lists: dict[str, list[str]] = {"train": [], "val": [], "test": []}
+    for obj in objects:
+        shape = obj["id"]
+        if "." in shape:
+            raise ReleasedError(f"{ds.root}: object id {shape!r} has a '.', which the lists cut")
+        views = read_npz(ds.views(shape), ("points", "offsets", "camera_poses", "K", "image_size"))
+        folder = path / "images" / shape
+        folder.mkdir(parents=True, exist_ok=True)
+        for v, pose in enumerate(views["camera_poses"]):
+            depth = depth_map(view_points(views, v), pose, views["K"], views["image_size"])
+            write_exr_depth(folder / f"render{v}Depth0001.exr", depth)
+        with atomic_path(folder / "CameraInfo.npy", ".npy") as tmp:
+            np.save(tmp, camera_info(views["camera_poses"], views["K"]))
+        g = read_npz(ds.grasps(shape), ("contacts", "cos", "centres", "quats_wxyz", "widths",
+                                         "success"))  # fmt: skip
+        z = quat_wxyz_to_matrix(g["quats_wxyz"])[:, :, 2] if len(g["success"]) else np.zeros((0, 3))
+        cand = path / "annotations" / "candidate"
+        for suffix, array in (
+            ("c", g["centres"] + Z_OFFSET * z),
+            ("q", g["quats_wxyz"]),
+            ("d", g["widths"]),
+            ("contact", g["contacts"]),
+            ("cos", g["cos"]),
+        ):
+            _save(cand / f"{shape}_{suffix}.npy", array)  # fmt: skip
+        _save(path / "annotations" / "simulateResult" / f"{shape}.npy", g["success"])
+        _export_urdf(ds, shape, path / "urdf")
+        lists[obj["split"]].append(f"{shape}.obj")
+    for split, shapes in lists.items():
+        if shapes:
+            with atomic_path(path / f"{split}_set.csv", ".csv") as tmp:
+                tmp.write_text("".join(f"{s}\n" for s in shapes))
+    return {"set": ds.name, "objects": len(objects), "path": str(path),
+            "splits": {s: len(v) for s, v in lists.items()}}  # fmt: skip
+
+
+def _save(path: Path, array: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, ".npy") as tmp:
+        np.save(tmp, array)
+
+
+def _export_urdf(ds: DataSet, shape: str, folder: Path) -> None:
+    """The object's URDF into folder/<shape>.urdf, its meshes beside it in
+    folder/<shape>/ and the mesh paths rewritten to them."""
+    src = ds.urdf(shape)
+    tree = ET.parse(src)
+    (folder / shape).mkdir(parents=True, exist_ok=True)
+    for i, mesh in enumerate(tree.iter("mesh")):
+        source = (src.parent / mesh.get("filename", "")).resolve()
+        name = f"{shape}/{i}_{source.name}"
+        shutil.copyfile(source, folder / name)
+        mesh.set("filename", name)
+    with atomic_path(folder / f"{shape}.urdf", ".urdf") as tmp:
+        tree.write(tmp, xml_declaration=True, encoding="utf-8")
