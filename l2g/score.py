@@ -2,7 +2,10 @@
 
 A method writes one file per view, `<object>_v<view>.npz`, in one folder: `centres` (G, 3)
 and `quaternions_wxyz` (G, 4), metres and the table frame of REFERENCE.md ("Grasp frame"),
-and `scores` (G,) in any range, higher better. The evaluate stage's own prediction files
+and `scores` (G,) in any range, higher better. The authors' evaluator's output is read as
+well: `view<v>/<shape>.npz` with `centers`, `quaternions` (wxyz) and `scores` (test_l2g.py
+of antoalli/L2G; its centres are in the frame of the annotations its loader corrected, the
+suite's frame). The evaluate stage's own prediction files
 (data/eval/<run>/<set>/predictions/) have this shape, so `score` on them gives back that
 stage's metrics. Each view's grasps are ranked by score, simulated in the data stage's
 simulator and matched to the object's positive annotations exactly as `l2g.evaluate`
@@ -26,6 +29,7 @@ from l2g.dataset import DataSet, clean_cloud, read_npz, view_points, view_rng
 from l2g.evaluate import Prediction, _view_row, aggregate, random_candidate_rate, sim_subsample
 
 FILE = re.compile(r"(?P<object>.+)_v(?P<view>\d+)\.npz")
+AUTHORS_VIEW = re.compile(r"view\d+")  # test_l2g.py writes <out>/view<v>/<shape>.npz
 
 
 class ScoreError(ValueError):
@@ -35,9 +39,15 @@ class ScoreError(ValueError):
 def read_prediction(path: Path) -> Prediction:
     """One view's grasps from `path`, sorted by score (descending, stable)."""
     try:
-        arrays = read_npz(path, ("centres", "quaternions_wxyz", "scores"))
-    except Exception as err:  # a missing key, not an npz, unreadable
+        arrays = read_npz(path)
+    except Exception as err:  # not an npz, unreadable
         raise ScoreError(f"{path}: not a prediction file ({err})") from None
+    for ours, theirs in (("centres", "centers"), ("quaternions_wxyz", "quaternions")):
+        if ours not in arrays and theirs in arrays:  # the authors' test_l2g.py names
+            arrays[ours] = arrays[theirs]
+    missing = [k for k in ("centres", "quaternions_wxyz", "scores") if k not in arrays]
+    if missing:
+        raise ScoreError(f"{path}: not a prediction file (no {', '.join(missing)})")
     centres = np.asarray(arrays["centres"], dtype=np.float64)
     quats = np.asarray(arrays["quaternions_wxyz"], dtype=np.float64)
     scores = np.asarray(arrays["scores"], dtype=np.float64)
@@ -81,13 +91,17 @@ def prediction_files(folder: Path, ds: DataSet, split: str) -> dict[tuple[str, i
         n = len(read_npz(ds.views(obj["id"]), ("offsets",))["offsets"]) - 1
         views.update({(obj["id"], v): None for v in range(n)})
     found: dict[tuple[str, int], Path] = {}
-    for path in sorted(folder.iterdir()):
-        if path.suffix != ".npz":
-            continue
-        match = FILE.fullmatch(path.name)
-        if not match:
-            raise ScoreError(f"{path}: name it <object>_v<view>.npz")
-        key = (match["object"], int(match["view"]))
+    by_view = sorted(p for p in folder.iterdir() if p.is_dir() and AUTHORS_VIEW.fullmatch(p.name))
+    if by_view:  # the authors' evaluator's output: view<v>/<shape>.npz
+        files = [(p, (p.stem, int(d.name[4:]))) for d in by_view for p in sorted(d.glob("*.npz"))]
+    else:
+        files = []
+        for path in sorted(folder.glob("*.npz")):
+            match = FILE.fullmatch(path.name)
+            if not match:
+                raise ScoreError(f"{path}: name it <object>_v<view>.npz (or view<v>/<object>.npz)")
+            files.append((path, (match["object"], int(match["view"]))))
+    for path, key in files:
         if key not in views:
             raise ScoreError(
                 f"{path}: {key[0]} view {key[1]} is not a view of {ds.root} ({split} split)"

@@ -116,3 +116,21 @@ def test_malformed_predictions_are_errors_naming_the_file(smoke_repo: Path, tmp_
         prediction_files(empty, ds, "test")
     with pytest.raises(ScoreError, match="not a folder"):
         prediction_files(tmp_path / "none", ds, "test")
+
+
+def test_the_authors_evaluator_files_score_the_same(smoke_repo: Path, tmp_path: Path):
+    """test_l2g.py's output, view<v>/<shape>.npz with centers, quaternions, widths, scores."""
+    config = load_config(smoke_repo / SMOKE_PARAMS)
+    source = smoke_repo / SMOKE_DATA / "eval" / "l2g-0" / "synthetic" / "predictions"
+    for path in source.glob("*.npz"):
+        shape, view = path.stem.rsplit("_v", 1)
+        p = np.load(path)
+        (tmp_path / f"view{view}").mkdir(exist_ok=True)
+        arrays = {"widths": p["widths"], "centers": p["centres"],
+                  "quaternions": p["quaternions_wxyz"], "scores": p["scores"]}  # fmt: skip
+        np.savez(tmp_path / f"view{view}" / f"{shape}.npz", **arrays)
+    args = (smoke_repo / SMOKE_DATA, "synthetic", config.evaluate, config.train.visible_radius)
+    theirs, _ = score_set(tmp_path, *args)
+    ours, _ = score_set(source, *args)
+    for key in SAME:
+        assert theirs[key] == ours[key], key
