@@ -385,32 +385,40 @@ class _StepBench:
         self.parts: dict[str, float] = {}
         self._starts: dict[str, float] = {}
 
+    def _now(self) -> float:
+        """The clock, after the device has finished what was queued (CUDA runs async)."""
+        if self.device.type == "cuda":
+            import torch
+
+            torch.cuda.synchronize(self.device)
+        return time.perf_counter()
+
     def step(self, i: int, timed: bool) -> None:
         from l2g.train import _step_metrics, flush_denormals_, make_batch
 
         rng = np.random.default_rng([0, i, 0xC1A55])
-        t0 = time.perf_counter()
+        t0 = self._now()
         batch = make_batch(self.net, next(self.batches), self.tc, rng, self.device)
-        t1 = time.perf_counter()
+        t1 = self._now()
         loss, _ = _step_metrics(self.net, batch, self.tc)
-        t2 = time.perf_counter()
+        t2 = self._now()
         self.optimiser.zero_grad(set_to_none=True)
         loss.backward()
-        t3 = time.perf_counter()
+        t3 = self._now()
         self.optimiser.step()
         flush_denormals_(self.net)
-        t4 = time.perf_counter()
+        t4 = self._now()
         if timed:
             for key, dt in zip(self.PHASES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3), strict=True):
                 self.phases[key] += dt
 
     def _hook_parts(self) -> list:
         def before(part: str):
-            return lambda _m, _i: self._starts.__setitem__(part, time.perf_counter())
+            return lambda _m, _i: self._starts.__setitem__(part, self._now())
 
         def after(part: str):
             def add(_m, _i, _o) -> None:
-                elapsed = time.perf_counter() - self._starts[part]
+                elapsed = self._now() - self._starts[part]
                 self.parts[part] = self.parts.get(part, 0.0) + elapsed
 
             return add
@@ -448,6 +456,7 @@ class _StepBench:
             "batch_size": self.tc.batch_size,
             "points": self.config.model.points,
             "threads": torch.get_num_threads(),
+            "device": str(self.device),
             "steps": steps,
             "step_ms": sum(ms.values()),
             "phases_ms": ms,
