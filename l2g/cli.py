@@ -246,6 +246,20 @@ _register_data_stage(
 )
 
 
+def _check_new_set_name(name: str) -> None:
+    """A new set's --name: a plain folder name under --data-root, not a built-in set or one
+    of data/'s own folders (one exit-2 line otherwise)."""
+    from l2g.pipeline import DATA_SETS
+
+    if not SET_NAME.fullmatch(name):
+        fail(
+            f"--name {name!r}: a set's name is its folder under --data-root: letters, digits, "
+            "'-' and '_', starting with a letter or digit"
+        )
+    if name in DATA_SETS or name in RESERVED_FOLDERS:
+        fail(f"--name {name}: a built-in set or folder of data/; choose another name")
+
+
 @data_app.command("import")
 def data_import(
     mesh_dir: Path = typer.Argument(..., help="A directory of .obj/.stl/.ply meshes."),
@@ -262,15 +276,9 @@ def data_import(
     """Import your meshes as a set (resting poses as for the external set); then run
     `l2g-exp data render NAME` and `l2g-exp data annotate NAME`."""
     from l2g.io import write_json
-    from l2g.pipeline import DATA_SETS, import_meshes
+    from l2g.pipeline import import_meshes
 
-    if not SET_NAME.fullmatch(name):
-        fail(
-            f"--name {name!r}: a set's name is its folder under --data-root: letters, digits, "
-            "'-' and '_', starting with a letter or digit"
-        )
-    if name in DATA_SETS or name in RESERVED_FOLDERS:
-        fail(f"--name {name}: a built-in set or folder of data/; choose another name")
+    _check_new_set_name(name)
     if scale is not None and not scale > 0:
         fail(f"--scale {scale}: must be > 0 (0.001 for meshes in millimetres)")
     if not mesh_dir.is_dir():
@@ -319,12 +327,9 @@ def data_import_released(
     depth back-projected as the authors' loader, candidates and labels, URDFs and meshes.
     Then `l2g-exp score` or the evaluate stage run on it like any set."""
     from l2g.io import write_json
-    from l2g.pipeline import DATA_SETS
     from l2g.released import ReleasedError, import_released
 
-    if not SET_NAME.fullmatch(name) or name in DATA_SETS or name in RESERVED_FOLDERS:
-        fail(f"--name {name!r}: a new set's folder name (letters, digits, - and _), not a "
-             "built-in set or folder of data/")  # fmt: skip
+    _check_new_set_name(name)
     cfg = _config(params, profile)
     data_root, reports_root = _roots(cfg, data_root, reports_root)
     try:

@@ -55,7 +55,6 @@ CAMERA_DTYPE = np.dtype(
         ("calibration_matrix", "<f8", (9,)),
     ]  # fmt: skip
 )
-SPLITS = {"train": "train", "test": "test"}  # the csv lists read, and the split they give
 VIEW = re.compile(rb"view(\d+)")
 
 

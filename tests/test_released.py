@@ -23,6 +23,8 @@ from l2g.released import (
     CAMERA_DTYPE,
     FAR,
     ReleasedError,
+    _grasps,
+    _views,
     back_project,
     import_released,
     nearest_resize,
@@ -202,8 +204,6 @@ def test_malformed_shapes_are_skipped_with_their_reason(released, tmp_path: Path
     reasons = {}
     for shape in ("boxA", "canB", "ghost"):
         try:
-            from l2g.released import _grasps, _views
-
             _views(root, shape, 224)
             _grasps(root, shape)
         except ReleasedError as err:
