@@ -89,6 +89,7 @@ stages:
     deps:
       - stages/pretrain_deco.py
       - l2g/pretrain.py
+      - l2g/device.py
       - l2g/tracking.py
       - l2g/models/deco.py
       - l2g/models/geometry.py
@@ -110,6 +111,11 @@ stages:
     deps:
       - stages/train.py
       - l2g/train.py
+      - l2g/examples.py
+      - l2g/precompute.py
+      - l2g/build.py
+      - l2g/checkpoints.py
+      - l2g/device.py
       - l2g/losses.py
       - l2g/models/__init__.py   # the modules the trained models run on (not every file in
       - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
@@ -164,6 +170,11 @@ stages:
     deps:
       - stages/train.py
       - l2g/train.py
+      - l2g/examples.py
+      - l2g/precompute.py
+      - l2g/build.py
+      - l2g/checkpoints.py
+      - l2g/device.py
       - l2g/losses.py
       - l2g/models/__init__.py   # the modules the trained models run on (not every file in
       - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
@@ -232,6 +243,11 @@ stages:
       - l2g/grasp.py
       - l2g/dataset.py
       - l2g/train.py
+      - l2g/examples.py
+      - l2g/precompute.py
+      - l2g/build.py
+      - l2g/checkpoints.py
+      - l2g/device.py
       - l2g/sim
       - ${paths.data}/runs/${item.model}-${item.seed}
       - ${paths.data}/synthetic/manifest.json
@@ -273,6 +289,11 @@ stages:
       - l2g/grasp.py
       - l2g/dataset.py
       - l2g/train.py
+      - l2g/examples.py
+      - l2g/precompute.py
+      - l2g/build.py
+      - l2g/checkpoints.py
+      - l2g/device.py
       - l2g/sim
       - ${paths.data}/runs/${item.model}-${item.seed}
       - ${paths.data}/synthetic/manifest.json
@@ -306,6 +327,11 @@ stages:
       - stages/study.py
       - l2g/studies.py
       - l2g/train.py
+      - l2g/examples.py
+      - l2g/precompute.py
+      - l2g/build.py
+      - l2g/checkpoints.py
+      - l2g/device.py
       - l2g/losses.py
       - l2g/evaluate.py
       - l2g/models/__init__.py

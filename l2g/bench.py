@@ -226,12 +226,9 @@ def bench_infer(
 
     from l2g.config import MODELS
     from l2g.evaluate import Predictor
-    from l2g.train import (
-        build_model,
-        flush_denormal_arithmetic,
-        model_from_checkpoint,
-        resolve_device,
-    )
+    from l2g.build import build_model
+    from l2g.checkpoints import model_from_checkpoint
+    from l2g.device import flush_denormal_arithmetic, resolve_device
 
     dev = resolve_device(device)
     fresh_cap = config.evaluate.proposal_cap if fresh_proposal_cap is None else fresh_proposal_cap
@@ -319,7 +316,7 @@ def bench_step(
     features, PointNet++'s sampling and grouping indices, GPNet's proposals) is computed
     before the timed steps, as the train stage does.
     """
-    from l2g.train import flush_denormal_arithmetic
+    from l2g.device import flush_denormal_arithmetic
 
     flush_denormal_arithmetic()
     return {
@@ -338,18 +335,11 @@ class _StepBench:
 
         from l2g.config import MODELS
         from l2g.pipeline import pretrained_path
-        from l2g.train import (
-            L2GNet,
-            batch_schedule,
-            build_model,
-            frozen_encoder,
-            load_examples,
-            load_pretrained_encoder,
-            precompute_features,
-            precompute_gpnet,
-            precompute_indices,
-            resolve_device,
-        )
+        from l2g.build import build_model, frozen_encoder, load_pretrained_encoder
+        from l2g.device import resolve_device
+        from l2g.examples import batch_schedule, load_examples
+        from l2g.precompute import precompute_features, precompute_gpnet, precompute_indices
+        from l2g.train import L2GNet
 
         self.name, self.progress, self.tc = name, progress, config.train
         self.config, self.device = config, resolve_device(config.train.device)
@@ -394,7 +384,9 @@ class _StepBench:
         return time.perf_counter()
 
     def step(self, i: int, timed: bool) -> None:
-        from l2g.train import _step_metrics, flush_denormals_, make_batch
+        from l2g.device import flush_denormals_
+        from l2g.examples import make_batch
+        from l2g.train import _step_metrics
 
         rng = np.random.default_rng([0, i, 0xC1A55])
         t0 = self._now()

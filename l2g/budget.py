@@ -185,7 +185,8 @@ def budget_run(
     from l2g.pipeline import cache_folder, pretrained_path, project_root
     from l2g.studies import annealed
     from l2g.tracking import git_commit
-    from l2g.train import flush_denormal_arithmetic, resolve_device, train
+    from l2g.device import flush_denormal_arithmetic, resolve_device
+    from l2g.train import train
 
     key = run_key(model, name)
     path = Path(reports_root) / "budget" / f"{key}.json"

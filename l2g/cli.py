@@ -169,7 +169,7 @@ def _workers(workers: int | None) -> int:
 
 def _device(spec: str, source: str):  # -> torch.device, torch imported only here
     """The torch device of `spec` (auto | cpu | cuda | cuda:N) from the setting `source`."""
-    from l2g.train import resolve_device
+    from l2g.device import resolve_device
 
     try:
         return resolve_device(spec)
@@ -613,7 +613,7 @@ def train_cmd(
     DataSet(data_root / "synthetic").read_manifest()  # before the run's folder is made
     if MODELS[model][2] == "pretrained":
         from l2g.pretrain import load_pretrained
-        from l2g.train import deco_config
+        from l2g.build import deco_config
 
         try:
             load_pretrained(pretrained_path(data_root), deco_config(cfg.model))
@@ -813,7 +813,8 @@ def validate_cmd(
     settings without touching a test object. Writes nothing."""
     from l2g.dataset import DatasetError
     from l2g.evaluate import Predictor, evaluate_set
-    from l2g.train import flush_denormal_arithmetic, model_from_checkpoint
+    from l2g.checkpoints import model_from_checkpoint
+    from l2g.device import flush_denormal_arithmetic
 
     cfg = _config(params, profile)
     data_root, _ = _roots(cfg, data_root)
@@ -915,7 +916,7 @@ def predict_cmd(
         write_plan,
     )
     from l2g.recording import RecordingError
-    from l2g.train import CheckpointError
+    from l2g.checkpoints import CheckpointError
     from l2g.viewer import record_plan_json
 
     try:

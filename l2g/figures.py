@@ -24,7 +24,7 @@ import numpy as np
 
 from l2g.claims import SWEPT, Runs, study_of, sweep_defaults
 from l2g.io import atomic_path
-from l2g.report import ORDER, VARIANT_NAMES, model_name
+from l2g.names import ORDER, VARIANT_NAMES, model_name
 
 Metrics = Sequence[Mapping[str, Any]]
 

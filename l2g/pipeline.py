@@ -841,7 +841,7 @@ def pretrain_stage(
     from l2g.pretrain import pretrain
     from l2g.recording import record_scalars
     from l2g.tracking import Tracker
-    from l2g.train import deco_config
+    from l2g.build import deco_config
 
     tracker = Tracker(root=project_root(reports_root))
     result = pretrain(
@@ -1025,7 +1025,8 @@ def evaluate_run(
     from l2g.models.gpnet import GPNet
     from l2g.recording import record_predictions
     from l2g.tracking import Tracker
-    from l2g.train import flush_denormal_arithmetic, model_from_checkpoint, resolve_device
+    from l2g.checkpoints import model_from_checkpoint
+    from l2g.device import flush_denormal_arithmetic, resolve_device
 
     ecfg = config.evaluate
     device = resolve_device(config.train.device)
@@ -1192,7 +1193,8 @@ def timing_stage(
     from l2g.dataset import view_rng
     from l2g.evaluate import Predictor
     from l2g.tracking import Tracker
-    from l2g.train import flush_denormal_arithmetic, model_from_checkpoint, resolve_device
+    from l2g.checkpoints import model_from_checkpoint
+    from l2g.device import flush_denormal_arithmetic, resolve_device
 
     ecfg, tcfg = config.evaluate, config.timing
     seed = config.train.seeds[0]

@@ -35,7 +35,8 @@ from l2g.grasp import (
     quat_wxyz_to_xyzw,
 )
 from l2g.io import atomic_path
-from l2g.train import CheckpointError, model_from_checkpoint, resolve_device
+from l2g.checkpoints import CheckpointError, model_from_checkpoint
+from l2g.device import resolve_device
 
 MIN_POINTS = 32  # fewer points than this cannot describe an object
 PREGRASP_DISTANCE = 0.10  # m back along the gripper's +Z: clear of a ~10 cm object's top

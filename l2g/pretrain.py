@@ -293,7 +293,7 @@ def pretrain(
     from tqdm import tqdm
 
     from l2g.io import atomic_path
-    from l2g.train import flush_denormals_, resolve_device
+    from l2g.device import flush_denormals_, resolve_device
 
     device = resolve_device(cfg.device)
     tick = time.perf_counter()

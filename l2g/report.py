@@ -27,23 +27,9 @@ from l2g import paper_figures
 from l2g.claims import STUDIES, SWEPT, all_claims, claims_markdown, study_of, sweep_defaults
 from l2g.config import MODELS
 from l2g.io import write_text
+from l2g.names import MODEL_NAMES, ORDER, VARIANT_NAMES, model_name
 
-MODEL_NAMES = {
-    "l2g": "L2G",
-    "l2g_deco": "L2G+DeCo",
-    "l2g_deco_scratch": "L2G+DeCo, untrained (control)",
-    "gpnet": "GPNet",
-    "gpnet_deco": "GPNet+DeCo",
-}
-ORDER = tuple(MODEL_NAMES)
-VARIANT_NAMES = {"full": "full", "fps": "FPS", "no_sample": "no sample", "no_proj": "w/o proj"}
 RANDOM = "random candidates"
-
-
-def model_name(model: str, variant: str = "full") -> str:
-    """How the tables and figures name a model and its sampling variant: "L2G (FPS)"."""
-    name = MODEL_NAMES.get(model, model)
-    return name if variant == "full" else f"{name} ({VARIANT_NAMES.get(variant, variant)})"
 
 
 def main_runs(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -20,7 +20,8 @@ from l2g.config import EncoderConfig, L2GModelConfig, ModelConfig
 from l2g.dataset import read_npz
 from l2g.evaluate import Prediction
 from l2g.recording import entity_paths, verify_rrd
-from l2g.train import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, build_model, save_checkpoint
+from l2g.build import build_model
+from l2g.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, save_checkpoint
 
 TINY_MODEL = ModelConfig(
     points=256,

@@ -11,6 +11,8 @@ import pytest
 import torch
 import yaml
 
+import l2g.examples as EX
+import l2g.precompute as PC
 import l2g.train as T
 from l2g.config import Config, ConfigError, check_studies, load_config
 from l2g.studies import annealed, main_fields, parse_key, study_runs
@@ -138,9 +140,9 @@ def test_fraction_runs_train_on_the_subset(tiny_data: Path, tmp_path: Path):  # 
 def test_precomputation_cache_reuses_views_and_recomputes_changed_ones(tmp_path: Path):
     rng = np.random.default_rng(0)
 
-    def example(obj: str, view: int) -> T.ViewExample:
+    def example(obj: str, view: int) -> EX.ViewExample:
         empty = np.zeros((0, 3), np.float32)
-        return T.ViewExample(obj, view, rng.random((64, 3), dtype=np.float32), empty, empty,
+        return EX.ViewExample(obj, view, rng.random((64, 3), dtype=np.float32), empty, empty,
                              empty, np.zeros(0, np.float32), empty, empty,
                              np.zeros(0, np.float32), np.zeros(0, bool))  # fmt: skip
 
@@ -152,18 +154,18 @@ def test_precomputation_cache_reuses_views_and_recomputes_changed_ones(tmp_path:
             ex.encoded = (torch.from_numpy(ex.cloud).sum(0, keepdim=True), torch.zeros(1))
 
     examples = [example("a", 0), example("a", 1), example("b", 0)]
-    assert T.cached(examples, "encoded", tmp_path, {"k": 1}, compute) == 3
+    assert PC.cached(examples, "encoded", tmp_path, {"k": 1}, compute) == 3
     want = [ex.encoded[0].clone() for ex in examples]
     fresh = [dataclasses.replace(ex, encoded=None) for ex in examples]
-    assert T.cached(fresh[1:], "encoded", tmp_path, {"k": 1}, compute) == 0  # a subset: found
+    assert PC.cached(fresh[1:], "encoded", tmp_path, {"k": 1}, compute) == 0  # a subset: found
     assert all(torch.equal(ex.encoded[0], w) for ex, w in zip(fresh[1:], want[1:], strict=True))
     changed = dataclasses.replace(examples[0], cloud=examples[0].cloud + 1, encoded=None)
-    assert T.cached([changed], "encoded", tmp_path, {"k": 1}, compute) == 1
-    assert T.cached([dataclasses.replace(examples[0], encoded=None)], "encoded", tmp_path,
+    assert PC.cached([changed], "encoded", tmp_path, {"k": 1}, compute) == 1
+    assert PC.cached([dataclasses.replace(examples[0], encoded=None)], "encoded", tmp_path,
                     {"k": 2}, compute) == 1  # other settings: another file  # fmt: skip
     assert calls == [3, 1, 1]
     (next(tmp_path.glob("encoded-*.pt"))).write_bytes(b"broken")  # unreadable: recomputed
-    assert T.cached(fresh, "encoded", tmp_path, {"k": 1}, compute) in (3, 0)
+    assert PC.cached(fresh, "encoded", tmp_path, {"k": 1}, compute) in (3, 0)
 
 
 def test_cached_training_equals_uncached(tiny_data: Path, tmp_path: Path):  # noqa: F811

@@ -10,6 +10,10 @@ import pytest
 import torch
 import trimesh
 
+import l2g.build as BU
+import l2g.checkpoints as CK
+import l2g.examples as EX
+import l2g.precompute as PC
 import l2g.train as T
 from l2g.config import (
     Config,
@@ -71,7 +75,7 @@ def box_grasps(rng: np.random.Generator, n: int = 40) -> dict[str, np.ndarray]:
 def test_view_example_targets_positives_and_classifier_pool():
     rng = np.random.default_rng(0)
     grasps = box_grasps(rng)
-    ex = T.view_example("box", 0, box_view(rng), grasps, 512, seed=0, radius=0.0035)
+    ex = EX.view_example("box", 0, box_view(rng), grasps, 512, seed=0, radius=0.0035)
     scale = np.array([0.11, 0.11, 0.22])
     assert ex.cloud.shape == (512, 3) and ex.cloud.dtype == np.float32
     # a grasp appears once per contact order whose first contact is visible
@@ -93,26 +97,26 @@ def test_view_without_visible_positive_is_left_out():
     rng = np.random.default_rng(1)
     grasps = box_grasps(rng)
     grasps["contacts"][:, :, 0] *= 3  # contacts 9 cm out: nowhere near the cloud
-    assert T.view_example("box", 0, box_view(rng), grasps, 256, 0, 0.0035) is None
+    assert EX.view_example("box", 0, box_view(rng), grasps, 256, 0, 0.0035) is None
     grasps = box_grasps(rng)
     grasps["success"][:] = False
-    assert T.view_example("box", 0, box_view(rng), grasps, 256, 0, 0.0035) is None
+    assert EX.view_example("box", 0, box_view(rng), grasps, 256, 0, 0.0035) is None
 
 
 def test_classifier_draw_share():
     rng = np.random.default_rng(0)
-    ex = T.view_example("box", 0, box_view(rng), box_grasps(rng), 256, 0, 0.0035)
-    idx = T.classifier_draw(ex, 1000, 0.3, np.random.default_rng(0))
+    ex = EX.view_example("box", 0, box_view(rng), box_grasps(rng), 256, 0, 0.0035)
+    idx = EX.classifier_draw(ex, 1000, 0.3, np.random.default_rng(0))
     assert len(idx) == 1000 and ex.cls_label[idx].sum() == 300
     ex.cls_label[:] = True  # no negatives: all drawn from the positives
-    assert T.classifier_draw(ex, 50, 0.3, np.random.default_rng(0)).size == 50
+    assert EX.classifier_draw(ex, 50, 0.3, np.random.default_rng(0)).size == 50
 
 
 def test_batch_schedule_is_a_function_of_the_step():
     objects = [[f"o{i}v{v}" for v in range(3)] for i in range(5)]
-    full = T.batch_schedule(objects, 3, seed=0, start_step=0)
+    full = EX.batch_schedule(objects, 3, seed=0, start_step=0)
     first = [next(full) for _ in range(7)]
-    resumed = T.batch_schedule(objects, 3, seed=0, start_step=4)
+    resumed = EX.batch_schedule(objects, 3, seed=0, start_step=4)
     assert [next(resumed) for _ in range(3)] == first[4:]
     # each epoch visits every object once
     flat = [x for b in first for x in b][:5]
@@ -122,9 +126,9 @@ def test_batch_schedule_is_a_function_of_the_step():
 def test_tiny_model_overfits_one_object():
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
-    ex = T.view_example("box", 0, box_view(rng), box_grasps(rng), 256, 0, 0.0035)
-    net = T.build_model("l2g", TINY_MODEL)
-    T.precompute_indices(net, [ex])
+    ex = EX.view_example("box", 0, box_view(rng), box_grasps(rng), 256, 0, 0.0035)
+    net = BU.build_model("l2g", TINY_MODEL)
+    PC.precompute_indices(net, [ex])
     opt = torch.optim.Adam(net.parameters(), lr=2e-3)
     cfg = dataclasses.replace(TINY_TRAIN, classifier_grasps=32)
 
@@ -135,7 +139,7 @@ def test_tiny_model_overfits_one_object():
 
     first = last = None
     for step in range(120):
-        batch = T.collate([ex, ex], cfg, np.random.default_rng(step), torch.device("cpu"), 8)
+        batch = EX.collate([ex, ex], cfg, np.random.default_rng(step), torch.device("cpu"), 8)
         out = net.forward_train(
             batch["cloud"], batch["cls_c1"], batch["cls_c2"], batch["cls_cos"],
             batch["indices"], batch["cls_neighbours"],
@@ -184,8 +188,8 @@ def test_training_is_deterministic_and_resumes_exactly(tiny_data: Path, tmp_path
     cfg = tiny_config()
     a = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "a", progress=False)
     b = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "b", progress=False)
-    wa = T.load_checkpoint(a.checkpoint)["state_dict"]
-    wb = T.load_checkpoint(b.checkpoint)["state_dict"]
+    wa = CK.load_checkpoint(a.checkpoint)["state_dict"]
+    wb = CK.load_checkpoint(b.checkpoint)["state_dict"]
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
     assert [r["step"] for r in a.history] == list(range(1, 7))
     assert "val_loss" in a.history[1] and "sigma" in a.history[0]
@@ -200,10 +204,10 @@ def test_training_is_deterministic_and_resumes_exactly(tiny_data: Path, tmp_path
     monkeypatch.setattr(T, "save_checkpoint", save_then_stop)
     with pytest.raises(KeyboardInterrupt):
         T.train(cfg, "l2g", 0, tiny_data, tmp_path / "c", progress=False)
-    assert T.load_checkpoint(tmp_path / "c" / "checkpoint.pt")["step"] == 4
+    assert CK.load_checkpoint(tmp_path / "c" / "checkpoint.pt")["step"] == 4
     monkeypatch.setattr(T, "save_checkpoint", save)
     c = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "c", progress=False)
-    wc = T.load_checkpoint(c.checkpoint)["state_dict"]
+    wc = CK.load_checkpoint(c.checkpoint)["state_dict"]
     assert all(torch.equal(wa[k], wc[k]) for k in wa)
     assert c.history == a.history[:4] + c.history[4:] and len(c.history) == 6
     assert [r["loss"] for r in c.history] == pytest.approx([r["loss"] for r in a.history])
@@ -215,42 +219,42 @@ def test_training_is_deterministic_and_resumes_exactly(tiny_data: Path, tmp_path
 
 def test_checkpoint_round_trip_and_refusals(tiny_data: Path, tmp_path: Path):
     result = T.train(tiny_config(steps=2), "l2g", 0, tiny_data, tmp_path / "run", progress=False)
-    net, model_cfg, payload = T.model_from_checkpoint(result.checkpoint)
+    net, model_cfg, payload = CK.model_from_checkpoint(result.checkpoint)
     assert model_cfg == TINY_MODEL and payload["step"] == 2
     torch.manual_seed(0)
     cloud = torch.rand(1, 256, 3)
-    again, _, _ = T.model_from_checkpoint(result.checkpoint)
+    again, _, _ = CK.model_from_checkpoint(result.checkpoint)
     a, b = net.predict(cloud)[0], again.predict(cloud)[0]
     assert all(torch.equal(a[k], b[k]) for k in a)
 
-    payload = T.load_checkpoint(result.checkpoint)
+    payload = CK.load_checkpoint(result.checkpoint)
     name = next(k for k, v in payload["state_dict"].items() if v.dtype == torch.float32)
     payload["state_dict"][name].view(-1)[0] = 1e-40  # a denormal: slows CPU kernels ~100x
     denormal = tmp_path / "denormal.pt"
     torch.save(payload, denormal)
-    flushed, _, _ = T.model_from_checkpoint(denormal)
+    flushed, _, _ = CK.model_from_checkpoint(denormal)
     assert flushed.state_dict()[name].view(-1)[0].item() == 0.0
 
-    with pytest.raises(T.CheckpointError, match="model 'l2g', not 'gpnet'"):
-        T.load_checkpoint(result.checkpoint, "gpnet")
+    with pytest.raises(CK.CheckpointError, match="model 'l2g', not 'gpnet'"):
+        CK.load_checkpoint(result.checkpoint, "gpnet")
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a checkpoint")
-    with pytest.raises(T.CheckpointError, match="garbage.pt: not a torch checkpoint that loads"):
-        T.load_checkpoint(garbage)
+    with pytest.raises(CK.CheckpointError, match="garbage.pt: not a torch checkpoint that loads"):
+        CK.load_checkpoint(garbage)
     foreign = tmp_path / "foreign.pt"
     torch.save({"state_dict": {}}, foreign)
-    with pytest.raises(T.CheckpointError, match="not an l2g-exp checkpoint"):
-        T.load_checkpoint(foreign)
-    payload = T.load_checkpoint(result.checkpoint)
+    with pytest.raises(CK.CheckpointError, match="not an l2g-exp checkpoint"):
+        CK.load_checkpoint(foreign)
+    payload = CK.load_checkpoint(result.checkpoint)
     payload["model_config"]["l2g"]["nn"] = 12  # weights trained with nn = 8
     wrong = tmp_path / "wrong.pt"
     torch.save(payload, wrong)
-    with pytest.raises(T.CheckpointError, match="do not fit"):
-        T.model_from_checkpoint(wrong)
+    with pytest.raises(CK.CheckpointError, match="do not fit"):
+        CK.model_from_checkpoint(wrong)
     payload["model_config"]["l2g"]["unknown"] = 1
     torch.save(payload, wrong)
-    with pytest.raises(T.CheckpointError, match="incompatible model config"):
-        T.model_from_checkpoint(wrong)
+    with pytest.raises(CK.CheckpointError, match="incompatible model config"):
+        CK.model_from_checkpoint(wrong)
 
 
 def test_dvc_train_and_evaluate_deps_list_the_model_code():
@@ -276,20 +280,20 @@ def test_deco_models_train_frozen_from_the_pretrained_weights(tiny_data: Path, t
     cfg = Config(model=TINY_DECO, train=TINY_TRAIN)
     weights = tmp_path / "deco.pt"
     pre = PretrainConfig(shapes=4, val_shapes=4, points=64, steps=2, batch_size=2, device="cpu")
-    pretrain(pre, T.deco_config(cfg.model), weights, progress=False)
+    pretrain(pre, BU.deco_config(cfg.model), weights, progress=False)
     with pytest.raises(ValueError, match="pretrained"):
         T.train(cfg, "l2g_deco", 0, tiny_data, tmp_path / "x", progress=False)
     a = T.train(cfg, "l2g_deco", 0, tiny_data, tmp_path / "a", progress=False, pretrained=weights)
     start = torch.load(weights, weights_only=True)["state_dict"]
-    end = T.load_checkpoint(a.checkpoint, "l2g_deco")["state_dict"]
+    end = CK.load_checkpoint(a.checkpoint, "l2g_deco")["state_dict"]
     # frozen: the encoder is the pretrained one after training, the heads moved
     assert all(torch.equal(end[f"encoder.{k}"], v) for k, v in start.items())
     assert a.report["encoder"] == {**a.report["encoder"], "kind": "deco", "init": "pretrained"}
     assert a.report["encoder"]["frozen"] and "pretrained" in a.report["encoder"]
     scratch = T.train(cfg, "l2g_deco_scratch", 0, tiny_data, tmp_path / "b", progress=False)
-    other = T.load_checkpoint(scratch.checkpoint, "l2g_deco_scratch")["state_dict"]
+    other = CK.load_checkpoint(scratch.checkpoint, "l2g_deco_scratch")["state_dict"]
     assert not all(torch.equal(other[f"encoder.{k}"], v) for k, v in start.items())
-    net, _, _ = T.model_from_checkpoint(a.checkpoint, "l2g_deco")
+    net, _, _ = CK.model_from_checkpoint(a.checkpoint, "l2g_deco")
     assert type(net.encoder).__name__ == "DeCoEncoder"
     # weights of another DeCo size are refused
     wrong = dataclasses.replace(
@@ -304,7 +308,7 @@ def test_deco_models_train_frozen_from_the_pretrained_weights(tiny_data: Path, t
 
 def test_precomputed_features_equal_the_encoder_pass():
     torch.manual_seed(0)
-    net = T.build_model("l2g_deco_scratch", TINY_DECO)
+    net = BU.build_model("l2g_deco_scratch", TINY_DECO)
     cloud = torch.rand(2, 256, 3)
     direct = net.point_features(cloud)
     encoded = net.encoder(cloud)
@@ -320,15 +324,15 @@ def test_gpnet_trains_deterministically_and_predicts(tiny_data: Path, tmp_path: 
     cfg = Config(model=TINY_GPNET, train=TINY_TRAIN)
     a = T.train(cfg, "gpnet", 0, tiny_data, tmp_path / "a", progress=False)
     b = T.train(cfg, "gpnet", 0, tiny_data, tmp_path / "b", progress=False)
-    wa = T.load_checkpoint(a.checkpoint, "gpnet")["state_dict"]
-    wb = T.load_checkpoint(b.checkpoint, "gpnet")["state_dict"]
+    wa = CK.load_checkpoint(a.checkpoint, "gpnet")["state_dict"]
+    wb = CK.load_checkpoint(b.checkpoint, "gpnet")["state_dict"]
     assert all(torch.equal(wa[k], wb[k]) for k in wa)  # deterministic
     first = a.history[0]
     for key in ("loss", "antipodal", "grasp", "angle", "offset", "antipodal_acc", "grasp_acc"):
         assert np.isfinite(first[key]), key
     assert "val_loss" in a.history[1] and "sigma" not in first
     assert a.report["encoder"]["proposal_seconds"] >= 0 and a.report["sigma"] == []
-    net, model_cfg, _ = T.model_from_checkpoint(a.checkpoint, None)  # the model it holds
+    net, model_cfg, _ = CK.model_from_checkpoint(a.checkpoint, None)  # the model it holds
     assert isinstance(net, GPNet)
     predictor = Predictor(net, model_cfg, score_min=0.0)
     p = predictor(box_view(np.random.default_rng(7)), np.random.default_rng(0))
@@ -375,17 +379,17 @@ def test_collate_draws_the_contacts_of_the_unlearned_variants():
     from l2g.models.pointnet2 import farthest_point_sample_np
 
     rng = np.random.default_rng(2)
-    views = [T.view_example("box", v, box_view(rng), box_grasps(rng), 256, 0, 0.0035)
+    views = [EX.view_example("box", v, box_view(rng), box_grasps(rng), 256, 0, 0.0035)
              for v in range(2)]  # fmt: skip
-    assert T.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8)["contacts"] is None
+    assert EX.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8)["contacts"] is None
     for variant in ("fps", "no_sample"):
-        batch = T.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8, variant, 16)
-        again = T.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8, variant, 16)
+        batch = EX.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8, variant, 16)
+        again = EX.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8, variant, 16)
         contacts = batch["contacts"].numpy()
         assert contacts.shape == (2, 16) and np.array_equal(contacts, again["contacts"].numpy())
         assert all(len(set(row)) == 16 and row.max() < 256 for row in contacts)
-        other = T.collate(views, TINY_TRAIN, np.random.default_rng(1), "cpu", 8, variant, 16)
+        other = EX.collate(views, TINY_TRAIN, np.random.default_rng(1), "cpu", 8, variant, 16)
         assert not np.array_equal(contacts, other["contacts"].numpy())  # a new draw a step
-    fps = T.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8, "fps", 16)["contacts"]
+    fps = EX.collate(views, TINY_TRAIN, np.random.default_rng(0), "cpu", 8, "fps", 16)["contacts"]
     start = int(fps[0, 0])  # farthest points from a random start, as the compiled FPS
     assert fps[0].tolist() == farthest_point_sample_np(views[0].cloud, 16, start).tolist()

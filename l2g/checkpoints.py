@@ -1,0 +1,91 @@
+"""Training checkpoints: written atomically, loaded with torch.load(weights_only=True), and
+a trained network rebuilt from one (`model_from_checkpoint`); a file that cannot be used is a
+`CheckpointError` naming it."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from l2g.build import build_model
+from l2g.config import MODELS, Config, ModelConfig, config_from_dict, deep_merge
+from l2g.device import flush_denormals_
+from l2g.io import atomic_path
+from l2g.models.gpnet import (
+    GPNet,
+)
+from l2g.models.l2g_net import L2GNet
+
+CHECKPOINT_FORMAT = "l2g-exp-checkpoint"
+
+
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: unreadable, another model, an incompatible config."""
+
+
+def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    """Write a checkpoint atomically (temp file in the same folder, then rename)."""
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def load_checkpoint(path: str | Path, model: str | None = "l2g") -> dict[str, Any]:
+    """A checkpoint's payload, with torch.load(weights_only=True). Refuses a file that is not
+    an l2g-exp checkpoint, is of another version or, when `model` is given, another model."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:
+        raise CheckpointError(
+            f"{path}: not a torch checkpoint that loads safely (torch.load with weights_only=True "
+            f"refused it: {type(err).__name__})"
+        ) from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not an l2g-exp checkpoint")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(
+            f"{path}: checkpoint version {payload.get('version')}, this code reads "
+            f"version {CHECKPOINT_VERSION}; retrain with `dvc repro`"
+        )
+    if model is not None and payload.get("model") != model:
+        raise CheckpointError(
+            f"{path}: a checkpoint of model {payload.get('model')!r}, not {model!r}"
+        )
+    return payload
+
+
+def model_from_checkpoint(
+    path: str | Path, model: str | None = "l2g", device: torch.device | str = "cpu"
+) -> tuple[L2GNet | GPNet, ModelConfig, dict[str, Any]]:
+    """The trained network (eval mode, on device), its model config and the payload; model
+    None takes whichever model the checkpoint holds."""
+    payload = load_checkpoint(path, model)
+    model = model or payload.get("model")
+    if model not in MODELS:
+        raise CheckpointError(f"{path}: a checkpoint of an unknown model {model!r}")
+    try:
+        # keys this code added since the checkpoint was written take their defaults
+        # (model.l2g.variant: "full", the only network before the ablation)
+        defaults = json.loads(json.dumps(dataclasses.asdict(Config())))
+        merged = deep_merge(defaults, {"model": payload["model_config"]}, str(path))
+        model_cfg = config_from_dict(merged, str(path)).model
+    except (KeyError, ValueError) as err:
+        raise CheckpointError(f"{path}: incompatible model config ({err})") from None
+    net = build_model(model, model_cfg)
+    try:
+        net.load_state_dict(payload["state_dict"])
+    except RuntimeError as err:
+        raise CheckpointError(
+            f"{path}: the weights do not fit this code's {model} network ({err})"
+        ) from None
+    flush_denormals_(net)
+    return net.to(device).eval(), model_cfg, payload

@@ -1,0 +1,42 @@
+"""Where the networks run and in which numeric mode: the device, and float32 denormals
+flushed to zero (training, evaluation, timing and pretraining alike)."""
+
+from __future__ import annotations
+
+import torch
+
+DENORMAL = 1e-30  # |w| below this is flushed to zero (float32 denormals start at 1.2e-38)
+
+
+@torch.no_grad()
+def flush_denormals_(module: torch.nn.Module) -> None:
+    """Set weights of magnitude below DENORMAL to zero, in place.
+
+    Adam with L2 weight decay walks the weights that get no data gradient (units a ReLU has
+    switched off) towards zero until they are float32 denormals; CPU matrix kernels run about
+    170 times slower on denormal operands (measured on a 768 x 256 layer: 1050 ms against
+    6 ms), and torch.set_flush_denormal does not reach them. Flushing after each step keeps
+    training and inference at full speed; the values lost are below 1e-30.
+    """
+    for p in module.parameters():
+        p.masked_fill_(p.abs() < DENORMAL, 0.0)
+
+
+def flush_denormal_arithmetic() -> None:
+    """Flush float32 denormals to zero in this process's CPU arithmetic (activations and
+    gradients). GPNet's backward pass slowed from 0.25 s to 1.7 s a step once trained
+    weights made denormal intermediates (measured at step 400 of the default profile: the
+    same batch, fresh weights 0.2-0.4 s); values below 1.2e-38 become 0. Every training,
+    evaluation and timing process sets it, for every model alike. Embree's ray casting
+    (trimesh, embreex) crashes in this mode: set it only where no rendering follows."""
+    torch.set_flush_denormal(True)
+
+
+def resolve_device(spec: str) -> torch.device:
+    """ "auto": CUDA when present, else the CPU; or an explicit torch device string."""
+    if spec == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(spec)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"train.device is {spec!r} but no CUDA device is available")
+    return device
