@@ -10,7 +10,9 @@ stages:
         - stages/objects.py
         - l2g/objects
         - l2g/io.py
-        - l2g/pipeline.py
+        - l2g/pipeline/common.py
+        - l2g/pipeline/objects.py
+        - l2g/pipeline/data.py   # the data stages' entry point (stage_main)
       params:
         - objects.${item}
       outs:
@@ -32,7 +34,8 @@ stages:
       deps:
         - stages/render.py
         - l2g/render.py
-        - l2g/pipeline.py
+        - l2g/pipeline/common.py
+        - l2g/pipeline/data.py
         - ${paths.data}/${item}/manifest.json
         - ${paths.data}/${item}/meshes
       params:
@@ -49,7 +52,8 @@ stages:
       deps:
         - stages/annotate.py
         - l2g/annotate.py
-        - l2g/pipeline.py
+        - l2g/pipeline/common.py
+        - l2g/pipeline/data.py
         - l2g/grasp.py
         - l2g/sim
         - ${paths.data}/${item}/manifest.json
@@ -68,7 +72,8 @@ stages:
     cmd: python stages/data_report.py
     deps:
       - stages/data_report.py
-      - l2g/pipeline.py
+      - l2g/pipeline/common.py
+      - l2g/pipeline/data.py
       - ${paths.data}/synthetic/grasps
       - ${paths.data}/external/grasps
       - ${paths.data}/synthetic/views
@@ -89,6 +94,8 @@ stages:
     deps:
       - stages/pretrain_deco.py
       - l2g/pretrain.py
+      - l2g/pipeline/common.py
+      - l2g/pipeline/models.py
       - l2g/device.py
       - l2g/tracking.py
       - l2g/models/deco.py
@@ -111,6 +118,8 @@ stages:
     deps:
       - stages/train.py
       - l2g/train.py
+      - l2g/pipeline/common.py
+      - l2g/pipeline/models.py
       - l2g/examples.py
       - l2g/precompute.py
       - l2g/build.py
@@ -170,6 +179,8 @@ stages:
     deps:
       - stages/train.py
       - l2g/train.py
+      - l2g/pipeline/common.py
+      - l2g/pipeline/models.py
       - l2g/examples.py
       - l2g/precompute.py
       - l2g/build.py
@@ -243,6 +254,8 @@ stages:
       - l2g/grasp.py
       - l2g/dataset.py
       - l2g/train.py
+      - l2g/pipeline/common.py
+      - l2g/pipeline/models.py
       - l2g/examples.py
       - l2g/precompute.py
       - l2g/build.py
@@ -289,6 +302,8 @@ stages:
       - l2g/grasp.py
       - l2g/dataset.py
       - l2g/train.py
+      - l2g/pipeline/common.py
+      - l2g/pipeline/models.py
       - l2g/examples.py
       - l2g/precompute.py
       - l2g/build.py
@@ -327,6 +342,9 @@ stages:
       - stages/study.py
       - l2g/studies.py
       - l2g/train.py
+      - l2g/pipeline/common.py
+      - l2g/pipeline/models.py
+      - l2g/pipeline/studies.py
       - l2g/examples.py
       - l2g/precompute.py
       - l2g/build.py
@@ -480,7 +498,8 @@ stages:
     cmd: python stages/timing.py
     deps:
       - stages/timing.py
-      - l2g/pipeline.py   # the stage's code (timing_stage)
+      - l2g/pipeline/common.py
+      - l2g/pipeline/studies.py   # the stage's code (timing_stage)
       - l2g/evaluate.py
       - l2g/models
       - l2g/grasp.py
@@ -505,6 +524,9 @@ stages:
     deps:
       - stages/report.py
       - l2g/report.py
+      - l2g/names.py
+      - l2g/pipeline/common.py
+      - l2g/pipeline/studies.py
       - ${paths.reports}/metrics
       - ${paths.reports}/train
       - ${paths.reports}/pretrain

@@ -224,11 +224,11 @@ def bench_infer(
     """
     import torch
 
-    from l2g.config import MODELS
-    from l2g.evaluate import Predictor
     from l2g.build import build_model
     from l2g.checkpoints import model_from_checkpoint
+    from l2g.config import MODELS
     from l2g.device import flush_denormal_arithmetic, resolve_device
+    from l2g.evaluate import Predictor
 
     dev = resolve_device(device)
     fresh_cap = config.evaluate.proposal_cap if fresh_proposal_cap is None else fresh_proposal_cap
@@ -333,11 +333,11 @@ class _StepBench:
     def __init__(self, config: Config, name: str, data_root: Path, progress: bool) -> None:
         import torch
 
-        from l2g.config import MODELS
-        from l2g.pipeline import pretrained_path
         from l2g.build import build_model, frozen_encoder, load_pretrained_encoder
+        from l2g.config import MODELS
         from l2g.device import resolve_device
         from l2g.examples import batch_schedule, load_examples
+        from l2g.pipeline import pretrained_path
         from l2g.precompute import precompute_features, precompute_gpnet, precompute_indices
         from l2g.train import L2GNet
 

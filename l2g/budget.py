@@ -181,11 +181,11 @@ def budget_run(
 ) -> dict[str, Any]:
     """One run of the study (module docstring), written to <reports>/budget/<model>.<name>.json
     and returned; a finished one with the same settings is read back instead."""
+    from l2g.device import flush_denormal_arithmetic, resolve_device
     from l2g.evaluate import Predictor, evaluate_set
     from l2g.pipeline import cache_folder, pretrained_path, project_root
     from l2g.studies import annealed
     from l2g.tracking import git_commit
-    from l2g.device import flush_denormal_arithmetic, resolve_device
     from l2g.train import train
 
     key = run_key(model, name)

@@ -612,8 +612,8 @@ def train_cmd(
     data_root, reports_root = _roots(cfg, data_root, reports_root)
     DataSet(data_root / "synthetic").read_manifest()  # before the run's folder is made
     if MODELS[model][2] == "pretrained":
-        from l2g.pretrain import load_pretrained
         from l2g.build import deco_config
+        from l2g.pretrain import load_pretrained
 
         try:
             load_pretrained(pretrained_path(data_root), deco_config(cfg.model))
@@ -811,10 +811,10 @@ def validate_cmd(
     """Evaluate a checkpoint on the synthetic set's validation objects, as the evaluate stage
     does the test objects (the profile's evaluate settings): for comparing budgets and
     settings without touching a test object. Writes nothing."""
-    from l2g.dataset import DatasetError
-    from l2g.evaluate import Predictor, evaluate_set
     from l2g.checkpoints import model_from_checkpoint
+    from l2g.dataset import DatasetError
     from l2g.device import flush_denormal_arithmetic
+    from l2g.evaluate import Predictor, evaluate_set
 
     cfg = _config(params, profile)
     data_root, _ = _roots(cfg, data_root)
@@ -905,6 +905,7 @@ def predict_cmd(
     data_root: Path = DataRootOpt,
 ) -> None:
     """Propose 6-DOF grasps for your own point cloud (metres)."""
+    from l2g.checkpoints import CheckpointError
     from l2g.cloud_io import CloudError
     from l2g.planner import (
         check_output,
@@ -916,7 +917,6 @@ def predict_cmd(
         write_plan,
     )
     from l2g.recording import RecordingError
-    from l2g.checkpoints import CheckpointError
     from l2g.viewer import record_plan_json
 
     try:

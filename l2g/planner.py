@@ -25,7 +25,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from l2g.checkpoints import CheckpointError, model_from_checkpoint
 from l2g.cloud_io import check_surface, read_cloud, table_frame_from_camera
+from l2g.device import resolve_device
 from l2g.evaluate import Prediction, Predictor
 from l2g.grasp import (
     SIM_OFFSET,
@@ -35,8 +37,6 @@ from l2g.grasp import (
     quat_wxyz_to_xyzw,
 )
 from l2g.io import atomic_path
-from l2g.checkpoints import CheckpointError, model_from_checkpoint
-from l2g.device import resolve_device
 
 MIN_POINTS = 32  # fewer points than this cannot describe an object
 PREGRASP_DISTANCE = 0.10  # m back along the gripper's +Z: clear of a ~10 cm object's top

@@ -292,8 +292,8 @@ def pretrain(
     encoder to pretrain (the downstream models' DeCoConfig). Writes out_path atomically."""
     from tqdm import tqdm
 
-    from l2g.io import atomic_path
     from l2g.device import flush_denormals_, resolve_device
+    from l2g.io import atomic_path
 
     device = resolve_device(cfg.device)
     tick = time.perf_counter()

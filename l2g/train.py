@@ -114,8 +114,6 @@ def train_code(name: str) -> tuple[str, ...]:
     return TRAIN_CODE + (DECO_CODE if uses_deco(name) else ())
 
 
-
-
 # ------------------------------------------------------------------ precomputation cache
 # What is computed once per training view and depends only on the view and a few settings
 # (the encoder's sampling indices, a frozen encoder's features, GPNet's labelled proposals)

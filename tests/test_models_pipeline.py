@@ -347,9 +347,9 @@ def test_claims_and_figures_are_written(smoke_repo: Path):
 def test_every_study_is_trained_evaluated_tracked_and_drawn(smoke_repo: Path):
     from mlflow.tracking import MlflowClient
 
+    from l2g.checkpoints import load_checkpoint
     from l2g.config import load_config
     from l2g.studies import study_runs
-    from l2g.checkpoints import load_checkpoint
 
     config = load_config(smoke_repo / SMOKE_PARAMS)
     runs = study_runs(config)
@@ -417,9 +417,9 @@ def test_the_authors_threshold_is_the_prefix_of_the_calibrated_predictions(smoke
     a separate evaluation at it gives: the same predictions cut, the same simulations."""
     from dataclasses import replace
 
+    from l2g.checkpoints import model_from_checkpoint
     from l2g.config import load_config
     from l2g.evaluate import Predictor, calibrate, evaluate_set
-    from l2g.checkpoints import model_from_checkpoint
 
     config = load_config(smoke_repo / SMOKE_PARAMS)
     net, model_cfg, _ = model_from_checkpoint(

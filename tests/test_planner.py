@@ -15,13 +15,13 @@ from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
 import l2g.planner as P
+from l2g.build import build_model
+from l2g.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, save_checkpoint
 from l2g.cli import app
 from l2g.config import EncoderConfig, L2GModelConfig, ModelConfig
 from l2g.dataset import read_npz
 from l2g.evaluate import Prediction
 from l2g.recording import entity_paths, verify_rrd
-from l2g.build import build_model
-from l2g.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, save_checkpoint
 
 TINY_MODEL = ModelConfig(
     points=256,

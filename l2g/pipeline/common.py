@@ -1,0 +1,137 @@
+"""What every stage family shares: the code and settings hashes per-object files carry,
+the per-object metadata, the set and run names, and the folders of a profile's outputs."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from l2g.config import (
+    stage_hash,
+)
+from l2g.dataset import DataSet
+from l2g.io import source_hash, write_json
+
+# The library code each stage's outputs depend on (as dvc.yaml's deps): part of the hash
+# that per-object files carry, so a change of code redoes them rather than resuming.
+STAGE_CODE = {
+    "objects": ("objects", "io.py"),
+    "render": ("render.py",),
+    "annotate": ("annotate.py", "grasp.py", "sim"),
+}
+
+
+# The layout of each stage's per-object files: bump when what a file holds changes, so
+# files of the old layout are redone rather than resumed.
+FILE_FORMAT = {"objects": 1, "render": 2, "annotate": 1}
+
+
+def code_hash(stage: str) -> str:
+    return source_hash(*STAGE_CODE[stage])
+
+
+def _key(stage: str, *parts: object) -> str:
+    """The hash per-object files of `stage` carry: config sections, inputs, code."""
+    config = [p for p in parts if not isinstance(p, str)]
+    inputs = "".join(p for p in parts if isinstance(p, str))
+    return f"{stage_hash(*config)}-{inputs}-{code_hash(stage)}-v{FILE_FORMAT[stage]}"
+
+
+def _meta_path(ds: DataSet, obj_id: str) -> Path:
+    return ds.root / "meta" / f"{obj_id}.json"
+
+
+def _cached_meta(ds: DataSet, obj_id: str, key: str) -> dict | None:
+    path = _meta_path(ds, obj_id)
+    if not path.exists():
+        return None
+    try:
+        meta = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    files_ok = all(p.exists() for p in (ds.mesh(obj_id), ds.collision(obj_id), ds.urdf(obj_id)))
+    return meta if meta.get("stage_hash") == key and files_ok else None
+
+
+def _files_sha(ds: DataSet, obj_id: str) -> str:
+    """Hash of an object's mesh and collision model: later stages redo an object when it changes."""
+    digest = hashlib.sha256()
+    for path in (ds.mesh(obj_id), ds.collision(obj_id)):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _write_meta(ds: DataSet, meta: dict) -> None:
+    write_json(_meta_path(ds, meta["id"]), meta)
+
+
+def _prune_folder(folder: Path, keep: set[str], suffix: str) -> None:
+    if folder.exists():
+        for path in folder.glob(f"*{suffix}"):
+            if path.name[: -len(suffix)] not in keep:
+                path.unlink()
+
+
+DATA_SETS = ("synthetic", "external")
+
+
+def _read_report(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+TEST_SETS = ("synthetic", "external")  # the synthetic set's test split; every external object
+
+
+def project_root(reports_root: Path) -> Path:
+    """The repository a reports folder belongs to (the MLflow store and git live there): the
+    nearest folder above it with dvc.yaml or .git (a profile's reports/profiles/<name> too),
+    else the folder above it."""
+    from l2g.tracking import repo_root
+
+    start = Path(reports_root).resolve()
+    for folder in (start, *start.parents):
+        if (folder / "dvc.yaml").exists() or (folder / ".git").exists():
+            return repo_root(folder)
+    return start.parent
+
+
+def run_name(model: str, seed: int) -> str:
+    """The name of a training run, as DVC's matrix names it: train@l2g-0 -> l2g-0."""
+    return f"{model}-{seed}"
+
+
+def dvc_stage_family(stage: str, model: str) -> str:
+    """The DVC stage (train or evaluate) of a model: the DeCo models' are train_deco and
+    evaluate_deco, which also depend on DeCo's code and weights."""
+    from l2g.config import MODELS
+
+    return f"{stage}_deco" if MODELS[model][1] == "deco" else stage
+
+
+def pretrained_path(data_root: Path = Path("data")) -> Path:
+    """Where the pretrain_deco stage writes DeCo's weights."""
+    return Path(data_root) / "pretrain" / "deco.pt"
+
+
+def cache_folder(data_root: Path = Path("data")) -> Path:
+    """The per-view precomputation cache of the training runs (`l2g.train.cached`)."""
+    return Path(data_root) / "cache"
+
+
+def torch_threads() -> int:
+    import torch
+
+    return int(torch.get_num_threads())
+
+
+def study_experiments(study: str) -> tuple[str, ...]:
+    """The MLflow experiments a study's runs are logged to: its own, and for the reference
+    (the main run's settings at the study budget, which the ablation and the sweeps compare
+    with) both of those, so that each experiment's compare view holds the whole study. A
+    reference's training run is logged once, to the first (tagged study=reference)."""
+    return ("ablation", "robustness") if study == "reference" else (study,)

@@ -1,0 +1,40 @@
+"""The entry point of the DVC model stages (stages/train.py, evaluate.py, study.py,
+pretrain_deco.py, timing.py, report.py): `python stages/<stage>.py [MODEL SEED]`."""
+
+from __future__ import annotations
+
+from l2g.pipeline.models import evaluate_stage, pretrain_stage, train_stage
+from l2g.pipeline.studies import report_stage, study_stage, timing_stage
+
+
+def model_stage_main(stage: str, argv: list[str]) -> None:
+    """Entry point of the DVC model stages: `python stages/<stage>.py MODEL SEED` (train,
+    evaluate) or `python stages/report.py`, in the repo root, reading ./params.yaml."""
+    from l2g.config import load_config
+    from l2g.workers import default_workers
+
+    config = load_config("params.yaml")
+    data, reports = config.paths.data_root, config.paths.reports_root
+    if stage == "report":
+        report_stage(config, reports, data)
+        return
+    if stage == "pretrain_deco":
+        pretrain_stage(config, data, reports)
+        return
+    if stage == "timing":
+        timing_stage(config, data, reports)
+        return
+    if stage == "study":
+        if len(argv) != 2 or not argv[1].isdigit():
+            raise SystemExit("usage: python stages/study.py KEY SEED (e.g. l2g.fps 0)")
+        study_stage(config, argv[0], int(argv[1]), data, reports, workers=default_workers())
+        return
+    if len(argv) != 2 or not argv[1].isdigit():
+        raise SystemExit(f"usage: python stages/{stage}.py MODEL SEED")
+    model, seed = argv[0], int(argv[1])
+    if stage == "train":
+        train_stage(config, model, seed, data, reports)
+    elif stage == "evaluate":
+        evaluate_stage(config, model, seed, data, reports, workers=default_workers())
+    else:
+        raise SystemExit(f"unknown model stage {stage!r}")
