@@ -132,6 +132,8 @@ stages:
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
       - l2g/models/gpnet.py
+      - l2g/models/gpnet_proposals.py
+      - l2g/models/gpnet_targets.py
       - l2g/dataset.py
       - l2g/grasp.py
       - l2g/render.py
@@ -193,6 +195,8 @@ stages:
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
       - l2g/models/gpnet.py
+      - l2g/models/gpnet_proposals.py
+      - l2g/models/gpnet_targets.py
       - l2g/models/deco.py
       - l2g/pretrain.py
       - ${paths.data}/pretrain/deco.pt
@@ -251,6 +255,8 @@ stages:
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
       - l2g/models/gpnet.py
+      - l2g/models/gpnet_proposals.py
+      - l2g/models/gpnet_targets.py
       - l2g/grasp.py
       - l2g/dataset.py
       - l2g/train.py
@@ -298,6 +304,8 @@ stages:
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
       - l2g/models/gpnet.py
+      - l2g/models/gpnet_proposals.py
+      - l2g/models/gpnet_targets.py
       - l2g/models/deco.py
       - l2g/grasp.py
       - l2g/dataset.py
@@ -358,6 +366,8 @@ stages:
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
       - l2g/models/gpnet.py
+      - l2g/models/gpnet_proposals.py
+      - l2g/models/gpnet_targets.py
       - l2g/models/deco.py
       - l2g/pretrain.py
       - ${paths.data}/pretrain/deco.pt

@@ -10,10 +10,8 @@ from typing import Any
 
 from l2g.config import MODELS, ModelConfig
 from l2g.models.deco import DeCoConfig
-from l2g.models.gpnet import (
-    GPNet,
-    GPNetConfig,
-)
+from l2g.models.gpnet import GPNet
+from l2g.models.gpnet_proposals import GPNetConfig
 from l2g.models.l2g_net import L2GConfig, L2GNet
 from l2g.models.pointnet2 import PointNet2Config
 

@@ -19,13 +19,9 @@ from l2g.config import TrainConfig
 from l2g.dataset import DataSet, fraction_subset, model_cloud, read_npz, view_points, view_rng
 from l2g.grasp import ordered_to_canonical_cos
 from l2g.models.geometry import NORMALISE
-from l2g.models.gpnet import (
-    GPNet,
-    GPNetConfig,
-    ViewCandidates,
-    collate_targets,
-    sample_targets,
-)
+from l2g.models.gpnet import GPNet
+from l2g.models.gpnet_proposals import GPNetConfig
+from l2g.models.gpnet_targets import ViewCandidates, collate_targets, sample_targets
 from l2g.models.pointnet2 import PointNet2Indices, farthest_point_sample_np
 from l2g.render import visible_contacts
 

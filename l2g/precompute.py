@@ -17,13 +17,8 @@ import torch
 from l2g.dataset import view_rng
 from l2g.examples import _SCALE, ViewExample
 from l2g.io import atomic_path
-from l2g.models.gpnet import (
-    GPNetConfig,
-    Proposals,
-    ProposalTargets,
-    ViewCandidates,
-    view_candidates,
-)
+from l2g.models.gpnet_proposals import GPNetConfig, Proposals, ProposalTargets
+from l2g.models.gpnet_targets import ViewCandidates, view_candidates
 from l2g.models.l2g_net import L2GNet
 from l2g.models.pointnet2 import PointNet2Indices
 

@@ -92,6 +92,8 @@ MODEL_CODE = (
     "models/l2g_net.py",
     "models/encoders.py",
     "models/gpnet.py",
+    "models/gpnet_proposals.py",
+    "models/gpnet_targets.py",
 )
 DECO_CODE = ("models/deco.py", "pretrain.py")  # the +DeCo models' too (dvc.yaml: train_deco)
 TRAIN_CODE = (
@@ -327,8 +329,13 @@ def train(
             {
                 "gpnet": gpnet_settings,
                 "seed": seed,
-                "code": source_hash("models/gpnet.py", "models/geometry.py"),
-            },  # fmt: skip
+                "code": source_hash(
+                    "models/gpnet.py",
+                    "models/gpnet_proposals.py",
+                    "models/gpnet_targets.py",
+                    "models/geometry.py",
+                ),
+            },
             lambda todo: precompute_gpnet(todo, net.cfg, seed),
             lambda ex: (ex.box, ex.pos_c1, ex.pos_c2, ex.pos_cos),
         )

@@ -188,7 +188,8 @@ def test_predictor_rejects_an_empty_workspace():
 
 
 def test_predictor_keeps_gpnet_grasps_in_metres():
-    from l2g.models.gpnet import GPNet, GPNetConfig
+    from l2g.models.gpnet import GPNet
+    from l2g.models.gpnet_proposals import GPNetConfig
     from l2g.models.pointnet2 import PointNet2Config
 
     torch.manual_seed(0)

@@ -11,6 +11,8 @@ import torch
 
 from l2g.grasp import contacts_to_pose, finger_swap
 from l2g.models import gpnet as G
+from l2g.models import gpnet_proposals as GP
+from l2g.models import gpnet_targets as GT
 from l2g.models.geometry import (
     contacts_to_pose_torch,
     normalise_points,
@@ -23,54 +25,54 @@ D = torch.float64
 
 
 def test_grid_spans_the_22_cm_cube() -> None:
-    grid = G.grid_centres()
+    grid = GP.grid_centres()
     assert grid.shape == (1000, 3)
     np.testing.assert_allclose(grid.min(0), [-0.099, -0.099, 0.011])
     np.testing.assert_allclose(grid.max(0), [0.099, 0.099, 0.209])
     np.testing.assert_allclose(grid[1] - grid[0], [0.022, 0.0, 0.0])
-    assert G.CELL_RADIUS == pytest.approx(0.022 * math.sqrt(3))
+    assert GP.CELL_RADIUS == pytest.approx(0.022 * math.sqrt(3))
 
 
 def test_cells_in_box_and_thin_axis_padding() -> None:
-    grid = G.grid_centres()
-    cells = G.cells_in_box(np.array([-0.03, -0.03, 0.0]), np.array([0.03, 0.03, 0.05]))
+    grid = GP.grid_centres()
+    cells = GP.cells_in_box(np.array([-0.03, -0.03, 0.0]), np.array([0.03, 0.03, 0.05]))
     assert len(cells) == 2 * 2 * 2  # x, y in {-0.011, 0.011}, z in {0.011, 0.033}
     assert set(np.round(grid[cells, 2], 3)) == {0.011, 0.033}
     # a 5 mm thin plate still gets one layer of cells
-    thin = G.cells_in_box(np.array([-0.03, -0.03, 0.0]), np.array([0.03, 0.03, 0.005]))
+    thin = GP.cells_in_box(np.array([-0.03, -0.03, 0.0]), np.array([0.03, 0.03, 0.005]))
     assert len(thin) == 4
     np.testing.assert_allclose(grid[thin, 2], 0.011)
 
 
 def test_training_and_test_cells() -> None:
     rng = np.random.default_rng(0)
-    big = G.training_cells(np.array([-0.1, -0.1, 0.0]), np.array([0.1, 0.1, 0.2]), rng)
-    assert len(big) == G.TRAIN_CELLS and len(np.unique(big)) == G.TRAIN_CELLS
+    big = GP.training_cells(np.array([-0.1, -0.1, 0.0]), np.array([0.1, 0.1, 0.2]), rng)
+    assert len(big) == GP.TRAIN_CELLS and len(np.unique(big)) == GP.TRAIN_CELLS
     small_box = (np.array([-0.03, -0.03, 0.0]), np.array([0.03, 0.03, 0.05]))
-    small = G.training_cells(*small_box, rng)
-    inside = G.cells_in_box(*small_box)
-    assert len(small) == len(inside) + G.TRAIN_OUTSIDE
+    small = GP.training_cells(*small_box, rng)
+    inside = GP.cells_in_box(*small_box)
+    assert len(small) == len(inside) + GP.TRAIN_OUTSIDE
     assert set(inside) <= set(small)
     cloud = np.array([[-0.1, -0.1, 0.0], [0.1, 0.1, 0.2]])
-    test = G.test_cells(cloud, np.random.default_rng(1))
-    assert len(test) == G.TEST_CELLS
-    np.testing.assert_array_equal(test, G.test_cells(cloud, np.random.default_rng(1)))
+    test = GP.test_cells(cloud, np.random.default_rng(1))
+    assert len(test) == GP.TEST_CELLS
+    np.testing.assert_array_equal(test, GP.test_cells(cloud, np.random.default_rng(1)))
 
 
 def test_proposals_pair_points_with_cells_closer_than_75_mm() -> None:
     cloud = torch.tensor([[0.0, 0.0, 0.011], [0.09, 0.0, 0.011]], dtype=D)
     cells = torch.arange(1000)
-    props = G.make_proposals(cloud, cells)
-    grid = torch.as_tensor(G.grid_centres(), dtype=D)
+    props = GP.make_proposals(cloud, cells)
+    grid = torch.as_tensor(GP.grid_centres(), dtype=D)
     dist = torch.cdist(cloud, grid)
     assert len(props) == int((dist < 0.075).sum())
     for p in range(2):
         mine = props.cell[props.contact == p]
         torch.testing.assert_close(mine, (dist[p] < 0.075).nonzero()[:, 0])
     torch.testing.assert_close(props.centre, grid[props.cell])
-    capped = G.cap_proposals(props, 10, torch.Generator().manual_seed(0))
+    capped = GP.cap_proposals(props, 10, torch.Generator().manual_seed(0))
     assert len(capped) == 10
-    assert len(G.cap_proposals(props, 0, torch.Generator())) == len(props)
+    assert len(GP.cap_proposals(props, 0, torch.Generator())) == len(props)
 
 
 def test_local_region_weights_distance_by_direction() -> None:
@@ -85,16 +87,16 @@ def test_local_region_weights_distance_by_direction() -> None:
         ],
         dtype=D,
     )
-    props = G.Proposals(
+    props = GP.Proposals(
         contact=torch.tensor([0]),
         cell=torch.tensor([0]),
         centre=torch.tensor([[0.0, 0.0, 0.03]], dtype=D),
     )
-    index, valid = G.local_regions(cloud, props, k=4)
+    index, valid = GP.local_regions(cloud, props, k=4)
     assert index.tolist() == [[0, 1, 2, 0]]
     assert valid.tolist() == [[True, True, True, False]]
     # the first k in cloud order when more qualify
-    index, valid = G.local_regions(cloud, props, k=2)
+    index, valid = GP.local_regions(cloud, props, k=2)
     assert index.tolist() == [[0, 1]] and valid.all()
 
 
@@ -109,21 +111,21 @@ def test_proposal_labels_offsets_and_pitches() -> None:
         [c1 + torch.tensor([0.001, 0.0, 0.0], dtype=D), torch.tensor([0.0, 0.05, 0.1], dtype=D)]
     )
     cells = torch.tensor([255, 999])
-    grid = torch.as_tensor(G.grid_centres(), dtype=D)
-    props = G.Proposals(
+    grid = torch.as_tensor(GP.grid_centres(), dtype=D)
+    props = GP.Proposals(
         contact=torch.tensor([0, 0, 1]), cell=cells[[0, 1, 0]], centre=grid[cells[[0, 1, 0]]]
     )
-    t = G.proposal_targets(cloud, props, pos_c1, pos_c2, pos_cos)
+    t = GP.proposal_targets(cloud, props, pos_c1, pos_c2, pos_cos)
     centre = 0.5 * (c1 + c2)
     near = torch.linalg.vector_norm(grid[255] - centre).item()
-    assert near <= G.CELL_RADIUS  # cell 255 is (0.011, 0.011, 0.055)
+    assert near <= GP.CELL_RADIUS  # cell 255 is (0.011, 0.011, 0.055)
     assert t.positive.tolist() == [True, False, False]  # far cell; point without a contact
-    torch.testing.assert_close(t.offset[0], (grid[255] - centre) / G.CELL_RADIUS)
+    torch.testing.assert_close(t.offset[0], (grid[255] - centre) / GP.CELL_RADIUS)
     assert (t.offset[1:] == 0).all()
     assert sorted(t.cos[0][t.cos_mask[0]].tolist()) == [0.0, 0.4]
     assert not t.cos_mask[1:].any()
     # the proposal's grasp with its target offset is the annotated grasp
-    g_centre, g_c2 = G.grasp_from_proposal(c1, grid[255], t.offset[0])
+    g_centre, g_c2 = GP.grasp_from_proposal(c1, grid[255], t.offset[0])
     torch.testing.assert_close(g_centre, centre)
     torch.testing.assert_close(g_c2, c2)
 
@@ -141,12 +143,12 @@ def test_nms_distance_angle_and_finger_swap() -> None:
     centres = np.concatenate([centres, centres[:1]])
     quats = np.concatenate([quats, finger_swap(quats[:1])])  # the first, fingers swapped
     scores = torch.tensor([0.9, 0.95, 0.8, 0.7, 0.99])
-    keep = G.nms(torch.as_tensor(centres), torch.as_tensor(quats), scores)
+    keep = GP.nms(torch.as_tensor(centres), torch.as_tensor(quats), scores)
     # the swapped copy (0.99) suppresses grasp 0 and its 10 mm neighbour 1
     assert keep.tolist() == [4, 2, 3]
-    assert G.nms(torch.as_tensor(centres[:2]), torch.as_tensor(quats[:2]), scores[:2]).tolist() == [
-        1
-    ]
+    assert GP.nms(
+        torch.as_tensor(centres[:2]), torch.as_tensor(quats[:2]), scores[:2]
+    ).tolist() == [1]
 
 
 def test_blocked_nms_is_exact_greedy() -> None:
@@ -156,10 +158,10 @@ def test_blocked_nms_is_exact_greedy() -> None:
     cos = torch.rand(300, generator=g, dtype=D) * 2 - 1
     centres, quats, _ = contacts_to_pose_torch(c1, c2, cos)
     scores = torch.rand(300, generator=g, dtype=D)
-    whole = G.nms(centres, quats, scores, block=10_000)
+    whole = GP.nms(centres, quats, scores, block=10_000)
     assert 1 < len(whole) < 300
     for block in (1, 7, 64):
-        assert G.nms(centres, quats, scores, block=block).tolist() == whole.tolist()
+        assert GP.nms(centres, quats, scores, block=block).tolist() == whole.tolist()
 
 
 # ---- the network, its targets, loss and inference --------------------------------------------
@@ -167,9 +169,9 @@ def test_blocked_nms_is_exact_greedy() -> None:
 TINY_ENCODER = PointNet2Config().scaled(npoint_factor=0.125, width_factor=0.5)  # N >= 128
 
 
-def tiny_cfg(**kw: object) -> G.GPNetConfig:
+def tiny_cfg(**kw: object) -> GP.GPNetConfig:
     base = dict(encoder=TINY_ENCODER, region_width=16, train_proposals=200, grasp_samples=40)
-    return G.GPNetConfig(**{**base, **kw})
+    return GP.GPNetConfig(**{**base, **kw})
 
 
 def two_faces() -> torch.Tensor:
@@ -214,24 +216,24 @@ def exact_cdist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def view_targets(
-    cfg: G.GPNetConfig, seed: int = 0, cloud: torch.Tensor | None = None, n_pos: int = 65
-) -> G.GPNetTargets:
+    cfg: GP.GPNetConfig, seed: int = 0, cloud: torch.Tensor | None = None, n_pos: int = 65
+) -> GT.GPNetTargets:
     cloud = two_faces() if cloud is None else cloud
     ann = annotations(cloud)
     for k in ("pos_c1", "pos_c2", "pos_cos"):
         ann[k] = ann[k][:n_pos]
     gen = torch.Generator().manual_seed(seed)
-    return G.training_targets(cloud, *BOX, **ann, cfg=cfg, generator=gen)
+    return GT.training_targets(cloud, *BOX, **ann, cfg=cfg, generator=gen)
 
 
 def test_config_validation() -> None:
     with pytest.raises(ValueError, match="positive_share"):
-        G.GPNetConfig(positive_share=1.5)
+        GP.GPNetConfig(positive_share=1.5)
     with pytest.raises(ValueError, match="proposal_cap"):
-        G.GPNetConfig(proposal_cap=-1)
+        GP.GPNetConfig(proposal_cap=-1)
     with pytest.raises(ValueError, match="encoder"):
-        G.GPNetConfig(encoder="pointnet2")  # type: ignore[arg-type]
-    assert G.GPNetConfig().train_proposals == 4000 and G.GPNetConfig().max_width == 0.085
+        GP.GPNetConfig(encoder="pointnet2")  # type: ignore[arg-type]
+    assert GP.GPNetConfig().train_proposals == 4000 and GP.GPNetConfig().max_width == 0.085
 
 
 def test_training_targets_sample_proposals_and_grasps() -> None:
@@ -243,19 +245,19 @@ def test_training_targets_sample_proposals_and_grasps() -> None:
     assert 100 <= t.n_positive_candidates  # enough positives for half of the 200
     assert int(t.targets.positive.sum()) == 100
     # the sampled proposals are real (point, cell) pairs closer than 75 mm, with regions
-    grid = torch.as_tensor(G.grid_centres(), dtype=torch.float32)
+    grid = torch.as_tensor(GP.grid_centres(), dtype=torch.float32)
     torch.testing.assert_close(t.proposals.centre, grid[t.proposals.cell])
     assert (
         torch.linalg.vector_norm(cloud[t.proposals.contact] - t.proposals.centre, dim=-1) < 0.075
     ).all()
-    assert t.region_index.shape == t.region_valid.shape == (p, G.LOCAL_POINTS)
+    assert t.region_index.shape == t.region_valid.shape == (p, GP.LOCAL_POINTS)
     own = (t.region_index == t.proposals.contact[:, None]) & t.region_valid
     assert own.any(1).all()  # each contact lies in its own region
     # each positive's target offset leads back to an annotated grasp at its contact (either
     # contact order: both faces hold positive contacts)
     pos = t.targets.positive
     c = cloud[t.proposals.contact[pos]]
-    centre, c2 = G.grasp_from_proposal(c, t.proposals.centre[pos], t.targets.offset[pos])
+    centre, c2 = GP.grasp_from_proposal(c, t.proposals.centre[pos], t.targets.offset[pos])
     assert (c[:, 0] > 0).any() and (c[:, 0] < 0).any()
     torch.testing.assert_close(c2[:, 0], -c[:, 0])
     ann = annotations(cloud)
@@ -290,8 +292,8 @@ def test_grasp_samples_map_to_nearest_point_and_cell() -> None:
     c = cloud[t.grasp.contact]
     match = exact_cdist(c, ann["grasp_c1"]) < 1e-7  # (S, R)
     assert match.any(1).all() and not match[:, 128:].any()
-    grid = torch.as_tensor(G.grid_centres(), dtype=torch.float32)
-    centre = t.grasp.centre - t.grasp_offset * G.CELL_RADIUS
+    grid = torch.as_tensor(GP.grid_centres(), dtype=torch.float32)
+    centre = t.grasp.centre - t.grasp_offset * GP.CELL_RADIUS
     assert (torch.linalg.vector_norm(t.grasp_offset, dim=-1) <= 0.5 + 1e-6).all()
     torch.testing.assert_close(exact_cdist(centre, grid).argmin(1), t.grasp.cell)
     # the recovered centre is the annotated one, with the annotated cosine and label
@@ -300,19 +302,19 @@ def test_grasp_samples_map_to_nearest_point_and_cell() -> None:
     torch.testing.assert_close(cloud[t.grasp.contact], ann["grasp_c1"][r])
     torch.testing.assert_close(t.grasp_cos, ann["grasp_cos"][r])
     torch.testing.assert_close(t.grasp_label, ann["grasp_label"][r])
-    assert t.grasp_index.shape == (s, G.LOCAL_POINTS)
+    assert t.grasp_index.shape == (s, GP.LOCAL_POINTS)
 
 
-def tiny_batch(cfg: G.GPNetConfig) -> tuple[torch.Tensor, G.GPNetBatch]:
+def tiny_batch(cfg: GP.GPNetConfig) -> tuple[torch.Tensor, GT.GPNetBatch]:
     """Two views of the two-face cloud (the second shifted 5 mm in y, fewer proposals)."""
     cloud = two_faces()
     shifted = cloud + torch.tensor([0.0, 0.005, 0.0])
     views = [view_targets(cfg), view_targets(replace(cfg, train_proposals=150), 1, shifted)]
-    batch = G.collate_targets(views)
+    batch = GT.collate_targets(views)
     return normalise_points(torch.stack([cloud, shifted])), batch
 
 
-def tiny_net(cfg: G.GPNetConfig, seed: int = 0) -> G.GPNet:
+def tiny_net(cfg: GP.GPNetConfig, seed: int = 0) -> G.GPNet:
     torch.manual_seed(seed)
     return G.GPNet(cfg)
 
@@ -322,7 +324,7 @@ def test_collate_pads_with_masks() -> None:
     _, batch = tiny_batch(cfg)
     width = int(batch.region_valid.sum(-1).max())  # cut to the widest real region
     assert batch.contact.shape == (2, 200) and batch.region_index.shape == (2, 200, width)
-    assert 1 <= width < G.LOCAL_POINTS and batch.region_valid[..., -1].any()
+    assert 1 <= width < GP.LOCAL_POINTS and batch.region_valid[..., -1].any()
     assert batch.proposal_mask.sum(1).tolist() == [200, 150]
     assert not batch.positive[1, 150:].any() and not batch.region_valid[1, 150:].any()
     assert batch.grasp_mask.sum(1).tolist() == [40, 40] and batch.cos.shape == (2, 200, 9)
@@ -340,8 +342,8 @@ def test_region_network_equals_the_direct_point_network() -> None:
     centre = contact + 0.03
     fast = net(net.point_terms(feats, cloud), contact, centre, index, valid)
     b = torch.arange(2)[:, None, None]
-    rel = (cloud[b, index] - contact[:, :, None]) / G.LOCAL_DISTANCE
-    cell = ((centre - contact) / G.PROPOSAL_DISTANCE)[:, :, None].expand_as(rel)
+    rel = (cloud[b, index] - contact[:, :, None]) / GP.LOCAL_DISTANCE
+    cell = ((centre - contact) / GP.PROPOSAL_DISTANCE)[:, :, None].expand_as(rel)
     h = torch.relu(net.feature(feats[b, index]) + net.point(rel) + net.cell(cell))
     slow = h.masked_fill(~valid[..., None], float("-inf")).amax(2)
     torch.testing.assert_close(fast, slow)
@@ -396,7 +398,7 @@ def test_a_few_steps_lower_the_loss() -> None:
     assert parts["antipodal_acc"] > 0.7
 
 
-def confident_net(cfg: G.GPNetConfig, grasp_bias: float = 5.0) -> G.GPNet:
+def confident_net(cfg: GP.GPNetConfig, grasp_bias: float = 5.0) -> G.GPNet:
     """A net that accepts every proposal and regresses offset 0, cos 0: each grasp is its
     contact mirrored through its cell centre."""
     net = tiny_net(cfg)
@@ -421,7 +423,7 @@ def test_predict_sorted_filtered_nms_and_mirrored() -> None:
     assert c1.shape == c2.shape == (g, 3) and cos.shape == (g,)
     # first contacts are cloud points; the second is the first mirrored through a cell centre
     assert (exact_cdist(c1, cloud).amin(1) == 0).all()
-    grid = torch.as_tensor(G.grid_centres(), dtype=torch.float32)
+    grid = torch.as_tensor(GP.grid_centres(), dtype=torch.float32)
     assert (exact_cdist(0.5 * (c1 + c2), grid).amin(1) < 1e-6).all()  # float32 mid-points
     assert (torch.linalg.vector_norm(c2 - c1, dim=-1) < cfg.max_width).all()
     assert (0.5 * (c1 + c2))[:, 2].gt(0).all()
