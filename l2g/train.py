@@ -228,6 +228,91 @@ class TrainResult:
     run_id: str | None
 
 
+def _precompute(
+    net: torch.nn.Module,
+    all_examples: list[ViewExample],
+    frozen: bool,
+    encoder_digest: str | None,
+    cache: Path | None,
+    seed: int,
+    device: torch.device,
+) -> tuple[float, float]:
+    """What the run computes once per view, from the cache where it is there: a frozen
+    encoder's features or PointNet++'s sampling and grouping indices, and GPNet's labelled
+    proposals. Returns (feature seconds, proposal seconds)."""
+    is_l2g = isinstance(net, L2GNet)
+    feature_tick = time.perf_counter()
+    if frozen:
+        cached(
+            all_examples,
+            "encoded",
+            cache,
+            {"encoder": encoder_digest, "code": source_hash(*DECO_CODE, "models/encoders.py")},
+            lambda todo: precompute_features(net, todo, device),
+        )
+    else:
+        cached(
+            all_examples,
+            "indices",
+            cache,
+            {"encoder": dataclasses.asdict(net.cfg.encoder), "code": source_hash(*MODEL_CODE)},
+            lambda todo: precompute_indices(net, todo),
+        )
+    feature_seconds = time.perf_counter() - feature_tick if frozen else 0.0
+    proposal_seconds = 0.0
+    if not is_l2g:
+        proposal_tick = time.perf_counter()
+        gpnet_settings = {k: v for k, v in dataclasses.asdict(net.cfg).items() if k != "encoder"}
+        cached(
+            all_examples,
+            "gpnet",
+            cache,
+            {
+                "gpnet": gpnet_settings,
+                "seed": seed,
+                "code": source_hash(
+                    "models/gpnet.py",
+                    "models/gpnet_proposals.py",
+                    "models/gpnet_targets.py",
+                    "models/geometry.py",
+                ),
+            },
+            lambda todo: precompute_gpnet(todo, net.cfg, seed),
+            lambda ex: (ex.box, ex.pos_c1, ex.pos_c2, ex.pos_cos),
+        )
+        proposal_seconds = time.perf_counter() - proposal_tick
+    return feature_seconds, proposal_seconds
+
+
+def _optimiser(net: torch.nn.Module, tc: TrainConfig) -> torch.optim.Adam:
+    """Adam over the trainable weights at train.lr, L2G's projection temperature at its own
+    train.t_lr."""
+    others = [p for n, p in net.named_parameters() if n != "projection.t" and p.requires_grad]
+    groups = [{"params": others, "lr": tc.lr}]
+    if isinstance(net, L2GNet):  # the projection temperature's own learning rate
+        groups.append({"params": [net.projection.t], "lr": tc.t_lr})
+    return torch.optim.Adam(groups, weight_decay=tc.weight_decay)
+
+
+def _resume(
+    ckpt_path: Path, name: str, key: str, net: torch.nn.Module, optimiser: torch.optim.Optimizer
+) -> tuple[int, list, str | None, float]:
+    """(start step, history, MLflow run id, training seconds) of the checkpoint at ckpt_path
+    when it belongs to this run (its hash is `key`), its weights and optimiser state loaded;
+    else a fresh start. An unusable checkpoint is a fresh start too."""
+    if ckpt_path.exists():
+        try:
+            payload = load_checkpoint(ckpt_path, name)
+        except CheckpointError:
+            payload = None
+        if payload is not None and payload.get("run_hash") == key:
+            net.load_state_dict(payload["state_dict"])
+            optimiser.load_state_dict(payload["optimiser"])
+            return (payload["step"], payload["history"], payload.get("mlflow_run_id"),
+                    payload.get("seconds", 0.0))  # fmt: skip
+    return 0, [], None, 0.0
+
+
 def train(
     cfg: Config,
     name: str,
@@ -274,22 +359,8 @@ def train(
         net.encoder.requires_grad_(False)
     is_l2g = isinstance(net, L2GNet)
     encoder_digest = state_digest(net.encoder) if frozen else None  # before any training step
-    others = [p for n, p in net.named_parameters() if n != "projection.t" and p.requires_grad]
-    groups = [{"params": others, "lr": tc.lr}]
-    if is_l2g:  # the projection temperature's own learning rate
-        groups.append({"params": [net.projection.t], "lr": tc.t_lr})
-    optimiser = torch.optim.Adam(groups, weight_decay=tc.weight_decay)
-    start, history, run_id, seconds = 0, [], None, 0.0
-    if ckpt_path.exists():
-        try:
-            payload = load_checkpoint(ckpt_path, name)
-        except CheckpointError:
-            payload = None
-        if payload is not None and payload.get("run_hash") == key:
-            net.load_state_dict(payload["state_dict"])
-            optimiser.load_state_dict(payload["optimiser"])
-            start, history = payload["step"], payload["history"]
-            run_id, seconds = payload.get("mlflow_run_id"), payload.get("seconds", 0.0)
+    optimiser = _optimiser(net, tc)
+    start, history, run_id, seconds = _resume(ckpt_path, name, key, net, optimiser)
     net.to(device)
 
     boxes = not is_l2g
@@ -300,46 +371,9 @@ def train(
     if not train_objs:
         raise ValueError(f"{root}: no training view has a visible positive grasp")
     all_examples = [ex for views in train_objs + val_objs for ex in views]
-    feature_tick = time.perf_counter()
-    if frozen:
-        cached(
-            all_examples,
-            "encoded",
-            cache,
-            {"encoder": encoder_digest, "code": source_hash(*DECO_CODE, "models/encoders.py")},
-            lambda todo: precompute_features(net, todo, device),
-        )
-    else:
-        cached(
-            all_examples,
-            "indices",
-            cache,
-            {"encoder": dataclasses.asdict(net.cfg.encoder), "code": source_hash(*MODEL_CODE)},
-            lambda todo: precompute_indices(net, todo),
-        )
-    feature_seconds = time.perf_counter() - feature_tick if frozen else 0.0
-    proposal_seconds = 0.0
-    if not is_l2g:
-        proposal_tick = time.perf_counter()
-        gpnet_settings = {k: v for k, v in dataclasses.asdict(net.cfg).items() if k != "encoder"}
-        cached(
-            all_examples,
-            "gpnet",
-            cache,
-            {
-                "gpnet": gpnet_settings,
-                "seed": seed,
-                "code": source_hash(
-                    "models/gpnet.py",
-                    "models/gpnet_proposals.py",
-                    "models/gpnet_targets.py",
-                    "models/geometry.py",
-                ),
-            },
-            lambda todo: precompute_gpnet(todo, net.cfg, seed),
-            lambda ex: (ex.box, ex.pos_c1, ex.pos_c2, ex.pos_cos),
-        )
-        proposal_seconds = time.perf_counter() - proposal_tick
+    feature_seconds, proposal_seconds = _precompute(
+        net, all_examples, frozen, encoder_digest, cache, seed, device
+    )
 
     l2g_cfg = cfg.model.l2g
     run_tags = {
