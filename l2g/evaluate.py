@@ -382,6 +382,41 @@ def _view_row(
     return row
 
 
+def simulate_views(
+    ds: DataSet,
+    predictions: Sequence[tuple[dict, int, Prediction, np.ndarray]],
+    cfg: EvaluateConfig,
+    radius: float,
+    workers: int = 1,
+    progress: bool = False,
+) -> list[tuple[np.ndarray, dict[str, np.ndarray], float]]:
+    """Per view of `predictions` ((object, view, prediction, cleaned view)): the simulator's
+    outcome of each ranked grasp (-1 where cfg.sim_per_view's rank-stratified subsample left
+    it out), the object's annotations and the view's random-candidate rate."""
+    from l2g.sim.parallel import simulate_objects
+
+    jobs, picks = [], []
+    for obj, v, pred, _ in predictions:
+        pick = sim_subsample(
+            len(pred.scores), cfg.sim_per_view, view_rng(cfg.seed + 1, obj["id"], v)
+        )
+        picks.append(pick)
+        jobs.append((ds.urdf(obj["id"]), pred.centres[pick], pred.quaternions_wxyz[pick]))
+    results = simulate_objects(jobs, workers=workers, mode=cfg.sim_mode, progress=progress)
+    grasps_of: dict[str, dict[str, np.ndarray]] = {}
+    out = []
+    for (obj, _, pred, cleaned), pick, sim in zip(predictions, picks, results, strict=True):
+        if obj["id"] not in grasps_of:
+            grasps_of[obj["id"]] = read_npz(
+                ds.grasps(obj["id"]), ("contacts", "centres", "quats_wxyz", "success")
+            )
+        outcome = np.full(len(pred.scores), -1, dtype=np.int8)
+        outcome[pick] = sim
+        grasps = grasps_of[obj["id"]]
+        out.append((outcome, grasps, random_candidate_rate(cleaned, grasps, radius)))
+    return out
+
+
 def evaluate_set(
     predictor: Predictor,
     data_root: Path,
@@ -399,31 +434,13 @@ def evaluate_set(
     also_at: a second, higher score threshold (the authors' 0.5 when the predictor's was
     calibrated lower). Its predictions are the score-sorted prefix of the same ones, so the
     same simulation serves both; its summary is under "authors_threshold"."""
-    from l2g.sim.parallel import simulate_objects
-
     ds, objects = test_objects(data_root, test_set, split)
     if not objects:
         raise ValueError(f"{ds.root}: no test objects")
     predictions = predict_set(predictor, ds, objects, cfg.seed, cfg.warmup, cfg.views_per_object)
-    jobs, picks = [], []
-    for obj, v, pred, _ in predictions:
-        pick = sim_subsample(
-            len(pred.scores), cfg.sim_per_view, view_rng(cfg.seed + 1, obj["id"], v)
-        )
-        picks.append(pick)
-        jobs.append((ds.urdf(obj["id"]), pred.centres[pick], pred.quaternions_wxyz[pick]))
-    results = simulate_objects(jobs, workers=workers, mode=cfg.sim_mode, progress=progress)
-    grasps_cache: dict[str, dict[str, np.ndarray]] = {}
+    scored = simulate_views(ds, predictions, cfg, radius, workers, progress)
     rows, rows_at, records = [], [], []
-    for (obj, v, pred, cleaned), pick, sim in zip(predictions, picks, results, strict=True):
-        if obj["id"] not in grasps_cache:
-            grasps_cache[obj["id"]] = read_npz(
-                ds.grasps(obj["id"]), ("contacts", "centres", "quats_wxyz", "success")
-            )
-        grasps = grasps_cache[obj["id"]]
-        outcome = np.full(len(pred.scores), -1, dtype=np.int8)
-        outcome[pick] = sim
-        rate = random_candidate_rate(cleaned, grasps, radius)
+    for (obj, v, pred, _), (outcome, grasps, rate) in zip(predictions, scored, strict=True):
         rows.append(_view_row(obj, v, pred, len(pred.scores), outcome, grasps, rate, cfg))
         if also_at is not None:
             n_at = int((pred.scores >= also_at).sum())  # sorted: the first n_at

@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from l2g.config import EvaluateConfig
-from l2g.dataset import DataSet, clean_cloud, read_npz, view_points, view_rng
-from l2g.evaluate import Prediction, _view_row, aggregate, random_candidate_rate, sim_subsample
+from l2g.dataset import DataSet, clean_cloud, read_npz, view_points
+from l2g.evaluate import Prediction, _view_row, aggregate, simulate_views
 
 FILE = re.compile(r"(?P<object>.+)_v(?P<view>\d+)\.npz")
 AUTHORS_VIEW = re.compile(r"view\d+")  # test_l2g.py writes <out>/view<v>/<shape>.npz
@@ -125,7 +125,6 @@ def score_set(
     """The evaluate stage's summary and per-view rows for the grasps in `folder` on the
     `split` views of `test_set` under `data_root` (the first cfg.views_per_object of each
     object when > 0, as the evaluate stage; a view without a file has no grasp)."""
-    from l2g.sim.parallel import simulate_objects
 
     ds = DataSet(Path(data_root) / test_set)
     objects = ds.objects(split)
@@ -140,24 +139,9 @@ def score_set(
             path = files.get((obj["id"], v))
             pred = read_prediction(path) if path else read_prediction_empty()
             views.append((obj, v, pred, clean_cloud(view_points(raw, v).astype(np.float64))))
-    jobs, picks = [], []
-    for obj, v, pred, _ in views:
-        pick = sim_subsample(
-            len(pred.scores), cfg.sim_per_view, view_rng(cfg.seed + 1, obj["id"], v)
-        )
-        picks.append(pick)
-        jobs.append((ds.urdf(obj["id"]), pred.centres[pick], pred.quaternions_wxyz[pick]))
-    results = simulate_objects(jobs, workers=workers, mode=cfg.sim_mode, progress=progress)
-    rows, grasps_of = [], {}
-    for (obj, v, pred, cleaned), pick, sim in zip(views, picks, results, strict=True):
-        if obj["id"] not in grasps_of:
-            grasps_of[obj["id"]] = read_npz(
-                ds.grasps(obj["id"]), ("contacts", "centres", "quats_wxyz", "success")
-            )
-        grasps = grasps_of[obj["id"]]
-        outcome = np.full(len(pred.scores), -1, dtype=np.int8)
-        outcome[pick] = sim
-        rate = random_candidate_rate(cleaned, grasps, radius)
+    rows = []
+    scored = simulate_views(ds, views, cfg, radius, workers, progress)
+    for (obj, v, pred, _), (outcome, grasps, rate) in zip(views, scored, strict=True):
         row = _view_row(obj, v, pred, len(pred.scores), outcome, grasps, rate, cfg)
         row["file"] = bool((obj["id"], v) in files)
         rows.append(row)
