@@ -12,13 +12,14 @@ from typing import Any
 import torch
 
 from l2g.build import build_model
-from l2g.config import MODELS, Config, ModelConfig, config_from_dict, deep_merge
+from l2g.config import MODELS, Config, ModelConfig
 from l2g.device import flush_denormals_
 from l2g.io import atomic_path
 from l2g.models.gpnet import (
     GPNet,
 )
 from l2g.models.l2g_net import L2GNet
+from l2g.params import config_from_dict, deep_merge
 
 CHECKPOINT_FORMAT = "l2g-exp-checkpoint"
 

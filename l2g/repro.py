@@ -24,8 +24,9 @@ from pathlib import Path
 
 import yaml
 
-from l2g.config import ConfigError, load_config, profile_path
+from l2g.config import ConfigError
 from l2g.io import atomic_path
+from l2g.params import load_config, profile_path
 
 DEFAULT = "default"
 

@@ -1,6 +1,6 @@
 """DVC stage `data_report`: python stages/data_report.py (see dvc.yaml and l2g.pipeline)."""
 
-from l2g.config import load_config
+from l2g.params import load_config
 from l2g.pipeline import data_report
 
 if __name__ == "__main__":

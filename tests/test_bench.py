@@ -13,7 +13,7 @@ from l2g.bench import bench_sim
 from l2g.build import build_model
 from l2g.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, save_checkpoint
 from l2g.cli import app
-from l2g.config import load_config
+from l2g.params import load_config
 
 PARAMS = str(Path(__file__).resolve().parents[1] / "params.yaml")
 

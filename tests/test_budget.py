@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 
 from l2g import budget as B
 from l2g.cli import app
-from l2g.config import BudgetSetting, Config, ConfigError, config_from_dict, default_params
+from l2g.config import BudgetSetting, Config, ConfigError
+from l2g.params import config_from_dict, default_params
 from tests.conftest import SMOKE_DATA
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -74,7 +74,7 @@ def test_repro_profiles_become_dvc_overrides_that_dvc_applies(tmp_path: Path):
 
     from dvc.utils.hydra import apply_overrides
 
-    from l2g.config import load_config
+    from l2g.params import load_config
     from l2g.repro import profile_overrides, repro_command
 
     params = ROOT / "params.yaml"

@@ -3,7 +3,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from l2g.config import CATEGORIES, ConfigError, config_from_dict, default_params, load_config
+from l2g.config import CATEGORIES, ConfigError
+from l2g.params import config_from_dict, default_params, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -348,7 +348,7 @@ def test_every_study_is_trained_evaluated_tracked_and_drawn(smoke_repo: Path):
     from mlflow.tracking import MlflowClient
 
     from l2g.checkpoints import load_checkpoint
-    from l2g.config import load_config
+    from l2g.params import load_config
     from l2g.studies import study_runs
 
     config = load_config(smoke_repo / SMOKE_PARAMS)
@@ -418,8 +418,8 @@ def test_the_authors_threshold_is_the_prefix_of_the_calibrated_predictions(smoke
     from dataclasses import replace
 
     from l2g.checkpoints import model_from_checkpoint
-    from l2g.config import load_config
     from l2g.evaluate import Predictor, calibrate, evaluate_set
+    from l2g.params import load_config
 
     config = load_config(smoke_repo / SMOKE_PARAMS)
     net, model_cfg, _ = model_from_checkpoint(

@@ -217,7 +217,7 @@ def test_malformed_shapes_are_skipped_with_their_reason(released, tmp_path: Path
 def test_export_then_import_gives_the_same_set_and_the_same_scores(
     smoke_repo: Path, tmp_path: Path
 ):
-    from l2g.config import load_config
+    from l2g.params import load_config
     from l2g.score import score_set
     from tests.conftest import SMOKE_DATA, SMOKE_PARAMS
 

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from l2g.config import ConfigError, load_config
+from l2g.config import ConfigError
+from l2g.params import load_config
 from l2g.repro import profile_workspace, results_folder
 
 ROOT = Path(__file__).resolve().parents[1]

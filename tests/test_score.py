@@ -12,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from l2g.cli import app
-from l2g.config import load_config
+from l2g.params import load_config
 from l2g.score import ScoreError, prediction_files, read_prediction, score_set
 from tests.conftest import SMOKE_DATA, SMOKE_PARAMS, SMOKE_REPORTS
 

@@ -14,7 +14,8 @@ import yaml
 import l2g.examples as EX
 import l2g.precompute as PC
 import l2g.train as T
-from l2g.config import Config, ConfigError, check_studies, load_config
+from l2g.config import Config, ConfigError
+from l2g.params import check_studies, load_config
 from l2g.studies import annealed, main_fields, parse_key, study_runs
 from tests.test_train import tiny_config, tiny_data  # noqa: F401 (fixture)
 

@@ -280,7 +280,7 @@ def run_data_stage(
 def stage_main(stage: str, argv: list[str]) -> None:
     """Entry point of the DVC data stages: `python stages/<stage>.py SET` in the repo root,
     reading ./params.yaml (DVC tracks the keys each stage lists)."""
-    from l2g.config import load_config
+    from l2g.params import load_config
     from l2g.workers import default_workers
 
     if len(argv) != 1:

@@ -10,7 +10,7 @@ from l2g.pipeline.studies import report_stage, study_stage, timing_stage
 def model_stage_main(stage: str, argv: list[str]) -> None:
     """Entry point of the DVC model stages: `python stages/<stage>.py MODEL SEED` (train,
     evaluate) or `python stages/report.py`, in the repo root, reading ./params.yaml."""
-    from l2g.config import load_config
+    from l2g.params import load_config
     from l2g.workers import default_workers
 
     config = load_config("params.yaml")

@@ -1,0 +1,8 @@
+"""The `l2g-exp` command line. Every command calls the same l2g.pipeline functions as the
+DVC stages, so `l2g-exp data render synthetic` and `dvc repro render@synthetic` are the
+same code."""
+
+from l2g.cli import bench, data, stages, tools  # noqa: F401  (each registers its commands)
+from l2g.cli.common import app, fail, is_user_error
+
+__all__ = ["app", "fail", "is_user_error"]

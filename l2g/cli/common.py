@@ -1,0 +1,182 @@
+"""What every `l2g-exp` command shares: the command group that turns every error into one
+line, the Typer apps, the options, and the helpers that read a profile, a model, a device and
+the worker count."""
+
+from __future__ import annotations
+
+import importlib
+import re
+import sys
+from pathlib import Path
+from typing import NoReturn
+
+import typer
+from typer.core import TyperGroup
+
+from l2g.config import MODELS, Config, ConfigError
+from l2g.params import load_config, profile_path
+from l2g.workers import default_workers
+
+# the library's errors a user can act on, each naming its file or setting: (module, class)
+USER_ERRORS = (
+    ("l2g.config", "ConfigError"),
+    ("l2g.dataset", "DatasetError"),
+    ("l2g.checkpoints", "CheckpointError"),
+    ("l2g.cloud_io", "CloudError"),
+    ("l2g.recording", "RecordingError"),
+    ("l2g.objects.checks", "MeshError"),
+)
+
+
+def one_line(text: object) -> str:
+    """A message as one line: its lines joined, YAML's caret markers dropped."""
+    lines = (line.strip() for line in str(text).splitlines())
+    return " ".join(line for line in lines if line and set(line) != {"^"})
+
+
+def fail(message: str) -> NoReturn:
+    """`error: MESSAGE` as one line on stderr, exit code 2 (the code of a usage error)."""
+    typer.echo(f"error: {one_line(message)}", err=True)
+    raise typer.Exit(2)
+
+
+# click's exceptions, or those of the copy of click that typer vendors (typer >= 0.2x)
+_click_errors = importlib.import_module(typer.BadParameter.__module__)
+UsageError = _click_errors.UsageError
+NoArgsIsHelp = getattr(_click_errors, "NoArgsIsHelpError", ())  # click >= 8.2: a bare group
+
+
+def is_user_error(err: BaseException) -> bool:
+    """Whether `err` is one of USER_ERRORS (a module not imported raised none of them, so
+    checking costs no import)."""
+    return any(
+        isinstance(err, getattr(sys.modules[module], name))
+        for module, name in USER_ERRORS
+        if module in sys.modules
+    )
+
+
+class OneLineErrors(TyperGroup):
+    """The command group: every error is one line on stderr, `error: ...`, exit code 2, never
+    a traceback or a usage box: click's usage errors (a bad number, a missing argument), the
+    USER_ERRORS any command lets through, and a file the system refuses (OSError)."""
+
+    def invoke(self, ctx: typer.Context) -> object:
+        try:
+            return super().invoke(ctx)
+        except NoArgsIsHelp:
+            raise  # a bare `l2g-exp data`: its help
+        except UsageError as err:
+            where = err.ctx.command_path if err.ctx else ctx.command_path
+            fail(f"{err.format_message().rstrip('.')} (see `{where} --help`)")
+        except OSError as err:
+            if err.filename is None:
+                raise
+            fail(f"{err.filename}: {err.strerror or err}")
+        except Exception as err:
+            if is_user_error(err):
+                fail(str(err))
+            raise
+
+    def make_context(self, *args: object, **kwargs: object) -> typer.Context:
+        try:
+            return super().make_context(*args, **kwargs)
+        except NoArgsIsHelp:
+            raise
+        except UsageError as err:  # the top level's own: `l2g-exp --bad`
+            fail(f"{err.format_message().rstrip('.')} (see `l2g-exp --help`)")
+
+
+SET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")  # an imported set's folder under data/
+app = typer.Typer(
+    cls=OneLineErrors,
+    help="L2G reproducibility suite: data, training, evaluation, reports.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+data_app = typer.Typer(
+    help="Create grasp data: objects -> render -> annotate.", no_args_is_help=True
+)
+bench_app = typer.Typer(help="Benchmarks that print measured figures.", no_args_is_help=True)
+app.add_typer(data_app, name="data")
+app.add_typer(bench_app, name="bench")
+
+ParamsOpt = typer.Option(Path("params.yaml"), "--params", help="The default profile.")
+ProfileOpt = typer.Option(None, "--profile", help="Overlay: a name in profiles/ or a path.")
+DataRootOpt = typer.Option(
+    Path("data"), "--data-root", file_okay=False, help="Where the data sets live."
+)
+ProfileDataOpt = typer.Option(
+    None,
+    "--data-root",
+    file_okay=False,
+    help="Where the data sets live (default: the profile's paths.data).",
+)
+ReportsOpt = typer.Option(
+    None,
+    "--reports-root",
+    file_okay=False,
+    help="Where reports are written (default: the profile's paths.reports).",
+)
+WorkersOpt = typer.Option(
+    None, "--workers", min=1, help="Worker processes (default: $L2G_WORKERS, else one per core)."
+)
+JsonOpt = typer.Option(False, "--json", help="Print one JSON object on stdout.")
+ModelArg = typer.Argument(
+    "l2g",
+    help="The model: l2g, l2g_deco, l2g_deco_scratch, gpnet or gpnet_deco (l2g.config.MODELS).",
+)
+SeedOpt = typer.Option(0, "--seed", min=0, help="The training seed.")
+
+
+def read_config(params: Path, profile: str | None) -> Config:
+    """params.yaml with the profile overlaid; a missing or malformed file or a bad key is a
+    one-line error naming the file."""
+    if not params.is_file():
+        fail(f"--params {params}: {'a directory' if params.is_dir() else 'no such file'}")
+    if profile is not None:
+        path = profile_path(params, profile)
+        if not path.is_file():
+            known = ", ".join(sorted(f.stem for f in (params.parent / "profiles").glob("*.yaml")))
+            fail(
+                f"--profile {profile}: {path} is {'a directory' if path.is_dir() else 'missing'} "
+                f"(a profile is a name in {params.parent / 'profiles'}/: {known}; or a .yaml path)"
+            )
+    try:
+        return load_config(params, profile)
+    except ConfigError as err:
+        fail(str(err))
+
+
+def check_model(name: str) -> str:
+    """A model's name, checked against l2g.config.MODELS."""
+    if name not in MODELS:
+        fail(f"unknown model {name!r}: one of {', '.join(MODELS)}")
+    return name
+
+
+def worker_count(workers: int | None) -> int:
+    """--workers, else $L2G_WORKERS, else one per core."""
+    if workers is not None:
+        return workers
+    try:
+        return default_workers()
+    except ValueError as err:
+        fail(str(err))
+
+
+def device_of(spec: str, source: str):  # -> torch.device, torch imported only here
+    """The torch device of `spec` (auto | cpu | cuda | cuda:N) from the setting `source`."""
+    from l2g.device import resolve_device
+
+    try:
+        return resolve_device(spec)
+    except ValueError:
+        fail(f"{source} {spec}: no CUDA device on this machine (use cpu, or auto)")
+    except RuntimeError:
+        fail(f"{source} {spec}: not a device (auto, cpu, cuda or cuda:N)")
+
+
+def roots_of(cfg, data_root: Path | None, reports_root: Path | None = None) -> tuple[Path, Path]:
+    """--data-root / --reports-root, else the profile's own folders (its paths)."""
+    return data_root or cfg.paths.data_root, reports_root or cfg.paths.reports_root

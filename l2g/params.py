@@ -1,0 +1,218 @@
+"""params.yaml and a profile overlay read into a typed `l2g.config.Config`: the YAML read
+with duplicate keys refused, the overlay merged key by key, every value coerced to its
+field's type and checked (an unknown, missing or mistyped key is an error naming the key and
+the file, never silently ignored), and a Config written back as params."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import types
+import typing
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+import yaml
+
+from l2g.config import Config, ConfigError, PathsConfig
+
+
+def deep_merge(base: dict, overlay: dict, source: str, prefix: str = "") -> dict:
+    """Overlay `overlay` on `base`; a key of the overlay absent from base is an error."""
+    merged = dict(base)
+    for key, value in overlay.items():
+        name = f"{prefix}{key}"
+        if key not in base:
+            raise ConfigError(f"{source}: unknown key '{name}' (not in params.yaml)")
+        if isinstance(value, dict) and isinstance(base[key], dict):
+            merged[key] = deep_merge(base[key], value, source, prefix=f"{name}.")
+        else:
+            merged[key] = value
+    return merged
+
+
+def _coerce(value: Any, tp: Any, name: str, source: str) -> Any:
+    origin = get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{source}: '{name}' must be a mapping, got {value!r}")
+        return _build(tp, value, source, f"{name}.")
+    if origin is Literal:
+        if value not in get_args(tp):
+            raise ConfigError(f"{source}: '{name}' must be one of {get_args(tp)}, got {value!r}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        for arg in get_args(tp):
+            if arg is type(None) and value is None:
+                return None
+            try:
+                return _coerce(value, arg, name, source)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{source}: '{name}' has the wrong type: {value!r} ({tp})")
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{source}: '{name}' must be a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{name}[{i}]", source) for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{source}: '{name}' must have {len(args)} items, got {value!r}")
+        pairs = enumerate(zip(value, args, strict=True))
+        return tuple(_coerce(v, a, f"{name}[{i}]", source) for i, (v, a) in pairs)
+    if origin is dict:
+        kt, vt = get_args(tp)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{source}: '{name}' must be a mapping, got {value!r}")
+        return {
+            _coerce(k, kt, name, source): _coerce(v, vt, f"{name}.{k}", source)
+            for k, v in value.items()
+        }
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{source}: '{name}' must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{source}: '{name}' must be a finite number, got {value!r}")
+        return float(value)
+    if tp in (int, str, bool):
+        if type(value) is not tp:
+            raise ConfigError(f"{source}: '{name}' must be {tp.__name__}, got {value!r}")
+        return value
+    raise ConfigError(f"{source}: '{name}' has an unsupported type {tp}")
+
+
+def _build(cls: type, data: dict, source: str, prefix: str = "") -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in names:
+            raise ConfigError(
+                f"{source}: unknown key '{prefix}{key}'; expected one of {sorted(names)}"
+            )
+    missing = sorted(names - set(data))
+    if missing and not getattr(cls, "SPARSE", False):
+        raise ConfigError(f"{source}: missing key(s) {[prefix + m for m in missing]}")
+    kwargs = {key: _coerce(data[key], hints[key], f"{prefix}{key}", source) for key in data}
+    try:
+        return cls(**kwargs)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from None
+
+
+def config_from_dict(data: dict, source: str = "<dict>") -> Config:
+    return _build(Config, data, source)
+
+
+def load_params(params: str | Path = "params.yaml", profile: str | Path | None = None) -> dict:
+    """params.yaml merged with a profile overlay (a name in profiles/ or a path)."""
+    params = Path(params)
+    data = _read_yaml(params)
+    if profile is not None:
+        path = profile_path(params, profile)
+        data = deep_merge(data, _read_yaml(path), str(path))
+    return data
+
+
+def profile_path(params: str | Path, profile: str | Path) -> Path:
+    """A profile's file: a path as given, or a name in profiles/ beside params.yaml."""
+    path = Path(profile)
+    return path if path.suffix else Path(params).parent / "profiles" / f"{profile}.yaml"
+
+
+def check_studies(config: Config, source: str = "<config>") -> Config:
+    """A profile's studies against its main runs: studies.steps within train.steps (the
+    reference is the main run's checkpoint at that step) and a main run of every model the
+    studies compare with."""
+    if config.studies.steps > config.train.steps:
+        raise ConfigError(
+            f"{source}: studies.steps ({config.studies.steps}) must be <= train.steps "
+            f"({config.train.steps}): the reference is the main run's checkpoint at that step"
+        )
+    trained = {*config.train.models, *config.train.deco_models}
+    missing = sorted({*config.studies.models, *config.studies.fraction_models} - trained)
+    if missing:
+        raise ConfigError(
+            f"{source}: studies: {missing} have no main run (train.models / "
+            "train.deco_models): the studies compare against them"
+        )
+    return config
+
+
+def check_paths(config: Config, source: str = "<config>") -> Config:
+    """A profile other than the default writes into folders of its own: sharing data/ or
+    reports/ would mix its runs with the default's committed results."""
+    default = PathsConfig()
+    if config.profile != "default":
+        shared = [k for k in ("data", "reports") if getattr(config.paths, k) == getattr(default, k)]
+        if shared:
+            key = shared[0]
+            raise ConfigError(
+                f"{source}: profile '{config.profile}' writes into the default profile's "
+                f"{getattr(default, key)}/ (paths.{key}); give it its own folder, e.g. "
+                f"paths.{key}: {getattr(default, key)}/profiles/{config.profile}"
+            )
+    return config
+
+
+def load_config(params: str | Path = "params.yaml", profile: str | Path | None = None) -> Config:
+    source = str(params) if profile is None else f"{params} + {profile}"
+    config = config_from_dict(load_params(params, profile), source)
+    return check_paths(check_studies(config, source), source)
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """yaml.safe_load that refuses a key given twice in one mapping (PyYAML keeps the last,
+    so a duplicated key would silently override the first)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r}", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+def _read_yaml(path: Path) -> dict:
+    if not path.exists():
+        raise ConfigError(f"{path}: file not found")
+    if path.is_dir():
+        raise ConfigError(f"{path}: a directory, not a params file")
+    try:
+        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 (safe loader)
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file") from None
+    except yaml.YAMLError as err:
+        where = getattr(err, "problem_mark", None)
+        at = f" at line {where.line + 1}, column {where.column + 1}" if where else ""
+        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+        raise ConfigError(f"{path}: not valid YAML{at}: {problem}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+def as_params(value: Any) -> Any:
+    """A config (or any part of it) as the params dict that builds it: dataclasses.asdict,
+    except that a sparse class (a budget setting) lists only the keys it sets."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        sparse = getattr(value, "SPARSE", False)
+        return {
+            f.name: as_params(getattr(value, f.name))
+            for f in dataclasses.fields(value)
+            if not (sparse and getattr(value, f.name) is None)
+        }
+    if isinstance(value, dict):
+        return {k: as_params(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [as_params(v) for v in value]
+    return value
+
+
+def default_params() -> dict:
+    """The dataclass defaults as a params dict (used to check params.yaml mirrors them)."""
+    return json.loads(json.dumps(as_params(Config())))
