@@ -101,6 +101,7 @@ stages:
       - l2g/models/deco.py
       - l2g/models/geometry.py
       - l2g/objects/procedural.py
+      - l2g/objects/shapes.py
     params:
       - pretrain
       - model.deco
