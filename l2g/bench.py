@@ -240,10 +240,7 @@ def bench_infer(
         else:
             net, model_cfg, _ = model_from_checkpoint(checkpoint, name, dev)
             cap = 0
-        predictor = Predictor(
-            net, model_cfg, config.evaluate.score_min, config.evaluate.max_width, dev,
-            proposal_cap=cap,
-        )  # fmt: skip
+        predictor = Predictor.of(net, model_cfg, config.evaluate, dev, proposal_cap=cap)
         how = {"weights": FRESH if checkpoint is None else str(checkpoint)}
         if MODELS[name][0] == "gpnet":
             how["proposal_cap"] = cap

@@ -233,9 +233,7 @@ def budget_run(
 
     def evaluate(step: int, seconds: float, net: Any) -> None:
         tick = time.perf_counter()
-        predictor = Predictor(
-            net, run_cfg.model, ecfg.score_min, ecfg.max_width, device, ecfg.proposal_cap
-        )
+        predictor = Predictor.of(net, run_cfg.model, ecfg, device)
         summary, _, _ = evaluate_set(
             predictor, data_root, "synthetic", ecfg, tc.visible_radius, workers, split="val"
         )

@@ -103,6 +103,19 @@ class Predictor:
         self.score_min, self.max_width = score_min, max_width
         self.device = torch.device(device)
 
+    @classmethod
+    def of(
+        cls,
+        net: torch.nn.Module,
+        model: ModelConfig,
+        cfg: EvaluateConfig,
+        device: torch.device | str,
+        proposal_cap: int | None = None,
+    ) -> Predictor:
+        """With the filters of an evaluate section (its proposal_cap unless one is given)."""
+        cap = cfg.proposal_cap if proposal_cap is None else proposal_cap
+        return cls(net, model, cfg.score_min, cfg.max_width, device, proposal_cap=cap)
+
     @torch.no_grad()
     def __call__(self, points: np.ndarray, rng: np.random.Generator) -> Prediction:
         start = time.perf_counter()
@@ -144,6 +157,22 @@ class Predictor:
 
 
 # -------------------------------------------------------------------------- metrics
+
+
+def load_predictor(
+    checkpoint: Path,
+    model: str | None,
+    cfg: EvaluateConfig,
+    device: torch.device | str,
+    proposal_cap: int | None = None,
+) -> tuple[Predictor, dict[str, Any]]:
+    """A checkpoint's network as the evaluate stage predicts with it (`Predictor.of` the
+    evaluate section `cfg`), and the checkpoint's payload; model: the name it must hold
+    (None: any). Raises CheckpointError (a ValueError) naming the file."""
+    from l2g.checkpoints import model_from_checkpoint
+
+    net, model_cfg, payload = model_from_checkpoint(checkpoint, model, device)
+    return Predictor.of(net, model_cfg, cfg, device, proposal_cap), payload
 
 
 def match_matrix(
