@@ -16,8 +16,10 @@ from __future__ import annotations
 import csv
 import io
 import json
+import sys
 from collections import defaultdict
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -62,16 +64,29 @@ def _json_files(folder: Path) -> Iterator[tuple[Path, dict[str, Any]]]:
             raise ValueError(f"{path}: not valid JSON ({err})") from None
 
 
-def read_metrics(folder: Path, profile: str | None = None) -> list[dict[str, Any]]:
+def read_metrics(
+    folder: Path, profile: str | None = None, runs: Collection[str] | None = None
+) -> list[dict[str, Any]]:
     """Every metrics JSON in folder, sorted by file name; a broken file is an error naming it.
     With `profile`, only the runs that profile made (a file's "profile" field): a report never
-    mixes another profile's runs into its tables and claims."""
-    out = []
+    mixes another profile's runs into its tables and claims. With `runs`, only those runs
+    (a file's "run" field) and the methods `l2g-exp score` scored ("scored.NAME"): a file
+    that no stage of the profile writes any more (a study setting since changed) is left
+    out, and named on stderr."""
+    out, left = [], []
     for path, data in _json_files(folder):
         if "test_set" not in data or "model" not in data:
             raise ValueError(f"{path}: not a metrics file (no test_set / model)")
-        if profile is None or data.get("profile") == profile:
-            out.append({**data, "_file": path.name})
+        if profile is not None and data.get("profile") != profile:
+            continue
+        run = str(data.get("run", ""))
+        if runs is not None and run not in runs and not run.startswith("scored."):
+            left.append(path.name)
+            continue
+        out.append({**data, "_file": path.name})
+    if left:
+        print(f"report: left out {len(left)} metrics files of runs the profile no longer "
+              f"defines: {', '.join(left)}", file=sys.stderr)  # fmt: skip
     return out
 
 
@@ -79,6 +94,35 @@ def read_training(folder: Path, profile: str | None = None) -> list[dict[str, An
     """Every training report in folder (reports/train/*.json), of `profile`'s runs only when
     given; a broken file is an error naming it."""
     return [d for _, d in _json_files(folder) if profile is None or d.get("profile") == profile]
+
+
+@dataclass(frozen=True)
+class Results:
+    """What a report is written from: a profile's metrics and training reports, DeCo's
+    pretraining report and the timing study (None where not there)."""
+
+    metrics: list[dict[str, Any]]
+    training: list[dict[str, Any]]
+    pretraining: dict[str, Any] | None = None
+    timing: dict[str, Any] | None = None
+
+
+def read_results(
+    reports_root: Path, profile: str | None, runs: Collection[str] | None = None
+) -> Results:
+    """The Results under reports_root (metrics/, train/, pretrain/deco.json, timing.json),
+    each file read once; `profile` and `runs` as in read_metrics."""
+    root = Path(reports_root)
+
+    def optional(path: Path) -> dict[str, Any] | None:
+        return json.loads(path.read_text()) if path.is_file() else None
+
+    return Results(
+        read_metrics(root / "metrics", profile, runs),
+        read_training(root / "train", profile),
+        optional(root / "pretrain" / "deco.json"),
+        optional(root / "timing.json"),
+    )
 
 
 HEADLINE = (("sim_success", "success"), ("coverage", "coverage"))  # block, name in headline
@@ -595,29 +639,13 @@ def training_lines(training: Sequence[dict[str, Any]]) -> list[str]:
 
 
 def write_tables(
-    metrics_dir: Path,
-    training_dir: Path,
-    out_dir: Path,
-    profile: str,
-    commit: str,
-    pretrain_file: Path | None = None,
-    timing_file: Path | None = None,
+    results: Results, out_dir: Path, profile: str, commit: str
 ) -> list[dict[str, Any]]:
     """Write out_dir/tables.csv and tables.md; returns the CSV rows."""
-    metrics = read_metrics(metrics_dir, profile)
-    training = read_training(training_dir, profile)
+    metrics, timing = results.metrics, results.timing
+    training = list(results.training)
     rank = {m: i for i, m in enumerate(_model_order({t["model"] for t in training}))}
     training.sort(key=lambda t: (rank[t["model"]], t["seed"]))
-    pretraining = (
-        json.loads(Path(pretrain_file).read_text())
-        if pretrain_file is not None and Path(pretrain_file).is_file()
-        else None
-    )
-    timing = (
-        json.loads(Path(timing_file).read_text())
-        if timing_file is not None and Path(timing_file).is_file()
-        else None
-    )
     rows = table_rows(metrics) + study_rows(metrics) + timing_rows(timing)
     buf = io.StringIO()
     fields = ["table", "test_set", "model", "metric", "k", "mean", "std", "seeds"]
@@ -628,7 +656,7 @@ def write_tables(
     write_text(Path(out_dir) / "tables.csv", buf.getvalue())
     write_text(
         Path(out_dir) / "tables.md",
-        render_markdown(rows, metrics, training, profile, commit, pretraining, timing),
+        render_markdown(rows, metrics, training, profile, commit, results.pretraining, timing),
     )
     return rows
 

@@ -10,6 +10,10 @@ from pathlib import Path
 import pytest
 
 from l2g import report
+from l2g.params import load_config
+from l2g.pipeline.studies import profile_runs
+
+ROOT = Path(__file__).resolve().parents[1]
 
 KS = ("10", "30", "50", "100")
 
@@ -163,9 +167,8 @@ def test_write_tables_puts_the_studies_beside_the_main_tables(tmp_path: Path) ->
     for i, m in enumerate(RUNS):
         (folder / f"run{i}-synthetic.json").write_text(json.dumps(m))
     (tmp_path / "train").mkdir()
-    timing = tmp_path / "timing.json"
-    timing.write_text(json.dumps(TIMING))
-    report.write_tables(folder, tmp_path / "train", tmp_path, "p", "c", None, timing)
+    (tmp_path / "timing.json").write_text(json.dumps(TIMING))
+    report.write_tables(report.read_results(tmp_path, "p"), tmp_path, "p", "c")
     with (tmp_path / "tables.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["table", "test_set", "model", "metric", "k", "mean", "std", "seeds"]
@@ -194,10 +197,34 @@ def test_a_report_reads_only_its_own_profiles_runs(tmp_path: Path) -> None:
     (tmp_path / "train").mkdir()
     (tmp_path / "train" / "l2g-0.json").write_text(json.dumps({"model": "l2g", "profile": "x"}))
     assert report.read_training(tmp_path / "train", "p") == []
-    report.write_tables(folder, tmp_path / "train", tmp_path, "p", "c")
+    report.write_tables(report.read_results(tmp_path, "p"), tmp_path, "p", "c")
     text = (tmp_path / "tables.md").read_text()
     l2g = next(line for line in text.splitlines() if line.startswith("| L2G |"))
     assert l2g.startswith("| L2G | 70.0 ± 10.0 |")  # seeds 0 and 1, not the default's seed 2
+
+
+def test_a_report_leaves_out_runs_its_profile_no_longer_defines(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    folder = tmp_path / "metrics"
+    folder.mkdir()
+    names = ["l2g-0", "l2g.m25-0", "l2g.m50-0", "scored.mine"]  # m50: a sweep since changed
+    for name in names:
+        run = {**metrics("l2g", 0.5), "run": name}
+        (folder / f"{name}-synthetic.json").write_text(json.dumps(run))
+    kept = report.read_metrics(folder, "p", runs={"l2g-0", "l2g.m25-0"})
+    assert [m["run"] for m in kept] == ["l2g-0", "l2g.m25-0", "scored.mine"]
+    assert "l2g.m50-0-synthetic.json" in capsys.readouterr().err
+    assert len(report.read_metrics(folder, "p")) == len(names)  # no `runs`: every run
+
+
+def test_the_profile_runs_are_its_stages_runs() -> None:
+    cfg = load_config(ROOT / "params.yaml")
+    runs = profile_runs(cfg)
+    seed = cfg.train.seeds[0]
+    assert {f"l2g-{seed}", f"gpnet_deco-{seed}", f"l2g.fps-{seed}"} <= runs
+    assert {f"l2g.m{m}-{seed}" for m in cfg.studies.m} <= runs
+    assert f"l2g.m{cfg.model.l2g.m}-{seed}" not in runs  # the sweep's centre is the reference
 
 
 def test_headline_holds_the_main_runs_figures_only() -> None:
