@@ -42,7 +42,7 @@ from torch import Tensor, nn
 
 from l2g.models.deco import DeCoConfig, DeCoEncoder
 from l2g.models.geometry import NORMALISE
-from l2g.tracking import MetricWindow
+from l2g.tracking import MetricWindow, ended
 
 PRETRAINED_FORMAT = "l2g-exp-deco-pretrained"
 PRETRAINED_VERSION = 1
@@ -319,60 +319,62 @@ def pretrain(
         )
         tracker.log_metrics(run_id, {f"val_{k}": v for k, v in before.items()}, 0)
 
-    generator = torch.Generator().manual_seed(cfg.seed)
-    history: list[dict[str, float]] = []
-    window = MetricWindow()
-    train_tick = time.perf_counter()
-    encoder.train()
-    for step in tqdm(range(cfg.steps), disable=not progress, desc="pretrain deco"):
-        rng = np.random.default_rng([cfg.seed, step, 0xDEC0])
-        pick = rng.choice(len(train_clouds), size=cfg.batch_size, replace=False)
-        batch = train_clouds[torch.from_numpy(pick)].to(device)
-        values = pretrain_step(encoder, heads, optimiser, batch, generator, cfg.noise)
-        flush_denormals_(encoder)
-        flush_denormals_(heads)
-        window.add(values)
-        if (step + 1) % 10 == 0 or step + 1 == cfg.steps:
-            row = {**window.flush(), "step": step + 1}
-            history.append(row)
-            if tracker is not None:
-                tracker.log_metrics(run_id, {k: v for k, v in row.items() if k != "step"}, step + 1)
-    train_seconds = time.perf_counter() - train_tick
-    after = pretext_metrics(encoder, heads, val_clouds, cfg.batch_size, cfg.noise, cfg.seed)
-    state = {k: v.detach().cpu() for k, v in encoder.state_dict().items()}
-    report = {
-        "shapes": cfg.shapes,
-        "val_shapes": cfg.val_shapes,
-        "points": cfg.points,
-        "steps": cfg.steps,
-        "batch_size": cfg.batch_size,
-        "corpus_kinds": {k: kinds.count(k) for k in sorted(set(kinds))},
-        "corpus_seconds": round(corpus_seconds, 1),
-        "seconds": round(train_seconds, 1),
-        "seconds_per_step": round(train_seconds / cfg.steps, 3),
-        "before": before,
-        "after": after,
-        "targets": {
-            "denoise_below_noise": after["denoise"] < after["noise"],
-            "view_match_above_chance": after["view_match"] > 2 * after["chance"],
-        },
-        "hash": state_hash(state),
-    }
-    if tracker is not None:
-        tracker.log_metrics(run_id, {f"val_{k}": v for k, v in after.items()}, cfg.steps)
-    payload = {
-        "format": PRETRAINED_FORMAT,
-        "version": PRETRAINED_VERSION,
-        "deco_config": dataclasses.asdict(deco),
-        "state_dict": state,
-        "metrics": {"before": before, "after": after},
-        "hash": report["hash"],
-    }
-    with atomic_path(out_path) as tmp:
-        torch.save(payload, tmp)
-    if tracker is not None:
-        tracker.log_artifact(run_id, out_path, "weights")
-        tracker.finish(run_id)
+    with ended(tracker, run_id):
+        generator = torch.Generator().manual_seed(cfg.seed)
+        history: list[dict[str, float]] = []
+        window = MetricWindow()
+        train_tick = time.perf_counter()
+        encoder.train()
+        for step in tqdm(range(cfg.steps), disable=not progress, desc="pretrain deco"):
+            rng = np.random.default_rng([cfg.seed, step, 0xDEC0])
+            pick = rng.choice(len(train_clouds), size=cfg.batch_size, replace=False)
+            batch = train_clouds[torch.from_numpy(pick)].to(device)
+            values = pretrain_step(encoder, heads, optimiser, batch, generator, cfg.noise)
+            flush_denormals_(encoder)
+            flush_denormals_(heads)
+            window.add(values)
+            if (step + 1) % 10 == 0 or step + 1 == cfg.steps:
+                row = {**window.flush(), "step": step + 1}
+                history.append(row)
+                if tracker is not None:
+                    tracker.log_metrics(
+                        run_id, {k: v for k, v in row.items() if k != "step"}, step + 1
+                    )
+        train_seconds = time.perf_counter() - train_tick
+        after = pretext_metrics(encoder, heads, val_clouds, cfg.batch_size, cfg.noise, cfg.seed)
+        state = {k: v.detach().cpu() for k, v in encoder.state_dict().items()}
+        report = {
+            "shapes": cfg.shapes,
+            "val_shapes": cfg.val_shapes,
+            "points": cfg.points,
+            "steps": cfg.steps,
+            "batch_size": cfg.batch_size,
+            "corpus_kinds": {k: kinds.count(k) for k in sorted(set(kinds))},
+            "corpus_seconds": round(corpus_seconds, 1),
+            "seconds": round(train_seconds, 1),
+            "seconds_per_step": round(train_seconds / cfg.steps, 3),
+            "before": before,
+            "after": after,
+            "targets": {
+                "denoise_below_noise": after["denoise"] < after["noise"],
+                "view_match_above_chance": after["view_match"] > 2 * after["chance"],
+            },
+            "hash": state_hash(state),
+        }
+        if tracker is not None:
+            tracker.log_metrics(run_id, {f"val_{k}": v for k, v in after.items()}, cfg.steps)
+        payload = {
+            "format": PRETRAINED_FORMAT,
+            "version": PRETRAINED_VERSION,
+            "deco_config": dataclasses.asdict(deco),
+            "state_dict": state,
+            "metrics": {"before": before, "after": after},
+            "hash": report["hash"],
+        }
+        with atomic_path(out_path) as tmp:
+            torch.save(payload, tmp)
+        if tracker is not None:
+            tracker.log_artifact(run_id, out_path, "weights")
     return PretrainResult(Path(out_path), report, history, run_id)
 
 

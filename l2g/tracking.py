@@ -7,15 +7,26 @@ points it anywhere else (a server, for parallel queues: SQLite serialises writer
 
 Runs are written through `MlflowClient` with explicit run ids, never through the global
 "active run", so a training run interrupted and resumed continues the same MLflow run.
+
+A new SQLite store is created (and an old one migrated) by one process at a time, under a
+lock file beside it (mlflow.db.lock): processes that start together on a fresh store (three
+trainings at once) otherwise race on its schema and all fail. A run's work is the block of
+`ended(tracker, run_id)`: the run is marked FINISHED when the block ends, FAILED when it ends
+by an error, KILLED by Ctrl-C or SIGTERM, never left RUNNING (a kill -9 cannot be caught: that
+run stays RUNNING until it is resumed, and a resumed training reopens the same run).
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
+import signal
 import subprocess
-from collections.abc import Mapping
+import threading
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +55,16 @@ class MetricWindow:
         row = {k: float(np.nanmean(v)) for k, v in self._values.items() if np.isfinite(v).any()}
         self._values = {}
         return row
+
+    def state(self) -> dict[str, list[float]]:
+        """The values added since the last flush (a checkpoint keeps them)."""
+        return {k: list(v) for k, v in self._values.items()}
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Sequence[float]]) -> MetricWindow:
+        window = cls()
+        window._values = {k: [float(x) for x in v] for k, v in state.items()}
+        return window
 
 
 def repo_root(start: str | Path | None = None) -> Path:
@@ -124,7 +145,15 @@ class Tracker:
 
         self.root = repo_root(root)
         self.uri = uri or tracking_uri(self.root)
-        self.client = MlflowClient(tracking_uri=self.uri)
+        if not self.uri.startswith("sqlite:///"):
+            self.client = MlflowClient(tracking_uri=self.uri)
+            return
+        db = Path(self.uri.removeprefix("sqlite:///"))
+        db.parent.mkdir(parents=True, exist_ok=True)
+        with open(db.with_name(db.name + ".lock"), "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            self.client = MlflowClient(tracking_uri=self.uri)  # creates or migrates the store
+            self.client.search_experiments(max_results=1)
 
     def experiment_id(self, study: str) -> str:
         """The id of the study's experiment, created with its artifacts under mlartifacts/ as a
@@ -196,3 +225,48 @@ class Tracker:
 
     def finish(self, run_id: str, status: str = "FINISHED") -> None:
         self.client.set_terminated(run_id, status=status)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt inside the block (main thread, default handler only),
+    so a terminated process unwinds like one stopped with Ctrl-C."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous is not signal.SIG_DFL:
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def ended(tracker: Tracker | None, *run_ids: str | None) -> Iterator[None]:
+    """The block that the runs' work is: when it ends, each run is marked FINISHED; KILLED when
+    it ends by Ctrl-C or SIGTERM; FAILED when by any other error (which goes on up). No-op
+    without a tracker or a run."""
+    ids = [r for r in run_ids if r]
+    if tracker is None or not ids:
+        yield
+        return
+    status = "FAILED"
+    try:
+        with _sigterm_as_interrupt():
+            yield
+        status = "FINISHED"
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    finally:
+        for run_id in ids:
+            with contextlib.suppress(Exception):  # the error that ended the block matters more
+                tracker.finish(run_id, status)

@@ -81,7 +81,7 @@ from l2g.precompute import (
     precompute_indices,
     state_digest,
 )
-from l2g.tracking import MetricWindow
+from l2g.tracking import MetricWindow, ended
 
 # The source the trained runs depend on (run_hash; dvc.yaml's train deps list the same model
 # files): the models the loop trains, not every file in l2g/models.
@@ -294,23 +294,164 @@ def _optimiser(net: torch.nn.Module, tc: TrainConfig) -> torch.optim.Adam:
     return torch.optim.Adam(groups, weight_decay=tc.weight_decay)
 
 
-def _resume(
-    ckpt_path: Path, name: str, key: str, net: torch.nn.Module, optimiser: torch.optim.Optimizer
-) -> tuple[int, list, str | None, float]:
-    """(start step, history, MLflow run id, training seconds) of the checkpoint at ckpt_path
-    when it belongs to this run (its hash is `key`), its weights and optimiser state loaded;
-    else a fresh start. An unusable checkpoint is a fresh start too."""
-    if ckpt_path.exists():
+@dataclass
+class _Run:
+    """A training run as its checkpoint holds it and as each step updates it."""
+
+    name: str
+    seed: int
+    cfg: Config
+    key: str  # run_hash: a checkpoint of another key is another run
+    path: Path  # <run_dir>/checkpoint.pt
+    net: torch.nn.Module
+    optimiser: torch.optim.Optimizer
+    step: int = 0
+    history: list[dict[str, float]] = dataclasses.field(default_factory=list)
+    run_id: str | None = None  # MLflow's
+    seconds: float = 0.0  # training time, summed over resumes
+    window: MetricWindow = dataclasses.field(default_factory=MetricWindow)
+
+    def save(self) -> None:
+        save_checkpoint(
+            self.path,
+            {
+                "format": CHECKPOINT_FORMAT,
+                "version": CHECKPOINT_VERSION,
+                "model": self.name,
+                "model_config": json.loads(json.dumps(dataclasses.asdict(self.cfg.model))),
+                "run_hash": self.key,
+                "seed": self.seed,
+                "step": self.step,
+                "state_dict": self.net.state_dict(),
+                "optimiser": self.optimiser.state_dict(),
+                "history": self.history,
+                "mlflow_run_id": self.run_id,
+                "seconds": self.seconds,
+                "window": self.window.state(),  # a window open at a checkpoint goes on after it
+            },
+        )
+
+    def resume(self) -> None:
+        """Continue from the checkpoint at `path` when it belongs to this run (its hash is
+        `key`): weights, optimiser, step, history, MLflow run, time and the open metric
+        window; else (none, another run's, unusable) start fresh."""
+        if not self.path.exists():
+            return
         try:
-            payload = load_checkpoint(ckpt_path, name)
+            payload = load_checkpoint(self.path, self.name)
         except CheckpointError:
-            payload = None
-        if payload is not None and payload.get("run_hash") == key:
-            net.load_state_dict(payload["state_dict"])
-            optimiser.load_state_dict(payload["optimiser"])
-            return (payload["step"], payload["history"], payload.get("mlflow_run_id"),
-                    payload.get("seconds", 0.0))  # fmt: skip
-    return 0, [], None, 0.0
+            return
+        if payload.get("run_hash") != self.key:
+            return
+        self.net.load_state_dict(payload["state_dict"])
+        self.optimiser.load_state_dict(payload["optimiser"])
+        self.step, self.history = payload["step"], payload["history"]
+        self.run_id, self.seconds = payload.get("mlflow_run_id"), payload.get("seconds", 0.0)
+        self.window = MetricWindow.from_state(payload.get("window", {}))
+
+
+def _network(
+    name: str, seed: int, cfg: Config, pretrained: Path | None
+) -> tuple[L2GNet | GPNet, dict[str, Any] | None, bool, str | None]:
+    """The untrained network of `name` at `seed` (the pretrained DeCo encoder loaded where
+    the model starts from it), the pretrained weights' metadata, whether the encoder is
+    frozen, and a frozen encoder's digest (for the feature cache)."""
+    torch.manual_seed(seed)
+    net = build_model(name, cfg.model)
+    pretrained_meta = None
+    if MODELS[name][2] == "pretrained":
+        if pretrained is None:
+            raise ValueError(f"model {name} starts from pretrained DeCo weights: pass pretrained=")
+        pretrained_meta = load_pretrained_encoder(net, Path(pretrained), cfg.model)
+    frozen = frozen_encoder(name, cfg.model)
+    if frozen:
+        net.encoder.requires_grad_(False)
+    return net, pretrained_meta, frozen, state_digest(net.encoder) if frozen else None
+
+
+def _run_tags(run: _Run, experiment: str, frozen: bool, tags: dict[str, Any] | None) -> dict:
+    """The MLflow tags of a training run."""
+    tc, l2g_cfg, is_l2g = run.cfg.train, run.cfg.model.l2g, isinstance(run.net, L2GNet)
+    return {
+        "stage": "train",
+        "study": experiment,
+        "model": run.name,
+        "encoder": MODELS[run.name][1],
+        "encoder_init": MODELS[run.name][2],
+        "encoder_frozen": frozen,
+        "variant": l2g_cfg.variant if is_l2g else "full",
+        "seed": run.seed,
+        "fraction": tc.fraction,
+        "steps": tc.steps,
+        **({"m": l2g_cfg.m, "nn": l2g_cfg.nn} if is_l2g else {}),
+        "params_hash": run.key,
+        "profile": run.cfg.profile,
+        **(tags or {}),
+    }
+
+
+def _optimise(run: _Run, batch: dict[str, Any]) -> None:
+    """One optimiser step on `batch` at the schedule's lr; its values into the window."""
+    tc = run.cfg.train
+    tick = time.perf_counter()
+    run.optimiser.param_groups[0]["lr"] = tc.lr * 0.5 ** (run.step // tc.lr_halve_every)
+    loss, values = _step_metrics(run.net, batch, tc)
+    run.optimiser.zero_grad(set_to_none=True)
+    loss.backward()
+    run.optimiser.step()
+    flush_denormals_(run.net)
+    run.seconds += time.perf_counter() - tick
+    run.window.add(values)
+    run.step += 1
+
+
+def _log(run: _Run, val_objs: list, device: torch.device, tracker: Any | None) -> dict:
+    """The window's means as a history row (with sigma, lr and, at a checkpoint, the
+    validation metrics), logged to MLflow at the step."""
+    tc = run.cfg.train
+    row = run.window.flush()
+    if isinstance(run.net, L2GNet):
+        row["sigma"] = float(run.net.projection.sigma().item())
+    row["lr"] = run.optimiser.param_groups[0]["lr"]
+    row["step"] = run.step
+    if run.step % tc.checkpoint_every == 0 or run.step == tc.steps:
+        row.update(validate(run.net, val_objs, tc, device))
+    run.history.append(row)
+    if tracker is not None:
+        tracker.log_metrics(run.run_id, {k: v for k, v in row.items() if k != "step"}, run.step)
+    return row
+
+
+def _loop(
+    run: _Run,
+    train_objs: list,
+    val_objs: list,
+    device: torch.device,
+    tracker: Any | None,
+    progress: bool,
+    on_checkpoint: Callable[[int, float, torch.nn.Module], None] | None,
+) -> None:
+    """The steps from run.step to train.steps: a batch (seeded by the step), an optimiser
+    step, a history row every log_every steps, a checkpoint every checkpoint_every."""
+    from tqdm import tqdm
+
+    tc = run.cfg.train
+    run.net.train()
+    batches = batch_schedule(train_objs, tc.batch_size, run.seed, run.step)
+    bar = tqdm(total=tc.steps, initial=run.step, disable=not progress, desc=f"train {run.name}")
+    while run.step < tc.steps:
+        rng = np.random.default_rng([run.seed, run.step, 0xC1A55])
+        _optimise(run, make_batch(run.net, next(batches), tc, rng, device))
+        done = run.step
+        if done % tc.log_every == 0 or done == tc.steps:
+            bar.set_postfix(loss=f"{_log(run, val_objs, device, tracker)['loss']:.3f}")
+        if done % tc.checkpoint_every == 0 or done == tc.steps:
+            run.save()
+            if on_checkpoint is not None:
+                on_checkpoint(done, run.seconds, run.net)
+                run.net.train()
+        bar.update(1)
+    bar.close()
 
 
 def train(
@@ -332,38 +473,24 @@ def train(
     its objects; validation on its val split), resuming from run_dir/checkpoint.pt when it
     belongs to the same run. pretrained: the pretrain_deco stage's weights, needed by the
     models that start from them. experiment, label, tags: the MLflow experiment, run name
-    (train-<label>) and extra tags. cache: the folder of the per-view precomputation cache
-    (None: none). on_checkpoint(step, training seconds, net): called after each checkpoint
-    is written (the budget study evaluates the network there; it must leave the network's
-    weights as they are, and training resumes in train mode)."""
-    from tqdm import tqdm
-
+    (train-<label>) and extra tags; the run ends FINISHED, FAILED or KILLED
+    (`l2g.tracking.ended`). cache: the folder of the per-view precomputation cache (None:
+    none). on_checkpoint(step, training seconds, net): called after each checkpoint is written
+    (the budget study evaluates the network there; it must leave the network's weights as they
+    are, and training resumes in train mode)."""
     tc = cfg.train
     device = resolve_device(tc.device)
     flush_denormal_arithmetic()
     run_dir.mkdir(parents=True, exist_ok=True)
-    ckpt_path = run_dir / "checkpoint.pt"
     root = Path(data_root) / "synthetic"
-    radius = tc.visible_radius
 
-    torch.manual_seed(seed)
-    net = build_model(name, cfg.model)
-    init, pretrained_meta = MODELS[name][2], None
-    if init == "pretrained":
-        if pretrained is None:
-            raise ValueError(f"model {name} starts from pretrained DeCo weights: pass pretrained=")
-        pretrained_meta = load_pretrained_encoder(net, Path(pretrained), cfg.model)
+    net, pretrained_meta, frozen, encoder_digest = _network(name, seed, cfg, pretrained)
     key = run_hash(name, seed, cfg, pretrained_meta["hash"] if pretrained_meta else None)
-    frozen = frozen_encoder(name, cfg.model)
-    if frozen:
-        net.encoder.requires_grad_(False)
-    is_l2g = isinstance(net, L2GNet)
-    encoder_digest = state_digest(net.encoder) if frozen else None  # before any training step
-    optimiser = _optimiser(net, tc)
-    start, history, run_id, seconds = _resume(ckpt_path, name, key, net, optimiser)
+    run = _Run(name, seed, cfg, key, run_dir / "checkpoint.pt", net, _optimiser(net, tc))
+    run.resume()
     net.to(device)
 
-    boxes = not is_l2g
+    boxes, radius = not isinstance(net, L2GNet), tc.visible_radius
     train_objs, dropped = load_examples(
         root, "train", cfg.model.points, seed, radius, boxes, tc.fraction, tc.data_seed
     )
@@ -375,105 +502,35 @@ def train(
         net, all_examples, frozen, encoder_digest, cache, seed, device
     )
 
-    l2g_cfg = cfg.model.l2g
-    run_tags = {
-        "stage": "train",
-        "study": experiment,
-        "model": name,
-        "encoder": MODELS[name][1],
-        "encoder_init": init,
-        "encoder_frozen": frozen,
-        "variant": l2g_cfg.variant if is_l2g else "full",
-        "seed": seed,
-        "fraction": tc.fraction,
-        "steps": tc.steps,
-        **({"m": l2g_cfg.m, "nn": l2g_cfg.nn} if is_l2g else {}),
-        "params_hash": key,
-        "profile": cfg.profile,
-        **(tags or {}),
-    }
     if tracker is not None:
-        run_id = tracker.start(
+        run.run_id = tracker.start(
             experiment,
             f"train-{label or f'{name}-{seed}'}",
-            run_tags,
+            _run_tags(run, experiment, frozen, tags),
             {"model": dataclasses.asdict(cfg.model), "train": dataclasses.asdict(tc)},
-            run_id=run_id,
+            run_id=run.run_id,
         )
-
-    def checkpoint(step: int) -> None:
-        save_checkpoint(
-            ckpt_path,
-            {
-                "format": CHECKPOINT_FORMAT,
-                "version": CHECKPOINT_VERSION,
-                "model": name,
-                "model_config": json.loads(json.dumps(dataclasses.asdict(cfg.model))),
-                "run_hash": key,
-                "seed": seed,
-                "step": step,
-                "state_dict": net.state_dict(),
-                "optimiser": optimiser.state_dict(),
-                "history": history,
-                "mlflow_run_id": run_id,
-                "seconds": seconds,
-            },
+    with ended(tracker, run.run_id):
+        _loop(run, train_objs, val_objs, device, tracker, progress, on_checkpoint)
+        report = training_report(
+            name, seed, cfg, run.history, run.seconds, train_objs, dropped, val_dropped
         )
-
-    net.train()
-    batches = batch_schedule(train_objs, tc.batch_size, seed, start)
-    window = MetricWindow()
-    bar = tqdm(total=tc.steps, initial=start, disable=not progress, desc=f"train {name}")
-    for step in range(start, tc.steps):
-        tick = time.perf_counter()
-        optimiser.param_groups[0]["lr"] = tc.lr * 0.5 ** (step // tc.lr_halve_every)
-        rng = np.random.default_rng([seed, step, 0xC1A55])
-        batch = make_batch(net, next(batches), tc, rng, device)
-        loss, values = _step_metrics(net, batch, tc)
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        optimiser.step()
-        flush_denormals_(net)
-        seconds += time.perf_counter() - tick
-        window.add(values)
-        done = step + 1
-        if done % tc.log_every == 0 or done == tc.steps:
-            row = window.flush()
-            if is_l2g:
-                row["sigma"] = float(net.projection.sigma().item())
-            row["lr"] = optimiser.param_groups[0]["lr"]
-            row["step"] = done
-            if done % tc.checkpoint_every == 0 or done == tc.steps:
-                row.update(validate(net, val_objs, tc, device))
-            history.append(row)
-            if tracker is not None:
-                tracker.log_metrics(run_id, {k: v for k, v in row.items() if k != "step"}, done)
-            bar.set_postfix(loss=f"{row['loss']:.3f}")
-        if done % tc.checkpoint_every == 0 or done == tc.steps:
-            checkpoint(done)
-            if on_checkpoint is not None:
-                on_checkpoint(done, seconds, net)
-                net.train()
-        bar.update(1)
-    bar.close()
-
-    report = training_report(name, seed, cfg, history, seconds, train_objs, dropped, val_dropped)
-    report["device"] = str(device)
-    report["fraction"] = tc.fraction
-    if is_l2g:
-        report.update(variant=l2g_cfg.variant, m=l2g_cfg.m, nn=l2g_cfg.nn)
-    report["encoder"] = {
-        "kind": MODELS[name][1],
-        "init": init,
-        "frozen": frozen,
-        "feature_seconds": round(feature_seconds, 1),
-        "proposal_seconds": round(proposal_seconds, 1),
-        **({"pretrained": pretrained_meta["metrics"]} if pretrained_meta else {}),
-    }
-    if tracker is not None:
-        tracker.log_artifact(run_id, ckpt_path, "checkpoint")
-        tracker.finish(run_id)
-    return TrainResult(ckpt_path, report, history, run_id)
+        report["device"] = str(device)
+        report["fraction"] = tc.fraction
+        if isinstance(net, L2GNet):
+            l2g_cfg = cfg.model.l2g
+            report.update(variant=l2g_cfg.variant, m=l2g_cfg.m, nn=l2g_cfg.nn)
+        report["encoder"] = {
+            "kind": MODELS[name][1],
+            "init": MODELS[name][2],
+            "frozen": frozen,
+            "feature_seconds": round(feature_seconds, 1),
+            "proposal_seconds": round(proposal_seconds, 1),
+            **({"pretrained": pretrained_meta["metrics"]} if pretrained_meta else {}),
+        }
+        if tracker is not None:
+            tracker.log_artifact(run.run_id, run.path, "checkpoint")
+    return TrainResult(run.path, report, run.history, run.run_id)
 
 
 def training_report(

@@ -21,7 +21,7 @@ from l2g.pipeline.common import (
     run_name,
     study_experiments,
 )
-from l2g.tracking import git_commit
+from l2g.tracking import ended, git_commit
 
 
 def pretrain_stage(
@@ -209,10 +209,9 @@ def evaluate_run(
     (with the study `fields`) as reports/metrics/<name>-<set>.json and, with record, a Rerun
     recording reports/recordings/<name>-<set>.rrd; one MLflow run in each experiment of the
     study (`study_experiments`)."""
-    from l2g.checkpoints import model_from_checkpoint
     from l2g.config import MODELS
     from l2g.device import flush_denormal_arithmetic, resolve_device
-    from l2g.evaluate import Predictor, calibrate, evaluate_set
+    from l2g.evaluate import calibrate, evaluate_set, load_predictor
     from l2g.models.gpnet import GPNet
     from l2g.recording import record_predictions
     from l2g.tracking import Tracker
@@ -220,12 +219,9 @@ def evaluate_run(
     ecfg = config.evaluate
     device = resolve_device(config.train.device)
     flush_denormal_arithmetic()
-    net, model_cfg, payload = model_from_checkpoint(checkpoint, model, device)
-    predictor = Predictor(
-        net, model_cfg, ecfg.score_min, ecfg.max_width, device, proposal_cap=ecfg.proposal_cap
-    )
+    predictor, payload = load_predictor(checkpoint, model, ecfg, device)
     calibration = None  # GPNet thresholds inside its inference, before its NMS
-    if ecfg.calibrate and not isinstance(net, GPNet):
+    if ecfg.calibrate and not isinstance(predictor.net, GPNet):
         calibration = calibrate(predictor, Path(data_root), "synthetic", ecfg)
         predictor.score_min = calibration["threshold"]
     also_at = ecfg.score_min if predictor.score_min < ecfg.score_min else None
@@ -248,53 +244,52 @@ def evaluate_run(
         tracker.start(experiment, f"evaluate-{name}", tags, {"evaluate": asdict(ecfg)})
         for experiment in study_experiments(str(fields["study"]))
     ]
-    out: dict[str, dict] = {}
-    for test_set in test_sets:
-        summary, rows, records = evaluate_set(
-            predictor,
-            Path(data_root),
-            test_set,
-            ecfg,
-            config.train.visible_radius,
-            workers=workers,
-            progress=progress,
-            also_at=also_at,
-        )
-        summary = {
-            **described,
-            "run": name,
-            **summary,
-            "calibration": calibration,
-            "profile": config.profile,
-            "commit": git_commit(Path.cwd()),
-            "device": str(device),
-        }
-        folder = Path(data_root) / "eval" / name / test_set
-        keep = set()
-        for rec in records:
-            stem = f"{rec['object']}_v{rec['view']}"
-            keep.add(stem)
-            write_npz(
-                folder / "predictions" / f"{stem}.npz",
-                **{k: rec[k] for k in ("centres", "quaternions_wxyz", "widths", "scores")},
-                contacts=rec["contacts"],
-                cos=rec["cos"],
-                sim_outcome=rec["sim_outcome"],
+    with ended(tracker, *run_ids):
+        out: dict[str, dict] = {}
+        for test_set in test_sets:
+            summary, rows, records = evaluate_set(
+                predictor,
+                Path(data_root),
+                test_set,
+                ecfg,
+                config.train.visible_radius,
+                workers=workers,
+                progress=progress,
+                also_at=also_at,
             )
-        _prune_folder(folder / "predictions", keep, ".npz")
-        write_json(folder / "views.json", rows)
-        metrics_path = Path(reports_root) / "metrics" / f"{name}-{test_set}.json"
-        write_json(metrics_path, summary)
-        if record:
-            shown = [r for r in records if r["view"] < ecfg.record_views_per_object]
-            recording = Path(reports_root) / "recordings" / f"{name}-{test_set}.rrd"
-            record_predictions(recording, shown, ecfg.ks)
+            summary = {
+                **described,
+                "run": name,
+                **summary,
+                "calibration": calibration,
+                "profile": config.profile,
+                "commit": git_commit(Path.cwd()),
+                "device": str(device),
+            }
+            folder = Path(data_root) / "eval" / name / test_set
+            keep = set()
+            for rec in records:
+                stem = f"{rec['object']}_v{rec['view']}"
+                keep.add(stem)
+                write_npz(
+                    folder / "predictions" / f"{stem}.npz",
+                    **{k: rec[k] for k in ("centres", "quaternions_wxyz", "widths", "scores")},
+                    contacts=rec["contacts"],
+                    cos=rec["cos"],
+                    sim_outcome=rec["sim_outcome"],
+                )
+            _prune_folder(folder / "predictions", keep, ".npz")
+            write_json(folder / "views.json", rows)
+            metrics_path = Path(reports_root) / "metrics" / f"{name}-{test_set}.json"
+            write_json(metrics_path, summary)
+            if record:
+                shown = [r for r in records if r["view"] < ecfg.record_views_per_object]
+                recording = Path(reports_root) / "recordings" / f"{name}-{test_set}.rrd"
+                record_predictions(recording, shown, ecfg.ks)
+                for run_id in run_ids:
+                    tracker.log_artifact(run_id, recording, "recording")
             for run_id in run_ids:
-                tracker.log_artifact(run_id, recording, "recording")
-        for run_id in run_ids:
-            tracker.log_metrics(run_id, _flat_metrics(summary, test_set))
-            tracker.log_artifact(run_id, metrics_path, "metrics")
-        out[test_set] = summary
-    for run_id in run_ids:
-        tracker.finish(run_id)
+                tracker.log_metrics(run_id, _flat_metrics(summary, test_set))
+                tracker.log_artifact(run_id, metrics_path, "metrics")
+            out[test_set] = summary
     return out

@@ -3,7 +3,6 @@ timing study, and the report stage that writes the tables, claims and figures.""
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict
 from pathlib import Path
 
@@ -16,7 +15,8 @@ from l2g.dataset import read_npz, view_points
 from l2g.io import write_json
 from l2g.pipeline.common import project_root, run_name, torch_threads
 from l2g.pipeline.models import _train_run, evaluate_run
-from l2g.tracking import git_commit
+from l2g.studies import study_runs
+from l2g.tracking import ended, git_commit
 
 
 def study_dvc_stage(key: str, seed: int) -> str:
@@ -89,11 +89,10 @@ def timing_stage(
     in this process, each after `timing.warmup` untimed runs; raw cloud to filtered grasps
     (`l2g.evaluate.Predictor`), GPNet scoring every proposal its algorithm forms.
     reports/timing.json; one MLflow run per model in the experiment `timing`."""
-    from l2g.checkpoints import model_from_checkpoint
     from l2g.config import MODELS
     from l2g.dataset import view_rng
     from l2g.device import flush_denormal_arithmetic, resolve_device
-    from l2g.evaluate import Predictor
+    from l2g.evaluate import load_predictor
     from l2g.tracking import Tracker
 
     ecfg, tcfg = config.evaluate, config.timing
@@ -107,12 +106,8 @@ def timing_stage(
              for model in [*config.train.models, *config.train.deco_models]]  # fmt: skip
     timed += [(f"l2g.{v}", "l2g", f"l2g.{v}-{seed}", v) for v in config.studies.ablation]
     for key, model, name, variant in timed:
-        net, model_cfg, payload = model_from_checkpoint(
-            Path(data_root) / "runs" / name / "checkpoint.pt", model, device
-        )
-        predictor = Predictor(
-            net, model_cfg, ecfg.score_min, ecfg.max_width, device, proposal_cap=0
-        )
+        checkpoint = Path(data_root) / "runs" / name / "checkpoint.pt"
+        predictor, payload = load_predictor(checkpoint, model, ecfg, device, proposal_cap=0)
         first_id, first_view, first_cloud = clouds[0]
         for _ in range(tcfg.warmup):
             predictor(first_cloud, view_rng(ecfg.seed, first_id, first_view))
@@ -124,7 +119,7 @@ def timing_stage(
             "steps": int(payload["step"]),
             "encoder": MODELS[model][1],
             "seed": seed,
-            "points": model_cfg.points,
+            "points": predictor.points,
             "min_ms": float(ms.min()),
             "median_ms": float(np.median(ms)),
             "max_ms": float(ms.max()),
@@ -159,11 +154,11 @@ def timing_stage(
             },
             {"timing": asdict(tcfg)},
         )
-        tracker.log_metrics(
-            run_id,
-            {k: v for k, v in result.items() if k.endswith("_ms") or k == "grasps_per_cloud"},
-        )
-        tracker.finish(run_id)
+        with ended(tracker, run_id):
+            tracker.log_metrics(
+                run_id,
+                {k: v for k, v in result.items() if k.endswith("_ms") or k == "grasps_per_cloud"},
+            )
     report = {
         "test_set": "synthetic-test",
         "clouds": len(clouds),
@@ -179,29 +174,30 @@ def timing_stage(
     return report
 
 
+def profile_runs(config: Config) -> set[str]:
+    """The runs whose metrics the profile's stages write: its main runs and study runs, at
+    every seed of train.seeds."""
+    seeds = config.train.seeds
+    models = [*config.train.models, *config.train.deco_models]
+    return {run_name(m, s) for m in models for s in seeds} | {
+        run.name(s) for run in study_runs(config) for s in seeds
+    }
+
+
 def report_stage(
     config: Config, reports_root: Path = Path("reports"), data_root: Path = Path("data")
 ) -> list[dict]:
-    """reports/tables.md and tables.csv from reports/metrics, reports/train,
-    reports/pretrain and reports/timing.json; reports/claims.md; reports/figures/ (with the
-    qualitative scene's recording, from the predictions under data/eval)."""
-    from l2g.report import headline, read_metrics, write_claims, write_figures, write_tables
+    """reports/tables.md and tables.csv from reports/metrics (the profile's runs and scored
+    methods only), reports/train, reports/pretrain and reports/timing.json;
+    reports/headline.json; reports/claims.md; reports/figures/ (with the qualitative scene's
+    recording, from the predictions under data/eval)."""
+    from l2g.report import headline, read_results, write_claims, write_figures, write_tables
 
     reports_root = Path(reports_root)
     commit = git_commit(project_root(reports_root))
-    timing_file = reports_root / "timing.json"
-    rows = write_tables(
-        reports_root / "metrics",
-        reports_root / "train",
-        reports_root,
-        config.profile,
-        commit,
-        reports_root / "pretrain" / "deco.json",
-        timing_file,
-    )
-    metrics = read_metrics(reports_root / "metrics", config.profile)
-    write_json(reports_root / "headline.json", headline(metrics))
-    timing = json.loads(timing_file.read_text()) if timing_file.is_file() else None
-    write_claims(metrics, timing, reports_root, config.profile, commit)
-    write_figures(metrics, Path(data_root), reports_root, config.evaluate.ks)
+    results = read_results(reports_root, config.profile, profile_runs(config))
+    rows = write_tables(results, reports_root, config.profile, commit)
+    write_json(reports_root / "headline.json", headline(results.metrics))
+    write_claims(results.metrics, results.timing, reports_root, config.profile, commit)
+    write_figures(results.metrics, Path(data_root), reports_root, config.evaluate.ks)
     return rows
