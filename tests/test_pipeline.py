@@ -155,3 +155,28 @@ def test_import_user_meshes_skips_bad_files_with_reasons(smoke_repo: Path, tmp_p
     assert "empty.obj" in reasons["empty.obj"] and "nan.obj" in reasons["nan.obj"]
     stats = data_stats(tmp_path)
     assert stats["sets"]["mine"]["objects"] == len(ds.objects())
+
+
+def test_import_fixes_inward_faces_skips_what_the_gripper_cannot_hold_and_sees_new_content(
+    smoke_repo: Path, tmp_path: Path
+):
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    inward = trimesh.creation.box((0.05, 0.06, 0.08))
+    inward.invert()  # normals pointing in: Qhull failed on its decomposition, aborting import
+    inward.export(meshes / "inward.obj")
+    trimesh.creation.box((0.3, 0.3, 0.3)).export(meshes / "crate.obj")  # wider than 85 mm
+    trimesh.creation.box((0.001,) * 3).export(meshes / "speck.obj")  # 1 mm: nothing to reach
+    cfg = load_config(smoke_repo / SMOKE_PARAMS).objects.external
+    report = import_meshes(meshes, tmp_path / "mine", cfg, scale=None, workers=1, progress=False)
+    ds = DataSet(tmp_path / "mine")
+    kept = {o["id"].rsplit("-p", 1)[0] for o in ds.objects()}
+    assert kept == {"inward"} and all(o["graspable"] for o in ds.objects())
+    reasons = {Path(s["source"]).name for s in report["skipped"]}
+    assert reasons == {"crate.obj", "speck.obj"}
+    assert all("gripper" in s["reason"] for s in report["skipped"])
+    before = trimesh.load(ds.mesh("inward-p0")).extents.max()
+    trimesh.creation.box((0.05, 0.06, 0.07)).export(meshes / "inward.obj")  # same name, new mesh
+    import_meshes(meshes, tmp_path / "mine", cfg, scale=None, workers=1, progress=False)
+    after = trimesh.load(DataSet(tmp_path / "mine").mesh("inward-p0")).extents.max()
+    assert before == pytest.approx(0.08, abs=1e-5) and after == pytest.approx(0.07, abs=1e-5)

@@ -120,7 +120,7 @@ def data_import(
     """Import your meshes as a set (resting poses as for the external set); then run
     `l2g-exp data render NAME` and `l2g-exp data annotate NAME`."""
     from l2g.io import write_json
-    from l2g.pipeline import import_meshes
+    from l2g.pipeline.objects import import_meshes, skipped_line
 
     _check_new_set_name(name)
     if scale is not None and not scale > 0:
@@ -141,7 +141,7 @@ def data_import(
         f"{report['objects']} objects in {data_root / name}; {len(report['skipped'])} skipped"
     )
     for skip in report["skipped"]:
-        typer.echo(f"  skipped {skip['source']}: {skip['reason']}")
+        typer.echo(f"  skipped {skipped_line(skip)}")
 
 
 @data_app.command("import-released")

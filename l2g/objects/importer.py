@@ -28,7 +28,8 @@ def load_user_mesh(
     """Read a mesh file and return it in metres.
 
     units: the file's length unit (m, cm, mm, in); scale: a further factor (None: 1).
-    Texture and normal seams are merged so a closed model comes out watertight. Raises
+    Texture and normal seams are merged so a closed model comes out watertight; a closed
+    model whose faces are wound inwards (negative volume) is turned outward. Raises
     MeshError naming the file when it is missing, of another format, unreadable, empty,
     has non-finite vertices, or fails validate_mesh (watertight / graspable if required;
     larger than 1 m, which usually means wrong units).
@@ -58,6 +59,8 @@ def load_user_mesh(
         vertices * UNITS[units] * (1.0 if scale is None else scale), loaded.faces
     )
     mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    if mesh.is_watertight and mesh.volume < 0:
+        mesh.invert()  # faces wound inwards (normals pointing in): the same solid, outward
     validate_mesh(
         mesh, str(path), require_watertight=require_watertight, require_graspable=require_graspable
     )

@@ -17,7 +17,7 @@ from l2g.config import (
 from l2g.dataset import DataSet, is_up_to_date, read_npz, view_points
 from l2g.io import write_json, write_npz, write_text
 from l2g.pipeline.common import DATA_SETS, _key, _pct, _prune_folder, _read_report, project_root
-from l2g.pipeline.objects import build_external, build_synthetic
+from l2g.pipeline.objects import build_external, build_synthetic, skipped_line
 from l2g.sim import OUTCOME_NAMES
 from l2g.tracking import git_commit
 from l2g.workers import object_rng, run_all
@@ -355,7 +355,7 @@ def data_report(data_root: Path, reports_root: Path, profile: str = "default") -
                     + ".",
                 ]
             for skip in objects.get("skipped", []):
-                lines.append(f"- skipped {skip['source']}: {skip['reason']}")
+                lines.append(f"- skipped {skipped_line(skip)}")
         if annotate and annotate.get("visible_positive_grasps_per_view"):
             v = annotate["visible_positive_grasps_per_view"]
             lines += [

@@ -4,6 +4,7 @@ resting poses, URDFs; and the objects report."""
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections import Counter, defaultdict
 from dataclasses import asdict
@@ -101,12 +102,18 @@ def _rest_and_write(
     key: str,
     extra: dict,
     start: float,
+    require_graspable: bool = False,
 ) -> list[dict]:
     """Drop a mesh into its stable resting poses and write each pose as one object
-    `<base>-p<k>` (split "test"); a MeshError becomes one skipped entry with the reason.
-    `start` is when the work on this mesh began (perf_counter), for the timing report."""
+    `<base>-p<k>` (split "test"); a MeshError or a Qhull failure (a degenerate hull) becomes
+    one skipped entry with the reason. With require_graspable, a pose the gripper cannot
+    close on (l2g.objects.checks.graspable_width: too big, or too small to reach 10 mm above
+    the table) is a skipped entry of its own. `start` is when the work on this mesh began
+    (perf_counter), for the timing report."""
+    from scipy.spatial import QhullError
+
     from l2g.objects.build import write_object
-    from l2g.objects.checks import MeshError, graspable_width
+    from l2g.objects.checks import GRIPPER_MAX_WIDTH, MeshError, graspable_width
     from l2g.objects.resting import place_resting, resting_poses
 
     head = {"category": category, "split": "test", "source": source, "stage_hash": key, **extra}
@@ -123,6 +130,16 @@ def _rest_and_write(
         for k, (rotation, frequency) in enumerate(poses):
             obj_id = f"{base}-p{k}"
             placed_mesh, placed_parts = place_resting(mesh, parts, rotation)
+            graspable = bool(graspable_width(placed_mesh))
+            if require_graspable and not graspable:
+                extents = ", ".join(f"{1000 * e:.0f}" for e in placed_mesh.extents)
+                reason = (
+                    f"{source}: resting pose {k} ({extents} mm) has no horizontal antipodal "
+                    f"width of 2-{1000 * GRIPPER_MAX_WIDTH:.0f} mm at least 10 mm above the "
+                    "table: too big or too small for the gripper"
+                )
+                metas.append({"id": obj_id, **head, "skipped": reason})
+                continue
             fields = write_object(ds.root, obj_id, placed_mesh, placed_parts, density=cfg.density)
             metas.append(
                 {
@@ -132,11 +149,14 @@ def _rest_and_write(
                     "mesh_sha": _files_sha(ds, obj_id),
                     "resting_pose": np.asarray(rotation).round(6).tolist(),
                     "pose_frequency": float(frequency),
-                    "graspable": bool(graspable_width(placed_mesh)),
+                    "graspable": graspable,
                 }
             )
     except MeshError as err:
         metas = [{"id": f"{base}-p0", **head, "skipped": str(err)}]
+    except QhullError as err:
+        reason = f"{source}: a degenerate convex hull ({str(err).splitlines()[0]})"
+        metas = [{"id": f"{base}-p0", **head, "skipped": reason}]
     seconds = round(time.perf_counter() - start, 3)
     for meta in metas:
         meta["seconds"] = seconds
@@ -145,7 +165,7 @@ def _rest_and_write(
 
 
 def _skipped(
-    ds: DataSet, obj_id: str, category: str, source: str, key: str, err: Exception
+    ds: DataSet, obj_id: str, category: str, source: str, key: str, err: Exception | str
 ) -> dict:
     """The manifest entry of a mesh that was skipped, with the reason."""
     meta = {
@@ -218,6 +238,8 @@ def build_external(
 
 
 def _user_mesh(task: tuple[str, str, float | None, ExternalObjectsConfig, str]) -> list[dict]:
+    from scipy.spatial import QhullError
+
     from l2g.objects.checks import MeshError
     from l2g.objects.collision import convex_decomposition
     from l2g.objects.importer import load_user_mesh
@@ -225,6 +247,8 @@ def _user_mesh(task: tuple[str, str, float | None, ExternalObjectsConfig, str]) 
     root, path, scale, cfg, key = task
     ds = DataSet(Path(root))
     base = Path(path).stem
+    digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+    key = f"{key}-{digest}"  # a changed file is a new object, though its name is the same
     cached = _cached_group(ds, base, cfg.max_poses, key)
     if cached is not None:
         return cached
@@ -235,6 +259,9 @@ def _user_mesh(task: tuple[str, str, float | None, ExternalObjectsConfig, str]) 
         parts = convex_decomposition(mesh, seed=cfg.seed)
     except MeshError as err:
         return [_skipped(ds, f"{base}-p0", "user", str(path), key, err)]
+    except QhullError as err:  # a part CoACD returned is flat
+        reason = f"{path}: no convex decomposition ({str(err).splitlines()[0]})"
+        return [_skipped(ds, f"{base}-p0", "user", str(path), key, reason)]
     return _rest_and_write(
         ds,
         base,
@@ -245,8 +272,9 @@ def _user_mesh(task: tuple[str, str, float | None, ExternalObjectsConfig, str]) 
         rng,
         cfg,
         key,
-        {"scale": scale},
+        {"scale": scale, "content_sha": digest},
         start,
+        require_graspable=True,
     )
 
 
@@ -296,6 +324,13 @@ def _prune(ds: DataSet, keep: set[str]) -> None:
             for path in folder.glob(f"*{suffix}"):
                 if path.name[: -len(suffix)] not in keep:
                     path.unlink()
+
+
+def skipped_line(skip: dict) -> str:
+    """A skipped mesh as one line, "SOURCE: REASON" (a reason that names its file already
+    is not prefixed again)."""
+    source, reason = skip.get("source"), str(skip["reason"])
+    return reason if source and reason.startswith(f"{source}: ") else f"{source}: {reason}"
 
 
 def _finish_objects(
