@@ -5,9 +5,11 @@ temporary file."""
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import shutil
 import tempfile
 import threading
 from collections.abc import Iterator
@@ -18,6 +20,7 @@ from typing import Any
 import numpy as np
 
 _UMASK_LOCK = threading.Lock()
+LOW_DISK = 16 * 2**20  # bytes free below which a failed write is a full disk
 
 
 def current_umask() -> int:
@@ -40,7 +43,9 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     The temporary name keeps the final suffix (or `suffix`) so that libraries which choose
     a format by extension (trimesh, numpy) write the right one. The file is given the
     umask's permissions (mkstemp makes it 0600) just before the rename; if the block
-    raises, the temporary file is removed and `path` is left as it was.
+    raises, the temporary file is removed and `path` is left as it was. A write that fails
+    (a full disk, a read-only folder) is an OSError naming `path`, not the temporary file,
+    also when torch's writer reports a full disk as a RuntimeError.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -53,6 +58,17 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         yield tmp_path
         os.chmod(tmp_path, 0o666 & ~current_umask())
         os.replace(tmp_path, path)
+    except OSError as err:
+        if err.filename not in (None, str(tmp_path), tmp_path):
+            raise  # another file's error: it names that file
+        raise OSError(err.errno, f"could not write it: {err.strerror or err}", str(path)) from err
+    except (
+        RuntimeError
+    ) as err:  # torch.save on a full disk: "basic_ios::clear", "...failed writing"
+        if shutil.disk_usage(path.parent).free >= LOW_DISK:
+            raise
+        raise OSError(errno.ENOSPC, f"could not write it: no space left on device ({err})",
+                      str(path)) from err  # fmt: skip
     finally:
         if tmp_path.exists():
             tmp_path.unlink()

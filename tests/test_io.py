@@ -3,8 +3,10 @@ leaves the old file and no temporary file behind."""
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import shutil
 import stat
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -95,3 +97,34 @@ def test_a_failed_checkpoint_keeps_the_old_checkpoint(tmp_path: Path):
         save_checkpoint(path, payload)
     assert load_checkpoint(path)["step"] == 1
     assert os.listdir(tmp_path) == ["checkpoint.pt"]
+
+
+def test_a_full_disk_is_an_error_naming_the_output(tmp_path: Path, monkeypatch):
+    path = tmp_path / "views" / "obj.npz"
+    write_npz(path, a=np.zeros(3))
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(np, "savez_compressed", full)
+    with pytest.raises(OSError) as caught:
+        write_npz(path, a=np.ones(3))
+    assert caught.value.errno == errno.ENOSPC and caught.value.filename == str(path)
+    assert np.load(path)["a"].tolist() == [0.0, 0.0, 0.0]  # the old file, whole
+    assert os.listdir(path.parent) == ["obj.npz"]
+
+
+def test_torch_on_a_full_disk_is_an_error_naming_the_checkpoint(tmp_path: Path, monkeypatch):
+    path = tmp_path / "checkpoint.pt"
+    _checkpoint(path)
+
+    def failing_save(*args, **kwargs):
+        raise RuntimeError("basic_ios::clear: iostream error")  # what torch's writer says
+
+    monkeypatch.setattr(torch, "save", failing_save)
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(10**9, 10**9, 0))
+    with pytest.raises(OSError) as caught:
+        _checkpoint(path)
+    assert caught.value.errno == errno.ENOSPC and caught.value.filename == str(path)
+    monkeypatch.undo()
+    assert load_checkpoint(path)["step"] == 1
