@@ -292,8 +292,8 @@ def pretrain(
     encoder to pretrain (the downstream models' DeCoConfig). Writes out_path atomically."""
     from tqdm import tqdm
 
+    from l2g.checkpoints import save_torch
     from l2g.device import flush_denormals_, resolve_device
-    from l2g.io import atomic_path
 
     device = resolve_device(cfg.device)
     tick = time.perf_counter()
@@ -371,8 +371,7 @@ def pretrain(
             "metrics": {"before": before, "after": after},
             "hash": report["hash"],
         }
-        with atomic_path(out_path) as tmp:
-            torch.save(payload, tmp)
+        save_torch(out_path, payload)
         if tracker is not None:
             tracker.log_artifact(run_id, out_path, "weights")
     return PretrainResult(Path(out_path), report, history, run_id)

@@ -295,7 +295,6 @@ def _grasps(root: Path, shape: str) -> tuple[dict[str, np.ndarray], float]:
         "widths": widths,
         "success": success,
         "outcome": np.where(success, 0, 2).astype(np.int8),  # failures: cause not released
-        "sim_seconds": np.float64(0.0),
     }
     return arrays, offset_error
 
@@ -326,7 +325,7 @@ def import_released(
         except ReleasedError as err:
             skipped.append({"id": shape, "reason": str(err)})
             continue
-        write_npz(ds.views(shape), **views, ms_per_view=np.float64(0.0))
+        write_npz(ds.views(shape), **views)
         write_npz(ds.grasps(shape), **grasps)
         if mesh.suffix == ".obj":
             ds.mesh(shape).parent.mkdir(parents=True, exist_ok=True)

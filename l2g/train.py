@@ -37,9 +37,11 @@ model.deco.finetune false the DeCo encoder is frozen: its features of every (fix
 and validation cloud are computed once and the heads train on them.
 
 Checkpoints. Every `checkpoint_every` steps and at the end, written atomically to
-<run_dir>/checkpoint.pt: weights, optimiser, step, history, the model config and the hash of
-everything that shapes the run. A run finding a checkpoint with the same hash resumes from it;
-a different hash starts over. Loaded with torch.load(weights_only=True).
+<run_dir>/checkpoint.pt: weights, optimiser, step, history, the open metric window, the model
+config and the hash of everything that shapes the run; the same bytes on a rerun of the same
+run (the MLflow run id and the training time go to <run_dir>.run.json beside it). A run finding
+a checkpoint with the same hash resumes from it; a different hash starts over. Loaded with
+torch.load(weights_only=True).
 """
 
 from __future__ import annotations
@@ -67,7 +69,7 @@ from l2g.checkpoints import (
 from l2g.config import MODELS, Config, TrainConfig
 from l2g.device import flush_denormal_arithmetic, flush_denormals_, resolve_device
 from l2g.examples import ViewExample, batch_schedule, load_examples, make_batch
-from l2g.io import source_hash
+from l2g.io import source_hash, write_json
 from l2g.losses import l2g_loss
 from l2g.models.gpnet import (
     GPNet,
@@ -325,11 +327,17 @@ class _Run:
                 "state_dict": self.net.state_dict(),
                 "optimiser": self.optimiser.state_dict(),
                 "history": self.history,
-                "mlflow_run_id": self.run_id,
-                "seconds": self.seconds,
                 "window": self.window.state(),  # a window open at a checkpoint goes on after it
             },
         )
+        side = {"run_hash": self.key, "step": self.step, "mlflow_run_id": self.run_id}
+        write_json(self.sidecar, {**side, "seconds": self.seconds})
+
+    @property
+    def sidecar(self) -> Path:
+        """What a checkpoint must not hold to be the same bytes on a rerun (the MLflow run
+        id, the training time): <run_dir>.run.json, beside the run's folder (DVC's output)."""
+        return self.path.parent.with_name(self.path.parent.name + ".run.json")
 
     def resume(self) -> None:
         """Continue from the checkpoint at `path` when it belongs to this run (its hash is
@@ -346,8 +354,13 @@ class _Run:
         self.net.load_state_dict(payload["state_dict"])
         self.optimiser.load_state_dict(payload["optimiser"])
         self.step, self.history = payload["step"], payload["history"]
-        self.run_id, self.seconds = payload.get("mlflow_run_id"), payload.get("seconds", 0.0)
         self.window = MetricWindow.from_state(payload.get("window", {}))
+        try:
+            side = json.loads(self.sidecar.read_text())
+        except (OSError, ValueError):
+            side = {}
+        if side.get("run_hash") == self.key and side.get("step") == self.step:
+            self.run_id, self.seconds = side.get("mlflow_run_id"), float(side.get("seconds", 0))
 
 
 def _network(

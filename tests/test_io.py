@@ -8,6 +8,7 @@ import json
 import os
 import shutil
 import stat
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import pytest
 import torch
 
 from l2g.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
-from l2g.io import atomic_path, current_umask, write_json, write_npz, write_text
+from l2g.io import atomic_path, current_umask, write_bytes, write_json, write_npz, write_text
 from l2g.recording import record_scalars
 
 
@@ -106,7 +107,7 @@ def test_a_full_disk_is_an_error_naming_the_output(tmp_path: Path, monkeypatch):
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(np, "savez_compressed", full)
+    monkeypatch.setattr(np.lib.format, "write_array", full)
     with pytest.raises(OSError) as caught:
         write_npz(path, a=np.ones(3))
     assert caught.value.errno == errno.ENOSPC and caught.value.filename == str(path)
@@ -114,9 +115,9 @@ def test_a_full_disk_is_an_error_naming_the_output(tmp_path: Path, monkeypatch):
     assert os.listdir(path.parent) == ["obj.npz"]
 
 
-def test_torch_on_a_full_disk_is_an_error_naming_the_checkpoint(tmp_path: Path, monkeypatch):
-    path = tmp_path / "checkpoint.pt"
-    _checkpoint(path)
+def test_torch_on_a_full_disk_is_an_error_naming_the_file(tmp_path: Path, monkeypatch):
+    path = tmp_path / "encoded.pt"  # the per-view cache: torch.save writes the file itself
+    write_bytes(path, b"old")
 
     def failing_save(*args, **kwargs):
         raise RuntimeError("basic_ios::clear: iostream error")  # what torch's writer says
@@ -124,7 +125,23 @@ def test_torch_on_a_full_disk_is_an_error_naming_the_checkpoint(tmp_path: Path, 
     monkeypatch.setattr(torch, "save", failing_save)
     monkeypatch.setattr(shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(10**9, 10**9, 0))
     with pytest.raises(OSError) as caught:
-        _checkpoint(path)
+        with atomic_path(path) as tmp:
+            torch.save({"x": 1}, tmp)
     assert caught.value.errno == errno.ENOSPC and caught.value.filename == str(path)
-    monkeypatch.undo()
-    assert load_checkpoint(path)["step"] == 1
+    assert path.read_bytes() == b"old" and os.listdir(tmp_path) == ["encoded.pt"]
+
+
+def test_checkpoints_and_npz_files_are_the_same_bytes_when_written_again(tmp_path: Path):
+    torch.manual_seed(0)
+    payload = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "model": "l2g",
+               "step": 3, "state_dict": torch.nn.Linear(3, 4).state_dict()}  # fmt: skip
+    save_checkpoint(tmp_path / "a" / "checkpoint.pt", payload)
+    save_checkpoint(tmp_path / "b" / "checkpoint.pt", payload)
+    arrays = {"points": np.random.default_rng(0).random((50, 3)), "hash": np.array("k")}
+    write_npz(tmp_path / "a" / "v.npz", **arrays)
+    time.sleep(2.1)  # a zip stamps members to 2 s: numpy's own writer differs by now
+    write_npz(tmp_path / "b" / "v.npz", **arrays)
+    for name in ("checkpoint.pt", "v.npz"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    loaded = np.load(tmp_path / "b" / "v.npz")
+    assert np.array_equal(loaded["points"], arrays["points"]) and str(loaded["hash"]) == "k"

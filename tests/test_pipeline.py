@@ -100,6 +100,7 @@ def test_interrupted_render_resumes_and_is_deterministic(smoke_repo: Path, tmp_p
     ds = DataSet(dst)
     ids = [o["id"] for o in ds.objects()]
     before = read_npz(ds.views(ids[0]))
+    before_bytes = ds.views(ids[0]).read_bytes()
     ds.views(ids[0]).unlink()  # never written
     ds.views(ids[1]).write_bytes(b"half a file")  # a corrupt leftover
     report = render_set(
@@ -109,6 +110,7 @@ def test_interrupted_render_resumes_and_is_deterministic(smoke_repo: Path, tmp_p
     after = read_npz(ds.views(ids[0]))
     np.testing.assert_array_equal(before["points"], after["points"])
     np.testing.assert_array_equal(before["camera_poses"], after["camera_poses"])
+    assert ds.views(ids[0]).read_bytes() == before_bytes  # no time inside: the same file
     again = render_set(
         load_config(smoke_repo / SMOKE_PARAMS).render, dst, workers=1, progress=False
     )
@@ -128,6 +130,10 @@ def test_annotate_is_deterministic_across_workers(smoke_repo: Path, tmp_path: Pa
         b = read_npz(DataSet(smoke_repo / SMOKE_DATA / "synthetic").grasps(obj["id"]))
         for key in ("contacts", "cos", "quats_wxyz", "outcome"):
             np.testing.assert_array_equal(a[key], b[key], err_msg=f"{obj['id']} {key}")
+        same = DataSet(dst).grasps(obj["id"]).read_bytes() == (
+            DataSet(smoke_repo / SMOKE_DATA / "synthetic").grasps(obj["id"]).read_bytes()
+        )
+        assert same, f"{obj['id']}: the same grasps, other bytes"
 
 
 def test_import_user_meshes_skips_bad_files_with_reasons(smoke_repo: Path, tmp_path: Path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -215,6 +216,33 @@ def test_training_is_deterministic_and_resumes_exactly(tiny_data: Path, tmp_path
     other = T.train(tiny_config(lr=2e-4), "l2g", 0, tiny_data, tmp_path / "c", progress=False)
     assert other.history[0]["step"] == 1  # another config: started over, not resumed
     assert a.report["train_views"] == 6 and a.report["sigma"][0][0] == 1
+
+
+def test_a_resume_mid_window_logs_what_an_uninterrupted_run_logs(
+    tiny_data: Path, tmp_path, monkeypatch
+):
+    cfg = tiny_config(steps=6, log_every=2, checkpoint_every=3)  # step 3: a window half full
+    a = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "a", progress=False)
+    b = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "b", progress=False)
+    assert a.checkpoint.read_bytes() == b.checkpoint.read_bytes()  # no time or run id inside
+    side = json.loads((tmp_path / "a.run.json").read_text())
+    assert side["step"] == 6 and side["seconds"] > 0
+    save = T.save_checkpoint
+
+    def save_then_stop(path, payload):
+        save(path, payload)
+        if payload["step"] == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(T, "save_checkpoint", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        T.train(cfg, "l2g", 0, tiny_data, tmp_path / "c", progress=False)
+    monkeypatch.setattr(T, "save_checkpoint", save)
+    c = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "c", progress=False)
+    assert [r["step"] for r in c.history] == [2, 4, 6]
+    for got, want in zip(c.history, a.history, strict=True):
+        assert got.keys() == want.keys()
+        assert [got[k] for k in want] == pytest.approx([want[k] for k in want], rel=1e-6)
 
 
 def test_checkpoint_round_trip_and_refusals(tiny_data: Path, tmp_path: Path):

@@ -66,6 +66,26 @@ def _write_meta(ds: DataSet, meta: dict) -> None:
     write_json(_meta_path(ds, meta["id"]), meta)
 
 
+def timing_path(ds: DataSet, stage: str, obj_id: str) -> Path:
+    """Where a data stage keeps the time one object took: data/<set>/timings/<stage>/<id>.json,
+    outside the folders DVC tracks, so that the per-object files (meta, views, grasps) are
+    the same bytes on a rerun and a resumed stage still reports every object's time."""
+    return ds.root / "timings" / stage / f"{obj_id}.json"
+
+
+def write_timing(ds: DataSet, stage: str, obj_id: str, **figures: float) -> None:
+    write_json(timing_path(ds, stage, obj_id), {k: round(float(v), 3) for k, v in figures.items()})
+
+
+def read_timing(ds: DataSet, stage: str, obj_id: str, name: str) -> float | None:
+    """A figure write_timing kept (None when the object's time is not known: a set made
+    before timings were kept apart, or imported)."""
+    try:
+        return float(json.loads(timing_path(ds, stage, obj_id).read_text())[name])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def _prune_folder(folder: Path, keep: set[str], suffix: str) -> None:
     if folder.exists():
         for path in folder.glob(f"*{suffix}"):

@@ -16,11 +16,26 @@ from l2g.config import (
 )
 from l2g.dataset import DataSet, is_up_to_date, read_npz, view_points
 from l2g.io import write_json, write_npz, write_text
-from l2g.pipeline.common import DATA_SETS, _key, _pct, _prune_folder, _read_report, project_root
+from l2g.pipeline.common import (
+    DATA_SETS,
+    _key,
+    _pct,
+    _prune_folder,
+    _read_report,
+    project_root,
+    read_timing,
+    write_timing,
+)
 from l2g.pipeline.objects import build_external, build_synthetic, skipped_line
 from l2g.sim import OUTCOME_NAMES
 from l2g.tracking import git_commit
 from l2g.workers import object_rng, run_all
+
+
+def _mean(values: list[float | None], digits: int) -> float | None:
+    """The mean of the known values, rounded (None when none is known)."""
+    known = [v for v in values if v is not None]
+    return round(float(np.mean(known)), digits) if known else None
 
 
 def _render_object(task: tuple[str, dict, RenderConfig, str]) -> dict:
@@ -33,11 +48,11 @@ def _render_object(task: tuple[str, dict, RenderConfig, str]) -> dict:
     path = ds.views(obj["id"])
     cached = is_up_to_date(path, key)
     if cached:
-        views = read_npz(path, ("offsets", "ms_per_view"))
+        views = read_npz(path, ("offsets",))
         return {
             "id": obj["id"],
             "cached": True,
-            "ms_per_view": float(views["ms_per_view"]),
+            "ms_per_view": read_timing(ds, "render", obj["id"], "ms_per_view"),
             "points": np.diff(views["offsets"]).tolist(),
         }
     mesh = trimesh.load(ds.mesh(obj["id"]), force="mesh", process=False)
@@ -52,7 +67,8 @@ def _render_object(task: tuple[str, dict, RenderConfig, str]) -> dict:
         noise_std=cfg.noise_std,
     )
     ms_per_view = 1000.0 * (time.perf_counter() - start) / cfg.views
-    write_npz(path, **views, ms_per_view=np.array(ms_per_view), stage_hash=np.array(key))
+    write_npz(path, **views, stage_hash=np.array(key))
+    write_timing(ds, "render", obj["id"], ms_per_view=ms_per_view)
     return {
         "id": obj["id"],
         "cached": False,
@@ -70,6 +86,7 @@ def render_set(cfg: RenderConfig, root: Path, workers: int, progress: bool = Tru
     ]
     results = run_all(_render_object, tasks, workers, desc=f"render {ds.name}", progress=progress)
     _prune_folder(ds.root / "views", {o["id"] for o in manifest["objects"]}, ".npz")
+    _prune_folder(ds.root / "timings" / "render", {o["id"] for o in manifest["objects"]}, ".json")
     fresh = [r for r in results if not r["cached"]]
     points = [p for r in results for p in r["points"]]
     return {
@@ -77,9 +94,7 @@ def render_set(cfg: RenderConfig, root: Path, workers: int, progress: bool = Tru
         "objects": len(results),
         "views": len(results) * cfg.views,
         "rendered_now": len(fresh),
-        "ms_per_view": round(float(np.mean([r["ms_per_view"] for r in results])), 2)
-        if results
-        else None,
+        "ms_per_view": _mean([r["ms_per_view"] for r in results], 2),
         "points_per_view": {
             "min": int(min(points)),
             "median": float(np.median(points)),
@@ -125,9 +140,9 @@ def _annotate_object(task: tuple[str, dict, AnnotateConfig, str]) -> dict:
             widths=cand["widths"],
             success=outcome == 0,
             outcome=outcome,
-            sim_seconds=np.array(seconds),
             stage_hash=np.array(key),
         )
+        write_timing(ds, "annotate", obj["id"], sim_seconds=seconds)
     return _annotation_summary(ds, obj)
 
 
@@ -140,7 +155,7 @@ def _annotation_summary(ds: DataSet, obj: dict) -> dict:
         "id": obj["id"],
         "category": obj["category"],
         "outcomes": np.bincount(grasps["outcome"], minlength=7).tolist(),
-        "sim_seconds": float(grasps["sim_seconds"]),
+        "sim_seconds": read_timing(ds, "annotate", obj["id"], "sim_seconds"),
     }
     views_path = ds.views(obj["id"])
     if views_path.exists():
@@ -165,6 +180,7 @@ def annotate_set(cfg: AnnotateConfig, root: Path, workers: int, progress: bool =
         _annotate_object, tasks, workers, desc=f"annotate {ds.name}", progress=progress
     )
     _prune_folder(ds.root / "grasps", {o["id"] for o in manifest["objects"]}, ".npz")
+    _prune_folder(ds.root / "timings" / "annotate", {o["id"] for o in manifest["objects"]}, ".json")
     return annotation_report(ds.name, results)
 
 
@@ -192,12 +208,14 @@ def annotation_report(name: str, results: list[dict]) -> dict:
     by_cat: dict[str, list[dict]] = defaultdict(list)
     for r in results:
         by_cat[r["category"]].append(r)
-    sim_seconds = sum(r["sim_seconds"] for r in results)
+    timed = [r for r in results if r["sim_seconds"] is not None]  # imported sets: no times
+    sim_seconds = sum(r["sim_seconds"] for r in timed)
+    trials = sum(sum(r["outcomes"]) for r in timed)
     total = block(results) if results else {}
     return {
         "set": name,
         **total,
-        "trials_per_s": round(total.get("grasps", 0) / sim_seconds, 1) if sim_seconds else None,
+        "trials_per_s": round(trials / sim_seconds, 1) if sim_seconds else None,
         "categories": {c: block(rows) for c, rows in sorted(by_cat.items())},
     }
 

@@ -17,7 +17,14 @@ from l2g.config import (
     SyntheticObjectsConfig,
 )
 from l2g.dataset import DataSet
-from l2g.pipeline.common import _cached_meta, _files_sha, _key, _write_meta
+from l2g.pipeline.common import (
+    _cached_meta,
+    _files_sha,
+    _key,
+    _write_meta,
+    read_timing,
+    write_timing,
+)
 from l2g.workers import object_rng, run_all
 
 
@@ -51,7 +58,7 @@ def _synthetic_object(task: tuple[str, dict, SyntheticObjectsConfig, str]) -> di
         )
     except MeshError as err:
         meta["skipped"] = str(err)
-    meta["seconds"] = round(time.perf_counter() - start, 3)
+    write_timing(ds, "objects", spec["id"], seconds=time.perf_counter() - start)
     _write_meta(ds, meta)
     return meta
 
@@ -157,9 +164,9 @@ def _rest_and_write(
     except QhullError as err:
         reason = f"{source}: a degenerate convex hull ({str(err).splitlines()[0]})"
         metas = [{"id": f"{base}-p0", **head, "skipped": reason}]
-    seconds = round(time.perf_counter() - start, 3)
+    seconds = time.perf_counter() - start
     for meta in metas:
-        meta["seconds"] = seconds
+        write_timing(ds, "objects", meta["id"], seconds=seconds)
         _write_meta(ds, meta)
     return metas
 
@@ -175,8 +182,8 @@ def _skipped(
         "source": source,
         "stage_hash": key,
         "skipped": str(err),
-        "seconds": 0.0,
     }
+    write_timing(ds, "objects", obj_id, seconds=0.0)
     _write_meta(ds, meta)
     return meta
 
@@ -315,6 +322,7 @@ def _prune(ds: DataSet, keep: set[str]) -> None:
     """Remove per-object files of objects no longer in the set (e.g. fewer per category)."""
     for sub, suffix in (
         ("meta", ".json"),
+        ("timings/objects", ".json"),
         ("meshes", ".obj"),
         ("collision", ".obj"),
         ("urdf", ".urdf"),
@@ -341,16 +349,16 @@ def _finish_objects(
         for m in metas
         if "skipped" in m
     ]
-    # timings and code hashes stay out of the manifest: it is then the same for the same
-    # objects, and the stages downstream of it do not rerun when they are rebuilt unchanged
-    timeless = [{k: v for k, v in o.items() if k not in ("seconds", "stage_hash")} for o in objects]
+    # code hashes stay out of the manifest (timings are under timings/): it is then the same
+    # for the same objects, and the stages downstream of it do not rerun when rebuilt unchanged
+    timeless = [{k: v for k, v in o.items() if k != "stage_hash"} for o in objects]
     ds.write_manifest(
         {"set": ds.name, "kind": kind, "config": cfg, "objects": timeless, "skipped": skipped}
     )
     report = objects_report(ds)
-    report["seconds_per_object"] = (
-        round(float(np.mean([o["seconds"] for o in objects])), 3) if objects else None
-    )
+    seconds = [read_timing(ds, "objects", o["id"], "seconds") for o in objects]
+    known = [s for s in seconds if s is not None]
+    report["seconds_per_object"] = round(float(np.mean(known)), 3) if known else None
     return report
 
 
