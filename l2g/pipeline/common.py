@@ -24,7 +24,7 @@ STAGE_CODE = {
 
 # The layout of each stage's per-object files: bump when what a file holds changes, so
 # files of the old layout are redone rather than resumed.
-FILE_FORMAT = {"objects": 1, "render": 2, "annotate": 1}
+FILE_FORMAT = {"objects": 2, "render": 3, "annotate": 2}  # 2, 3, 2: no times inside
 
 
 def code_hash(stage: str) -> str:
