@@ -535,6 +535,9 @@ stages:
     deps:
       - stages/report.py
       - l2g/report.py
+      - l2g/report_common.py
+      - l2g/report_sections.py
+      - l2g/paper_figures.py
       - l2g/names.py
       - l2g/pipeline/common.py
       - l2g/pipeline/studies.py
@@ -543,6 +546,7 @@ stages:
       - ${paths.reports}/pretrain
       - ${paths.reports}/timing.json
       - l2g/claims.py
+      - l2g/paper_claims.py
       - l2g/figures.py
       - l2g/recording.py
       - ${paths.data}/eval

@@ -98,7 +98,8 @@ def _metrics(
 
 
 def test_paper_claims_hold_fail_or_are_not_measured() -> None:
-    from l2g.claims import PAPER_CLAIMS, check_paper_claim
+    from l2g.claims import check_paper_claim
+    from l2g.paper_claims import PAPER_CLAIMS
 
     rng = np.random.default_rng(3)
     objs = [f"o{i}" for i in range(25)]
@@ -117,7 +118,8 @@ def test_paper_claims_hold_fail_or_are_not_measured() -> None:
 
 
 def test_same_and_drop_claims() -> None:
-    from l2g.claims import PAPER_CLAIMS, check_paper_claim, combine, same_verdict
+    from l2g.claims import check_paper_claim, combine, same_verdict
+    from l2g.paper_claims import PAPER_CLAIMS
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     rng = np.random.default_rng(4)
@@ -139,7 +141,8 @@ def test_same_and_drop_claims() -> None:
 
 
 def test_a_claim_without_a_common_object_is_inconclusive() -> None:
-    from l2g.claims import PAPER_CLAIMS, check_paper_claim, claims_markdown
+    from l2g.claims import check_paper_claim
+    from l2g.paper_claims import PAPER_CLAIMS, claims_markdown
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     a = _metrics("l2g", values={"o1": 0.5, "o2": 0.6})
@@ -162,7 +165,8 @@ def _shifted(values: dict[str, float], shift: float, noise: float = 0.0, seed: i
 
 
 def test_ablation_claims_compare_the_variant_with_the_reference_run() -> None:
-    from l2g.claims import PAPER_CLAIMS, Runs, check_paper_claim
+    from l2g.claims import Runs, check_paper_claim
+    from l2g.paper_claims import PAPER_CLAIMS
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     base = _objects(5)
@@ -195,7 +199,8 @@ def _sweep(model: str, base: dict, shifts: dict, key: str = "m", noise: float = 
 
 
 def test_robustness_claim_holds_fails_or_is_inconclusive() -> None:
-    from l2g.claims import PAPER_CLAIMS, check_paper_claim, claims_markdown
+    from l2g.claims import check_paper_claim
+    from l2g.paper_claims import PAPER_CLAIMS, claims_markdown
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     base = _objects(6)
@@ -224,7 +229,8 @@ def test_robustness_claim_holds_fails_or_is_inconclusive() -> None:
 
 
 def test_sweep_advantage_covers_the_reference_and_every_swept_value() -> None:
-    from l2g.claims import PAPER_CLAIMS, PaperClaim, check_paper_claim
+    from l2g.claims import PaperClaim, check_paper_claim
+    from l2g.paper_claims import PAPER_CLAIMS
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     base = _objects(7)
@@ -243,7 +249,8 @@ def test_sweep_advantage_covers_the_reference_and_every_swept_value() -> None:
 
 
 def test_fraction_claim_covers_every_studied_fraction_and_the_main_runs() -> None:
-    from l2g.claims import PAPER_CLAIMS, all_claims, check_paper_claim
+    from l2g.claims import check_paper_claim
+    from l2g.paper_claims import PAPER_CLAIMS, all_claims
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     base = _objects(8)
@@ -289,7 +296,8 @@ def test_detectable_difference_matches_the_known_standard_error() -> None:
 
 
 def test_claims_table_states_the_detectable_difference_and_the_objects() -> None:
-    from l2g.claims import GPNET, L2G, PROC, PaperClaim, Term, check_paper_claim, claims_markdown
+    from l2g.claims import PaperClaim, Term, check_paper_claim
+    from l2g.paper_claims import GPNET, L2G, PROC, claims_markdown
 
     rng = np.random.default_rng(4)
     objs = [f"o{i}" for i in range(40)]

@@ -321,7 +321,7 @@ def test_views_per_object_takes_the_first_views(smoke_repo: Path):
 
 
 def test_claims_and_figures_are_written(smoke_repo: Path):
-    from l2g.claims import NOT_REPRODUCED, PAPER_CLAIMS, TIMING_CLAIMS
+    from l2g.paper_claims import NOT_REPRODUCED, PAPER_CLAIMS, TIMING_CLAIMS
 
     text = (smoke_repo / SMOKE_REPORTS / "claims.md").read_text()
     assert "Profile `smoke`" in text and "## Not reproduced" in text

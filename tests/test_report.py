@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from l2g import report
+from l2g import report, report_sections
 from l2g.params import load_config
 from l2g.pipeline.studies import profile_runs
 
@@ -94,7 +94,7 @@ def test_a_calibrated_run_shows_its_threshold_and_the_authors_figures_beside() -
 
 
 def test_the_studies_table_lists_every_study_run() -> None:
-    rows = report.study_rows(RUNS)
+    rows = report_sections.study_rows(RUNS)
     labels = list(dict.fromkeys(r["model"] for r in rows))
     assert labels == [
         "l2g (reference)",
@@ -106,8 +106,10 @@ def test_the_studies_table_lists_every_study_run() -> None:
     assert all(r["table"] == "Studies" and r["metric"] == "sim_success" for r in rows)
     ref = next(r for r in rows if r["model"] == "l2g (reference)" and r["k"] == 10)
     assert ref["mean"] == pytest.approx(0.9) and ref["seeds"] == 2
-    assert report.study_rows(RUNS[:3]) == [] and report.study_lines(RUNS[:3]) == []
-    lines = "\n".join(report.study_lines(RUNS))
+    assert (
+        report_sections.study_rows(RUNS[:3]) == [] and report_sections.study_lines(RUNS[:3]) == []
+    )
+    lines = "\n".join(report_sections.study_lines(RUNS))
     assert "## Studies" in lines
     assert "| reference | L2G | full | 100 | 20 | 1 | 400 | 90.0 ± 0.0 |" in lines
     # views without a grasp and grasps kept per view beside every row, then the seeds
@@ -116,7 +118,7 @@ def test_the_studies_table_lists_every_study_run() -> None:
     assert "| fractions | GPNet | full | - | - | 0.25 | 250 | 5.0 |" in lines  # no M, nn
     # without the reference run, the robustness label names both keys
     orphan = [m for m in RUNS if m.get("study") != "reference"]
-    assert "l2g (M 50, nn 20)" in {r["model"] for r in report.study_rows(orphan)}
+    assert "l2g (M 50, nn 20)" in {r["model"] for r in report_sections.study_rows(orphan)}
 
 
 TIMING = {
@@ -139,14 +141,14 @@ TIMING = {
 
 
 def test_the_timing_table_names_the_sampling_variants() -> None:
-    assert report.timing_order(TIMING["models"]) == [
+    assert report_sections.timing_order(TIMING["models"]) == [
         "l2g",
         "l2g.fps",
         "l2g.no_proj",
         "l2g_deco",
         "gpnet",
     ]
-    lines = report.timing_lines(TIMING)
+    lines = report_sections.timing_lines(TIMING)
     body = [
         line.split(" | ")[:2] for line in lines if line.startswith("| L2G") or "GPNet |" in line
     ]
@@ -157,7 +159,7 @@ def test_the_timing_table_names_the_sampling_variants() -> None:
         ["| L2G+DeCo", "-"],
         ["| GPNet", "1000"],
     ]
-    keys = {(r["model"], r["metric"]) for r in report.timing_rows(TIMING)}
+    keys = {(r["model"], r["metric"]) for r in report_sections.timing_rows(TIMING)}
     assert ("l2g.fps", "inference_ms_max") in keys and ("gpnet", "inference_ms_min") in keys
 
 
