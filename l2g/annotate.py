@@ -120,7 +120,8 @@ def sample_antipodal_pairs(
     Returns contacts (P, 2, 3) and normals (P, 2, 3) float64, P <= n_pairs, in sampling
     order (c1 first: not canonical); n_sampled and n_accepted (0-d int64 arrays): surface
     points drawn and pairs accepted among them before truncation to n_pairs, so
-    n_accepted / n_sampled is the acceptance rate.
+    n_accepted / n_sampled is the acceptance rate. (~85 lines, a third of them this
+    docstring: the sampling rounds keep their arrays in one scope.)
     """
     if second_contact not in ("first", "enclosing"):
         raise ValueError(f"second_contact = {second_contact!r}: use 'first' or 'enclosing'")

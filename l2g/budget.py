@@ -31,7 +31,7 @@ import json
 import math
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -167,6 +167,81 @@ def _probe(
     return float(np.median(np.diff(clock)[-cfg.budget.probe_steps :]))
 
 
+def _finished(path: Path, digest: str) -> dict[str, Any] | None:
+    """The run's report at `path` when it was made with the same settings (`digest`)."""
+    if not path.is_file():
+        return None
+    try:
+        done = json.loads(path.read_text())
+    except ValueError:
+        return None
+    return done if done.get("params_hash") == digest else None
+
+
+def _validator(
+    run_cfg: Config, ecfg: Any, device: Any, data_root: Path, workers: int, curve: list
+) -> Callable[[int, float, Any], None]:
+    """The training loop's on_checkpoint: the network evaluated on the validation objects at
+    that step, as a point of `curve` (success@k, empty views counted as zero too, coverage,
+    grasps per view, the evaluation's own time)."""
+    from l2g.evaluate import Predictor, evaluate_set
+
+    def evaluate(step: int, seconds: float, net: Any) -> None:
+        tick = time.perf_counter()
+        predictor = Predictor.of(net, run_cfg.model, ecfg, device)
+        summary, _, _ = evaluate_set(
+            predictor, data_root, "synthetic", ecfg, run_cfg.train.visible_radius, workers,
+            split="val",
+        )  # fmt: skip
+        curve.append(
+            {
+                "step": step,
+                "seconds": round(seconds, 3),
+                "views": summary["views"],
+                "views_without_grasps": summary["views_without_grasps"],
+                "grasps_per_view": summary["grasps_per_view"]["mean"],
+                "success": summary["sim_success"],
+                "success_zero": summary["counted_as_zero"]["sim_success"],
+                "coverage": summary["coverage"],
+                "evaluation_seconds": round(time.perf_counter() - tick, 3),
+            }
+        )
+
+    return evaluate
+
+
+def _log_curve(tracker: Any, run_id: str, curve: list[dict[str, Any]]) -> None:
+    """The validation curve into the run's MLflow metrics, at each point's step."""
+    for point in curve:
+        tracker.log_metrics(
+            run_id,
+            {
+                f"val/sim_success_{K}": point["success"][K],
+                f"val/sim_success_{K}_no_grasp_as_0": point["success_zero"][K],
+                "val/views_without_grasps": point["views_without_grasps"],
+                "val/grasps_per_view": point["grasps_per_view"],
+            },
+            point["step"],
+        )
+
+
+def _settings(run_cfg: Config) -> dict[str, Any]:
+    """The settings a budget run trades against each other, as it ran them."""
+    model, tc = run_cfg.model, run_cfg.train
+    return {
+        "points": model.points,
+        "npoint_factor": model.encoder.npoint_factor,
+        "width_factor": model.encoder.width_factor,
+        "m": model.l2g.m,
+        "nn": model.l2g.nn,
+        "batch_size": tc.batch_size,
+        "lr": tc.lr,
+        "lr_halve_every": tc.lr_halve_every,
+        "t_lr": tc.t_lr,
+        "sigma_floor": model.l2g.sigma_floor,
+    }
+
+
 def budget_run(
     config: Config,
     model: str,
@@ -180,9 +255,10 @@ def budget_run(
     force: bool = False,
 ) -> dict[str, Any]:
     """One run of the study (module docstring), written to <reports>/budget/<model>.<name>.json
-    and returned; a finished one with the same settings is read back instead."""
+    and returned; a finished one with the same settings is read back instead. (One function,
+    ~90 lines: identity, probe, step sizing, training with validation and the report read in
+    the order they run; each part is a helper already.)"""
     from l2g.device import flush_denormal_arithmetic, resolve_device
-    from l2g.evaluate import Predictor, evaluate_set
     from l2g.pipeline import cache_folder, pretrained_path, project_root
     from l2g.studies import annealed
     from l2g.tracking import git_commit
@@ -202,13 +278,9 @@ def budget_run(
         "config": dataclasses.asdict(cfg),
     }
     digest = params_hash(identity)
-    if path.is_file() and not force:
-        try:
-            done = json.loads(path.read_text())
-        except ValueError:
-            done = {}
-        if done.get("params_hash") == digest:
-            return done
+    done = None if force else _finished(path, digest)
+    if done is not None:
+        return done
     data_root = Path(data_root)
     cache = cache_folder(data_root)
     pretrained = pretrained_path(data_root) if MODELS[model][2] == "pretrained" else None
@@ -230,27 +302,7 @@ def budget_run(
     run_cfg = dataclasses.replace(cfg, train=tc)
     ecfg = dataclasses.replace(cfg.evaluate, views_per_object=budget.views_per_object)
     curve: list[dict[str, Any]] = []
-
-    def evaluate(step: int, seconds: float, net: Any) -> None:
-        tick = time.perf_counter()
-        predictor = Predictor.of(net, run_cfg.model, ecfg, device)
-        summary, _, _ = evaluate_set(
-            predictor, data_root, "synthetic", ecfg, tc.visible_radius, workers, split="val"
-        )
-        curve.append(
-            {
-                "step": step,
-                "seconds": round(seconds, 3),
-                "views": summary["views"],
-                "views_without_grasps": summary["views_without_grasps"],
-                "grasps_per_view": summary["grasps_per_view"]["mean"],
-                "success": summary["sim_success"],
-                "success_zero": summary["counted_as_zero"]["sim_success"],
-                "coverage": summary["coverage"],
-                "evaluation_seconds": round(time.perf_counter() - tick, 3),
-            }
-        )
-
+    evaluate = _validator(run_cfg, ecfg, device, data_root, workers, curve)
     with tempfile.TemporaryDirectory(prefix=f"l2g-budget-{key}-") as tmp:
         result = train(
             run_cfg, model, seed, data_root, Path(tmp) / "run", tracker,
@@ -262,17 +314,7 @@ def budget_run(
     for point in curve:
         point["val_loss"] = losses.get(point["step"])
     if tracker is not None and result.run_id:
-        for point in curve:
-            tracker.log_metrics(
-                result.run_id,
-                {
-                    f"val/sim_success_{K}": point["success"][K],
-                    f"val/sim_success_{K}_no_grasp_as_0": point["success_zero"][K],
-                    "val/views_without_grasps": point["views_without_grasps"],
-                    "val/grasps_per_view": point["grasps_per_view"],
-                },
-                point["step"],
-            )
+        _log_curve(tracker, result.run_id, curve)
     change = last_quarter_change(curve)
     report = {
         "run": key,
@@ -287,18 +329,7 @@ def budget_run(
         "steps": steps,
         # the loop's own clock at its last step (the training report rounds it to 0.1 s)
         "train_seconds": curve[-1]["seconds"] if curve else float(result.report["seconds"]),
-        "settings": {
-            "points": run_cfg.model.points,
-            "npoint_factor": run_cfg.model.encoder.npoint_factor,
-            "width_factor": run_cfg.model.encoder.width_factor,
-            "m": run_cfg.model.l2g.m,
-            "nn": run_cfg.model.l2g.nn,
-            "batch_size": tc.batch_size,
-            "lr": tc.lr,
-            "lr_halve_every": tc.lr_halve_every,
-            "t_lr": tc.t_lr,
-            "sigma_floor": run_cfg.model.l2g.sigma_floor,
-        },
+        "settings": _settings(run_cfg),
         "curve": curve,
         "last_quarter_change": change,
         "flat": change is not None and abs(change) <= FLAT + 1e-12,

@@ -289,7 +289,9 @@ def pretrain(
     progress: bool = True,
 ) -> PretrainResult:
     """The pretrain_deco stage (module docstring). cfg: l2g.config.PretrainConfig; deco: the
-    encoder to pretrain (the downstream models' DeCoConfig). Writes out_path atomically."""
+    encoder to pretrain (the downstream models' DeCoConfig). Writes out_path atomically.
+    (~95 lines: corpus, loop, metrics before and after, report and weights in the order they
+    run; the pretext step and metrics are their own functions.)"""
     from tqdm import tqdm
 
     from l2g.checkpoints import save_torch

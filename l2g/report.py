@@ -226,7 +226,9 @@ def render_markdown(
     pretraining: dict[str, Any] | None = None,
     timing: dict[str, Any] | None = None,
 ) -> str:
-    """reports/tables.md from the long-format rows (timing: reports/timing.json)."""
+    """reports/tables.md from the long-format rows (timing: reports/timing.json). (~95 lines:
+    Tables I and II as they print, a header, a row per model and variant; the other sections
+    are report_sections' functions.)"""
     index = {(r["table"], r["model"], r["metric"], str(r["k"])): r for r in rows}
     lines = [
         "# Results",

@@ -189,6 +189,24 @@ def evaluate_stage(
     )
 
 
+def _write_predictions(folder: Path, records: list[dict], rows: list[dict]) -> None:
+    """A test set's predictions, one npz per view under folder/predictions/ (the views no
+    longer evaluated removed), and the per-view rows as folder/views.json."""
+    keep = set()
+    for rec in records:
+        stem = f"{rec['object']}_v{rec['view']}"
+        keep.add(stem)
+        write_npz(
+            folder / "predictions" / f"{stem}.npz",
+            **{k: rec[k] for k in ("centres", "quaternions_wxyz", "widths", "scores")},
+            contacts=rec["contacts"],
+            cos=rec["cos"],
+            sim_outcome=rec["sim_outcome"],
+        )
+    _prune_folder(folder / "predictions", keep, ".npz")
+    write_json(folder / "views.json", rows)
+
+
 def evaluate_run(
     config: Config,
     model: str,
@@ -226,13 +244,8 @@ def evaluate_run(
         predictor.score_min = calibration["threshold"]
     also_at = ecfg.score_min if predictor.score_min < ecfg.score_min else None
     tracker = Tracker(root=project_root(reports_root))
-    described = {
-        "model": model,
-        "encoder": MODELS[model][1],
-        "encoder_init": MODELS[model][2],
-        "seed": seed,
-        **fields,
-    }
+    described = {"model": model, "encoder": MODELS[model][1],
+                 "encoder_init": MODELS[model][2], "seed": seed, **fields}  # fmt: skip
     tags = {
         "stage": "evaluate",
         "dvc_stage": dvc_stage,
@@ -248,15 +261,9 @@ def evaluate_run(
         out: dict[str, dict] = {}
         for test_set in test_sets:
             summary, rows, records = evaluate_set(
-                predictor,
-                Path(data_root),
-                test_set,
-                ecfg,
-                config.train.visible_radius,
-                workers=workers,
-                progress=progress,
-                also_at=also_at,
-            )
+                predictor, Path(data_root), test_set, ecfg, config.train.visible_radius,
+                workers=workers, progress=progress, also_at=also_at,
+            )  # fmt: skip
             summary = {
                 **described,
                 "run": name,
@@ -266,20 +273,7 @@ def evaluate_run(
                 "commit": git_commit(Path.cwd()),
                 "device": str(device),
             }
-            folder = Path(data_root) / "eval" / name / test_set
-            keep = set()
-            for rec in records:
-                stem = f"{rec['object']}_v{rec['view']}"
-                keep.add(stem)
-                write_npz(
-                    folder / "predictions" / f"{stem}.npz",
-                    **{k: rec[k] for k in ("centres", "quaternions_wxyz", "widths", "scores")},
-                    contacts=rec["contacts"],
-                    cos=rec["cos"],
-                    sim_outcome=rec["sim_outcome"],
-                )
-            _prune_folder(folder / "predictions", keep, ".npz")
-            write_json(folder / "views.json", rows)
+            _write_predictions(Path(data_root) / "eval" / name / test_set, records, rows)
             metrics_path = Path(reports_root) / "metrics" / f"{name}-{test_set}.json"
             write_json(metrics_path, summary)
             if record:

@@ -88,7 +88,8 @@ def timing_stage(
     ablation's L2G variants (keys l2g.<variant>) on the same test clouds, one after the other
     in this process, each after `timing.warmup` untimed runs; raw cloud to filtered grasps
     (`l2g.evaluate.Predictor`), GPNet scoring every proposal its algorithm forms.
-    reports/timing.json; one MLflow run per model in the experiment `timing`."""
+    reports/timing.json; one MLflow run per model in the experiment `timing`. (~90 lines:
+    most of it the report's and the MLflow run's fields, written out where they are made.)"""
     from l2g.config import MODELS
     from l2g.dataset import view_rng
     from l2g.device import flush_denormal_arithmetic, resolve_device
