@@ -191,7 +191,8 @@ def evaluate_stage(
 
 def _write_predictions(folder: Path, records: list[dict], rows: list[dict]) -> None:
     """A test set's predictions, one npz per view under folder/predictions/ (the views no
-    longer evaluated removed), and the per-view rows as folder/views.json."""
+    longer evaluated removed), and the per-view rows as folder/views.json, without their
+    inference times (the metrics file has their spread): the same bytes on a rerun."""
     keep = set()
     for rec in records:
         stem = f"{rec['object']}_v{rec['view']}"
@@ -204,7 +205,9 @@ def _write_predictions(folder: Path, records: list[dict], rows: list[dict]) -> N
             sim_outcome=rec["sim_outcome"],
         )
     _prune_folder(folder / "predictions", keep, ".npz")
-    write_json(folder / "views.json", rows)
+    write_json(
+        folder / "views.json", [{k: v for k, v in r.items() if k != "inference_ms"} for r in rows]
+    )
 
 
 def evaluate_run(
