@@ -90,7 +90,7 @@ _register_data_stage(
 )
 
 
-def _check_new_set_name(name: str) -> None:
+def check_new_set_name(name: str) -> None:
     """A new set's --name: a plain folder name under --data-root, not a built-in set or one
     of data/'s own folders (one exit-2 line otherwise)."""
     from l2g.pipeline import DATA_SETS
@@ -122,7 +122,7 @@ def data_import(
     from l2g.io import write_json
     from l2g.pipeline.objects import import_meshes, skipped_line
 
-    _check_new_set_name(name)
+    check_new_set_name(name)
     if scale is not None and not scale > 0:
         fail(f"--scale {scale}: must be > 0 (0.001 for meshes in millimetres)")
     if not mesh_dir.is_dir():
@@ -173,7 +173,7 @@ def data_import_released(
     from l2g.io import write_json
     from l2g.released import ReleasedError, import_released
 
-    _check_new_set_name(name)
+    check_new_set_name(name)
     cfg = read_config(params, profile)
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
     try:
