@@ -5,7 +5,6 @@ a trained network rebuilt from one (`model_from_checkpoint`); a file that cannot
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 from pathlib import Path
 from typing import Any
@@ -15,7 +14,7 @@ import torch
 from l2g.build import build_model
 from l2g.config import MODELS, Config, ModelConfig
 from l2g.device import flush_denormals_
-from l2g.io import write_bytes
+from l2g.io import save_torch
 from l2g.models.gpnet import (
     GPNet,
 )
@@ -30,15 +29,6 @@ CHECKPOINT_VERSION = 1
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot be used: unreadable, another model, an incompatible config."""
-
-
-def save_torch(path: str | Path, obj: Any) -> None:
-    """torch.save through memory, then atomically to `path`: the same bytes for the same
-    object (torch names the archive inside a file after the file, and the temporary file's
-    name is random)."""
-    buffer = io.BytesIO()
-    torch.save(obj, buffer)
-    write_bytes(path, buffer.getvalue())
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:

@@ -103,6 +103,19 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+def save_torch(path: str | os.PathLike, obj: Any) -> None:
+    """torch.save through memory, then atomically to `path`: the same bytes for the same
+    object (torch names the archive inside a file after the file, and the temporary file's
+    name is random). torch is imported here only: the module stays light."""
+    import io
+
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    write_bytes(path, buffer.getvalue())
+
+
 PACKAGE = Path(__file__).resolve().parent
 
 

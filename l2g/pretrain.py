@@ -294,8 +294,8 @@ def pretrain(
     run; the pretext step and metrics are their own functions.)"""
     from tqdm import tqdm
 
-    from l2g.checkpoints import save_torch
     from l2g.device import flush_denormals_, resolve_device
+    from l2g.io import save_torch
 
     device = resolve_device(cfg.device)
     tick = time.perf_counter()
