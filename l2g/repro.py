@@ -25,7 +25,7 @@ from pathlib import Path
 import yaml
 
 from l2g.config import ConfigError
-from l2g.io import atomic_path
+from l2g.io import write_bytes
 from l2g.params import load_config, profile_path
 
 DEFAULT = "default"
@@ -90,11 +90,6 @@ def where_results_are(root: Path, reports: Path | None = None) -> list[str]:
     )
     lines.append(f"dashboard:  l2g-exp ui, then http://127.0.0.1:5000 (store {root / 'mlflow.db'})")
     return lines
-
-
-def write_bytes(path: Path, data: bytes) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
 
 
 @contextlib.contextmanager
