@@ -1,4 +1,7 @@
-# Tests: the whole chain in seconds. Overrides params.yaml.
+# Tests: the whole chain in about 3 minutes. Overrides params.yaml. Every stage family runs,
+# each as few times as covers its code: the main models of the default profile, one run per
+# study (the ablation's FPS, one M, one nn, GPNet at one fraction); most of a stage's cost
+# here is its process start, so stages, not sizes, set the chain's time.
 profile: smoke
 paths:
   data: data/profiles/smoke
@@ -43,7 +46,7 @@ pretrain:
   batch_size: 4
 train:
   models: [l2g, gpnet]
-  deco_models: [l2g_deco, l2g_deco_scratch, gpnet_deco]
+  deco_models: [l2g_deco, gpnet_deco]  # the control's training: tests/test_train.py
   steps: 12
   batch_size: 2
   lr_halve_every: 6
@@ -61,8 +64,11 @@ timing:
   warmup: 1
 studies:
   steps: 6
+  ablation: [fps]
+  models: [l2g]
   m: [12]
   nn: [4]
+  fraction_models: [gpnet]
   fractions: [0.5]
 budget:
   seconds: 2.0

@@ -201,7 +201,7 @@ def test_bench_infer_json(smoke_repo: Path):
         ["l2g-exp", "bench", "infer", "--json", "--views", "1", "--profile", "smoke"], smoke_repo
     )
     result = json.loads(out.stdout)
-    assert set(result) == {"l2g", "gpnet", "l2g_deco", "l2g_deco_scratch", "gpnet_deco"}
+    assert set(result) == {"l2g", "gpnet", "l2g_deco", "gpnet_deco"}
     for name, timing in result.items():
         assert {"median_ms", "min_ms", "max_ms", "points", "weights"} <= set(timing)
         assert timing["points"] == 512 and timing["min_ms"] > 0
@@ -225,17 +225,15 @@ def test_deco_models_pretraining_and_their_rows(smoke_repo: Path):
     for when in ("before", "after"):
         assert pre[when]["noise"] > 0 and 0.0 <= pre[when]["view_match"] <= 1.0
     verify_rrd(smoke_repo / SMOKE_REPORTS / "recordings" / "pretrain-deco.rrd")
-    for model, init in (("l2g_deco", "pretrained"), ("l2g_deco_scratch", "scratch")):
-        t = json.loads((smoke_repo / SMOKE_REPORTS / "train" / f"{model}-0.json").read_text())
-        assert t["encoder"]["kind"] == "deco" and t["encoder"]["init"] == init
-        assert t["encoder"]["frozen"] is True
-        for test_set in ("synthetic", "external"):
-            m = json.loads(
-                (smoke_repo / SMOKE_REPORTS / "metrics" / f"{model}-0-{test_set}.json").read_text()
-            )
-            assert m["model"] == model and m["encoder"] == "deco" and m["encoder_init"] == init
+    t = json.loads((smoke_repo / SMOKE_REPORTS / "train" / "l2g_deco-0.json").read_text())
+    assert t["encoder"] == {**t["encoder"], "kind": "deco", "init": "pretrained", "frozen": True}
+    for test_set in ("synthetic", "external"):
+        m = json.loads(
+            (smoke_repo / SMOKE_REPORTS / "metrics" / f"l2g_deco-0-{test_set}.json").read_text()
+        )
+        assert (m["model"], m["encoder"], m["encoder_init"]) == ("l2g_deco", "deco", "pretrained")
     text = (smoke_repo / SMOKE_REPORTS / "tables.md").read_text()
-    assert "| L2G+DeCo |" in text and "| L2G+DeCo, untrained (control) |" in text
+    assert "| L2G+DeCo |" in text
     assert "## DeCo pretraining" in text and "measured by the authors" in text
     assert text.index("| L2G |") < text.index("| L2G+DeCo |")
 
@@ -268,8 +266,8 @@ def test_gpnet_models_are_trained_evaluated_and_tabled(smoke_repo: Path):
 
 def test_timing_study_times_every_model_on_the_same_clouds(smoke_repo: Path):
     timing = json.loads((smoke_repo / SMOKE_REPORTS / "timing.json").read_text())
-    models = {"l2g", "gpnet", "l2g_deco", "l2g_deco_scratch", "gpnet_deco"}
-    variants = {"l2g.no_sample", "l2g.fps", "l2g.no_proj"}  # the ablation's, at its budget
+    models = {"l2g", "gpnet", "l2g_deco", "gpnet_deco"}
+    variants = {"l2g.fps"}  # the ablation's (the smoke profile's one variant), at its budget
     assert set(timing["models"]) == models | variants and timing["test_set"] == "synthetic-test"
     for key in variants:
         entry = timing["models"][key]

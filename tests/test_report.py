@@ -238,3 +238,11 @@ def test_headline_holds_the_main_runs_figures_only() -> None:
     assert set(row) == {*(f"{b}@{k}" for b in ("success", "coverage") for k in KS),
                         "empty_views", "grasps_per_view", "ms", "score_min", "success@10_authors",
                         "empty_views_authors"}  # fmt: skip
+
+
+def test_the_deco_control_has_its_own_row_after_the_trained_deco_model() -> None:
+    runs = [metrics("l2g", 0.6), metrics("l2g_deco", 0.7), metrics("l2g_deco_scratch", 0.4)]
+    text = report.render_markdown(report.table_rows(runs), runs, [], "p", "c")
+    assert "| L2G+DeCo | 70.0 |" in text and "| L2G+DeCo, untrained (control) | 40.0 |" in text
+    assert text.index("| L2G |") < text.index("| L2G+DeCo |")
+    assert text.index("| L2G+DeCo |") < text.index("| L2G+DeCo, untrained (control) |")
