@@ -141,6 +141,8 @@ stages:
       - l2g/tracking.py
       - l2g/recording.py
       - l2g/studies.py
+      - l2g/plateau.py  # the plateau check, measured as the run trains (the evaluation's code
+                        # and keys are not deps: a finished run keeps its points, l2g/plateau.py)
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
       - ${paths.data}/synthetic/grasps
@@ -207,6 +209,7 @@ stages:
       - l2g/tracking.py
       - l2g/recording.py
       - l2g/studies.py
+      - l2g/plateau.py
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
       - ${paths.data}/synthetic/grasps

@@ -8,6 +8,7 @@ stages:
     cmd: l2g-exp budget
     deps:
       - l2g/budget.py
+      - l2g/plateau.py
       - l2g/train.py
       - l2g/losses.py
       - l2g/evaluate.py

@@ -30,7 +30,6 @@ import dataclasses
 import json
 import math
 import tempfile
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -39,10 +38,9 @@ import numpy as np
 
 from l2g.config import MODELS, BudgetSetting, Config, ConfigError
 from l2g.io import write_json, write_text
+from l2g.plateau import FLAT, K, last_quarter_change, validation_point
 from l2g.tracking import params_hash
 
-FLAT = 0.03  # the plateau test: the last quarter changes validation success@10 by at most this
-K = "10"  # the k of the budget's headline figure, validation simulation success@10
 MAX_STEPS_FACTOR = 50  # a budget run takes at most this many times the main runs' steps
 
 
@@ -130,18 +128,6 @@ def sized_steps(
     return every * evals, every
 
 
-def last_quarter_change(curve: Sequence[dict[str, Any]]) -> float | None:
-    """Validation success@10 (views without a grasp as zero) at the end of a run minus at
-    three quarters of it (the latest evaluation at or before 3/4 of the steps)."""
-    if len(curve) < 2:
-        return None
-    end = curve[-1]
-    at = [p for p in curve[:-1] if p["step"] <= 0.75 * end["step"] + 1e-9]
-    if not at:
-        return None
-    return end["success_zero"][K] - at[-1]["success_zero"][K]
-
-
 def _probe(
     cfg: Config, model: str, seed: int, data_root: Path, cache: Path, pretrained: Path | None
 ) -> float:
@@ -182,30 +168,14 @@ def _validator(
     run_cfg: Config, ecfg: Any, device: Any, data_root: Path, workers: int, curve: list
 ) -> Callable[[int, float, Any], None]:
     """The training loop's on_checkpoint: the network evaluated on the validation objects at
-    that step, as a point of `curve` (success@k, empty views counted as zero too, coverage,
-    grasps per view, the evaluation's own time)."""
-    from l2g.evaluate import Predictor, evaluate_set
+    that step (`l2g.plateau.validation_point`), appended to `curve`."""
 
     def evaluate(step: int, seconds: float, net: Any) -> None:
-        tick = time.perf_counter()
-        predictor = Predictor.of(net, run_cfg.model, ecfg, device)
-        summary, _, _ = evaluate_set(
-            predictor, data_root, "synthetic", ecfg, run_cfg.train.visible_radius, workers,
-            split="val",
-        )  # fmt: skip
-        curve.append(
-            {
-                "step": step,
-                "seconds": round(seconds, 3),
-                "views": summary["views"],
-                "views_without_grasps": summary["views_without_grasps"],
-                "grasps_per_view": summary["grasps_per_view"]["mean"],
-                "success": summary["sim_success"],
-                "success_zero": summary["counted_as_zero"]["sim_success"],
-                "coverage": summary["coverage"],
-                "evaluation_seconds": round(time.perf_counter() - tick, 3),
-            }
+        radius = run_cfg.train.visible_radius
+        point = validation_point(
+            step, seconds, net, run_cfg.model, ecfg, radius, device, data_root, workers
         )
+        curve.append(point)
 
     return evaluate
 

@@ -4,6 +4,7 @@ table and the training runs."""
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 from collections.abc import Sequence
 from typing import Any
@@ -265,20 +266,38 @@ def timing_lines(timing: dict[str, Any] | None) -> list[str]:
 def training_lines(training: Sequence[dict[str, Any]]) -> list[str]:
     """The Training table: every run (main and study), its budget and final losses; seconds
     are the optimiser steps', precomputed the once-per-view encoder features and GPNet
-    labels (0 when the per-view cache already held them)."""
+    labels (0 when the per-view cache already held them); the plateau check of the main runs
+    (`l2g.plateau`): validation success@10 at three quarters of the steps and at the end."""
     if not training:
         return []
+    checked = [t["plateau"] for t in training if t.get("plateau")]
+    views = max((c["views"] for c in checked), default=0)
     lines = [
         "## Training",
         "",
+        *(
+            [
+                "Plateau check (main runs): simulation success@10 on the validation objects "
+                f"({views} views; views without a grasp counted as zero, at the authors' 0.5) "
+                "at the last checkpoint at or before three quarters of the steps and at the "
+                f"end; a run is flat when the last quarter changed it by at most "
+                f"{100 * checked[0]['flat_within']:.0f} points (one view is "
+                f"{100 / max(1, views):.1f}). Study runs are not checked (README: the studies).",
+                "",
+            ]
+            if checked
+            else []
+        ),
         "| run | encoder | steps | batch | points | seconds | precomputed (s) | s/step | "
         "sigma at floor from step | final loss | val loss | val classifier acc / recall | "
-        "val predictions within 10 mm / 15 deg of a positive |",
-        "|---" * 13 + "|",
+        "val predictions within 10 mm / 15 deg of a positive | "
+        "val success@10 at 3/4 -> end (last quarter) |",
+        "|---" * 14 + "|",
     ]
     nan = float("nan")
     for t in training:
         val = t.get("val", {})
+        classifier = "val_cls_acc" in val and math.isfinite(val["val_cls_acc"])
         enc = t.get("encoder", {"kind": "pointnet2", "init": "scratch", "frozen": False})
         cells = [
             t.get("run", f"{t['model']}-{t['seed']}"),
@@ -292,9 +311,23 @@ def training_lines(training: Sequence[dict[str, Any]]) -> list[str]:
             str(t.get("sigma_floor_step") or "-"),
             f"{t['final'].get('loss', nan):.3f}",
             f"{val.get('val_loss', nan):.3f}",
-            f"{100 * val.get('val_cls_acc', nan):.1f}% / "
-            f"{100 * val.get('val_cls_recall', nan):.1f}%",
+            f"{100 * val['val_cls_acc']:.1f}% / {100 * val.get('val_cls_recall', nan):.1f}%"
+            if classifier
+            else "-",  # GPNet has no grasp classifier over annotations: none to score
             f"{100 * val['val_pred_match']:.1f}%" if "val_pred_match" in val else "-",
+            _plateau_cell(t.get("plateau")),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return lines + [""]
+
+
+def _plateau_cell(plateau: dict[str, Any] | None) -> str:
+    """ "62.5 -> 65.6 (+3.1, flat)", the end alone without a three-quarter point, "-" unchecked."""
+    if not plateau or not plateau["points"]:
+        return "-"
+    points = [f"{100 * p['success_zero']:.1f}" for p in plateau["points"]]
+    change = plateau["last_quarter_change"]
+    if change is None:
+        return points[-1]
+    verdict = "flat" if plateau["flat"] else "not flat"
+    return f"{points[0]} -> {points[-1]} ({100 * change:+.1f}, {verdict})"

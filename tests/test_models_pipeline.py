@@ -452,3 +452,27 @@ def test_the_authors_threshold_is_the_prefix_of_the_calibrated_predictions(smoke
         (smoke_repo / SMOKE_REPORTS / "metrics" / "gpnet-0-synthetic.json").read_text()
     )
     assert gpnet["calibration"] is None and gpnet["score_min"] == config.evaluate.score_min
+
+
+def test_main_runs_are_checked_for_their_plateau_on_the_validation_objects(smoke_repo: Path):
+    """The plateau check evaluated every main run on the validation objects at its last
+    checkpoint at or before 3/4 of its steps (5 of 12) and at its end; the study runs not."""
+    ds = DataSet(smoke_repo / SMOKE_DATA / "synthetic")
+    views = 2 * len(ds.objects("val"))  # every view: the smoke profile's views_per_object 0
+    for model in ("l2g", "gpnet", "l2g_deco", "gpnet_deco"):
+        t = json.loads((smoke_repo / SMOKE_REPORTS / "train" / f"{model}-0.json").read_text())
+        plateau = t["plateau"]
+        assert [p["step"] for p in plateau["points"]] == [5, 12], model
+        assert plateau["views"] == views and plateau["flat_within"] == 0.03
+        for p in plateau["points"]:
+            assert 0.0 <= p["success_zero"] <= 1.0 and 0 <= p["views_without_grasps"] <= views
+        change = plateau["points"][1]["success_zero"] - plateau["points"][0]["success_zero"]
+        assert plateau["last_quarter_change"] == pytest.approx(change, abs=1e-4)
+        kept = json.loads(
+            (smoke_repo / SMOKE_DATA / "runs" / f"{model}-0" / "plateau.json").read_text()
+        )
+        assert kept["steps"] == [5, 12]
+    ref = json.loads((smoke_repo / SMOKE_REPORTS / "train" / "l2g.ref-0.json").read_text())
+    assert "plateau" not in ref
+    text = (smoke_repo / SMOKE_REPORTS / "tables.md").read_text()
+    assert "val success@10 at 3/4 -> end (last quarter)" in text and "Plateau check" in text

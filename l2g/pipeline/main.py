@@ -33,7 +33,7 @@ def model_stage_main(stage: str, argv: list[str]) -> None:
         raise SystemExit(f"usage: python stages/{stage}.py MODEL SEED")
     model, seed = argv[0], int(argv[1])
     if stage == "train":
-        train_stage(config, model, seed, data, reports)
+        train_stage(config, model, seed, data, reports, workers=default_workers())
     elif stage == "evaluate":
         evaluate_stage(config, model, seed, data, reports, workers=default_workers())
     else:

@@ -67,10 +67,13 @@ def train_stage(
     data_root: Path = Path("data"),
     reports_root: Path = Path("reports"),
     progress: bool = True,
+    workers: int = 1,
 ) -> dict:
     """Train one (model, seed) into data/runs/<run>/checkpoint.pt (resuming an interrupted
     run), log it to MLflow, write reports/train/<run>.json and the training curves as
-    reports/recordings/train-<run>.rrd."""
+    reports/recordings/train-<run>.rrd. The run is evaluated on the validation objects at
+    three quarters of its steps and at its end, the plateau check (`l2g.plateau`), with
+    `workers` simulation processes."""
     from l2g.studies import main_fields
 
     name = run_name(model, seed)
@@ -85,6 +88,7 @@ def train_stage(
         reports_root,
         progress,
         recording=True,
+        plateau_workers=workers,
     )
 
 
@@ -99,22 +103,32 @@ def _train_run(
     reports_root: Path,
     progress: bool,
     recording: bool = False,
+    plateau_workers: int | None = None,
 ) -> dict:
     """One training run into data/runs/<name>/: MLflow (experiment fields["study"]), its
     report reports/train/<name>.json with the study fields and, with recording, the training
-    curves as reports/recordings/train-<name>.rrd."""
+    curves as reports/recordings/train-<name>.rrd. With plateau_workers, the plateau check
+    (`l2g.plateau.PlateauCheck`, its points in data/runs/<name>/plateau.json) runs at the
+    checkpoints and its summary is the report's "plateau"."""
     from l2g.config import MODELS
+    from l2g.device import resolve_device
+    from l2g.plateau import PlateauCheck
     from l2g.recording import record_scalars
     from l2g.tracking import Tracker
     from l2g.train import train
 
     tracker = Tracker(root=project_root(reports_root))
+    run_dir = Path(data_root) / "runs" / name
+    check = None
+    if plateau_workers is not None:
+        device = resolve_device(config.train.device)
+        check = PlateauCheck(config, device, data_root, run_dir / "plateau.json", plateau_workers)
     result = train(
         config,
         model,
         seed,
         Path(data_root),
-        Path(data_root) / "runs" / name,
+        run_dir,
         tracker,
         tags={"dvc_stage": dvc_stage, "study": str(fields["study"])},
         progress=progress,
@@ -122,6 +136,7 @@ def _train_run(
         experiment=study_experiments(str(fields["study"]))[0],
         label=name,
         cache=cache_folder(data_root),
+        on_checkpoint=check,
     )
     report = {
         **result.report,
@@ -130,6 +145,9 @@ def _train_run(
         "mlflow_run_id": result.run_id,
         "commit": git_commit(Path.cwd()),
     }
+    if check is not None:
+        report["plateau"] = check.summary()
+        check.log(tracker, result.run_id)
     write_json(Path(reports_root) / "train" / f"{name}.json", report)
     if recording:
         path = Path(reports_root) / "recordings" / f"train-{name}.rrd"
