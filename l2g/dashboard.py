@@ -74,18 +74,27 @@ def browser_url(host: str, port: int) -> str:
 
 
 def server_command(root: Path, host: str, port: int) -> list[str]:
-    """`mlflow server` over the store under `root` (or $MLFLOW_TRACKING_URI), one worker."""
+    """`mlflow server` over the store under `root` (or the SQLite file $MLFLOW_TRACKING_URI
+    names), one worker; DashboardError when $MLFLOW_TRACKING_URI is a server already."""
     from l2g.tracking import artifact_root, tracking_uri
 
+    uri = tracking_uri(root)
+    artifacts = artifact_root(root, uri)
+    if artifacts is None:
+        raise DashboardError(
+            f"MLFLOW_TRACKING_URI={uri} is a tracking server, which is its own dashboard: open "
+            "it in a browser (`l2g-exp ui` serves a SQLite store; unset the variable for the "
+            "project's own)"
+        )
     return [
         sys.executable,
         "-m",
         "mlflow",
         "server",
         "--backend-store-uri",
-        tracking_uri(root),
+        uri,
         "--default-artifact-root",
-        artifact_root(root).as_uri(),
+        artifacts.as_uri(),
         "--host",
         host,
         "--port",
@@ -232,8 +241,9 @@ def serve(
     the main thread: it installs the two signal handlers for its duration."""
     from l2g.tracking import repo_root, tracking_uri
 
-    check_port_free(host, port)
     root = repo_root(root)
+    command = server_command(root, host, port)
+    check_port_free(host, port)
     url = browser_url(host, port)
     stop = threading.Event()
 
@@ -245,7 +255,7 @@ def serve(
     env = dict(os.environ)
     env.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
     env.setdefault("MLFLOW_SERVER_ENABLE_JOB_EXECUTION", JOB_EXECUTION)
-    server = ServerGroup(server_command(root, host, port), env=env)
+    server = ServerGroup(command, env=env)
     try:
         echo(f"MLflow store {tracking_uri(root)}")
         if server.wait_until_answers(f"{url}/health", timeout, stop):

@@ -27,6 +27,7 @@ import yaml
 from l2g.config import ConfigError
 from l2g.io import write_bytes
 from l2g.params import load_config, profile_path
+from l2g.tracking import local_store, tracking_uri
 
 DEFAULT = "default"
 
@@ -88,7 +89,11 @@ def where_results_are(root: Path, reports: Path | None = None) -> list[str]:
     lines.append(
         f"recordings: {reports / 'recordings'}/ ({len(recordings)} .rrd; l2g-exp view FILE)"
     )
-    lines.append(f"dashboard:  l2g-exp ui, then http://127.0.0.1:5000 (store {root / 'mlflow.db'})")
+    store = tracking_uri(root)
+    if local_store(store) is None:
+        lines.append(f"dashboard:  {store} (MLFLOW_TRACKING_URI)")
+    else:
+        lines.append(f"dashboard:  l2g-exp ui, then http://127.0.0.1:5000 (store {store})")
     return lines
 
 

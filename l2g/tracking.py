@@ -3,7 +3,10 @@
 The store is `sqlite:///<repo root>/mlflow.db` with artifacts under `<repo root>/mlartifacts/`,
 both absolute, found from the repository root, so that runs made by `dvc exp run` in DVC's
 temporary copies (.dvc/tmp/exps/...) land in the repository's own store. MLFLOW_TRACKING_URI
-points it anywhere else (a server, for parallel queues: SQLite serialises writers).
+points it anywhere else, for every stage and command alike: another SQLite file (its artifacts
+in mlartifacts/ beside it) or a tracking server (`http://host:5000`, for several machines or
+parallel queues: SQLite serialises writers), whose experiments keep their artifacts wherever
+the server's artifact root is (nothing is written under the repository).
 
 Runs are written through `MlflowClient` with explicit run ids, never through the global
 "active run", so a training run interrupted and resumed continues the same MLflow run.
@@ -89,8 +92,16 @@ def tracking_uri(root: str | Path | None = None) -> str:
     return f"sqlite:///{repo_root(root) / 'mlflow.db'}"
 
 
-def artifact_root(root: str | Path | None = None) -> Path:
-    return repo_root(root) / "mlartifacts"
+def local_store(uri: str) -> Path | None:
+    """The SQLite file of a `sqlite:///` tracking URI; None for a server or any other store."""
+    return Path(uri.removeprefix("sqlite:///")) if uri.startswith("sqlite:///") else None
+
+
+def artifact_root(root: str | Path | None = None, uri: str | None = None) -> Path | None:
+    """Where a local store's artifacts go: mlartifacts/ beside its SQLite file (the repository
+    root for the project's own store). None for a server: its own artifact root holds them."""
+    db = local_store(uri or tracking_uri(root))
+    return None if db is None else db.parent / "mlartifacts"
 
 
 def git_commit(cwd: str | Path | None = None) -> str:
@@ -145,10 +156,10 @@ class Tracker:
 
         self.root = repo_root(root)
         self.uri = uri or tracking_uri(self.root)
-        if not self.uri.startswith("sqlite:///"):
+        db = local_store(self.uri)
+        if db is None:
             self.client = MlflowClient(tracking_uri=self.uri)
             return
-        db = Path(self.uri.removeprefix("sqlite:///"))
         db.parent.mkdir(parents=True, exist_ok=True)
         with open(db.with_name(db.name + ".lock"), "a") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
@@ -156,8 +167,9 @@ class Tracker:
             self.client.search_experiments(max_results=1)
 
     def experiment_id(self, study: str) -> str:
-        """The id of the study's experiment, created with its artifacts under mlartifacts/ as a
-        model-training experiment (EXPERIMENT_KIND); an existing one without a kind gets it."""
+        """The id of the study's experiment, created as a model-training experiment
+        (EXPERIMENT_KIND) with its artifacts under the store's mlartifacts/ (a server: under the
+        server's artifact root); an existing one without a kind gets the tag."""
         if study not in EXPERIMENTS:
             raise ValueError(f"unknown study {study!r}; expected one of {EXPERIMENTS}")
         found = self.client.get_experiment_by_name(study)
@@ -167,7 +179,8 @@ class Tracker:
                     found.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND
                 )
             return found.experiment_id
-        location = (artifact_root(self.root) / study).as_uri()
+        folder = artifact_root(self.root, self.uri)
+        location = None if folder is None else (folder / study).as_uri()
         return self.client.create_experiment(
             study, artifact_location=location, tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND}
         )
