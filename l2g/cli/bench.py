@@ -219,4 +219,37 @@ def bench_step(
             )
 
 
+@bench_app.command("scale")
+def bench_scale(
+    params: Path = ParamsOpt,
+    profile: str = typer.Option("paper", "--profile", help="The profile costed (its sizes)."),
+    reports_root: Path = typer.Option(
+        Path("reports"),
+        "--reports-root",
+        file_okay=False,
+        help="The run whose stage reports give the per-unit costs (reports/data, timing.json).",
+    ),
+    grasps_per_view: float = typer.Option(
+        100.0, min=1.0, help="Simulated grasps per evaluated view (assumed: not measured)."
+    ),
+    gpu_shapes_per_s: float = typer.Option(
+        3.1, min=0.01, help="Training shapes a second on one GPU (assumed: the authors')."
+    ),
+    workers: list[int] = typer.Option([1, 8, 64], "--workers", min=1, help="Worker cores."),
+    gpus: list[int] = typer.Option([1, 8], "--gpus", min=1, help="GPUs."),
+) -> None:
+    """A profile's wall time on paper (l2g/scale.py): its units of work x the per-unit costs
+    measured here, over worker cores (objects, rendering, annotation, evaluation) and GPUs
+    (training, at an assumed GPU speed), as two Markdown tables."""
+    from l2g.scale import measured_rates, table
+
+    cfg = read_config(params, profile)
+    try:
+        rates = measured_rates(reports_root, grasps_per_view, gpu_shapes_per_s)
+        text = table(cfg, rates, workers, gpus)
+    except ValueError as err:
+        fail(str(err))
+    typer.echo(text)
+
+
 # ------------------------------------------------------------------ models
