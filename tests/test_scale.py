@@ -48,17 +48,15 @@ def test_each_part_is_its_units_times_its_cost(smoke) -> None:
     # run also predicts the 6 validation views (its threshold's calibration)
     sim = {"synthetic": 6 * 10 / 10, "external": 4 * 10 / 20}
     main = {  # predictions x seconds + simulation, both sets
-        "l2g": 16 * 0.5, "gpnet": 10 * 2.0, "l2g_deco": 16 * 1.0, "l2g_deco_scratch": 16 * 1.0,
-        "gpnet_deco": 10 * 4.0,
+        "l2g": 16 * 0.5, "gpnet": 10 * 2.0, "l2g_deco": 16 * 1.0, "gpnet_deco": 10 * 4.0,
     }  # fmt: skip
-    studies = {  # the synthetic test split only: 7 L2G runs, 4 L2G+DeCo, one each of GPNet's
-        "l2g": 7 * (12 * 0.5), "l2g_deco": 4 * (12 * 1.0), "gpnet": 6 * 2.0, "gpnet_deco": 6 * 4.0
-    }  # fmt: skip
-    evaluation = sum(main.values()) + 5 * sum(sim.values())
-    evaluation += sum(studies.values()) + 13 * sim["synthetic"]
+    # the synthetic test split only: 4 L2G runs (reference, FPS, one M, one nn), GPNet at 0.5
+    studies = {"l2g": 4 * (12 * 0.5), "gpnet": 6 * 2.0}
+    evaluation = sum(main.values()) + 4 * sum(sim.values())
+    evaluation += sum(studies.values()) + 5 * sim["synthetic"]
     assert got["evaluation"] == pytest.approx(evaluation)
-    # 5 main runs x 12 steps + 13 study runs x 6 steps, batch 2, at 2 shapes a second
-    assert got["training"] == pytest.approx((5 * 12 + 13 * 6) * 2 / 2.0)
+    # 4 main runs x 12 steps + 5 study runs x 6 steps, batch 2, at 2 shapes a second
+    assert got["training"] == pytest.approx((4 * 12 + 5 * 6) * 2 / 2.0)
     assert got["DeCo pretraining"] == pytest.approx(4 * 4 / 2.0)
 
 
@@ -79,10 +77,10 @@ def test_the_table_shows_the_arithmetic_and_divides_by_the_workers(smoke) -> Non
         "| annotation | 810 trials / 10 trials/s + 180 trials / 20 trials/s | 1.5 min | 7 s |"
         in text
     )
-    assert "18 runs (5 main x 12 steps, 13 study runs 78) x batch 2 / 2 shapes/s" in text
-    # 2 GPUs: the pretraining (8 s), the 11 runs that need not wait for it, the 7 that do;
-    # 146 s of work in 74 s
-    assert text.endswith("| **2.4 min** | **74 s** |")
+    assert "9 runs (4 main x 12 steps, 5 study runs 30) x batch 2 / 2 shapes/s" in text
+    # 2 GPUs: the pretraining (8 s) and the 2 runs that wait for it on one, the 7 that need
+    # not on both; 86 s of work in 44 s
+    assert text.endswith("| **86 s** | **44 s** |")
     assert "| 1 GPU | 2 GPUs |" in text and "| 13 workers |" in text
     for seconds, words in (
         (40, "40 s"),
