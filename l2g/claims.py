@@ -18,6 +18,7 @@ Verdict rule, written down before any number is seen:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -112,6 +113,21 @@ def detectable(low: float, high: float, level: float = 0.95, power: float = POWE
     z_level = NormalDist().inv_cdf(0.5 + level / 2.0)
     se = (high - low) / (2.0 * z_level)
     return float((z_level + NormalDist().inv_cdf(power)) * se)
+
+
+def objects_to_decide(
+    estimate: float, low: float, high: float, objects: int, bound: float = 0.0, same: bool = False
+) -> int | None:
+    """The test objects at which an effect of this estimate's size would be decided with
+    probability POWER: the detectable difference shrinks as 1 / sqrt(objects), so it reaches
+    the estimate's distance from the verdict's bound (`bound`: 0 for a 'greater' claim, a
+    timing claim's threshold; with `same`, +-MARGIN) at objects x (detectable / distance)^2.
+    A projection from this test set's spread, not a promise; None when the estimate sits on
+    the bound (no size decides it)."""
+    distance = abs(abs(estimate) - MARGIN) if same else abs(estimate - bound)
+    if distance <= 1e-12 or objects < 1:
+        return None
+    return int(math.ceil(objects * (detectable(low, high) / distance) ** 2))
 
 
 def verdict(low: float, high: float, threshold: float) -> str:
@@ -372,9 +388,11 @@ def check_paper_claim(
                              "verdict": INCONCLUSIVE})  # fmt: skip
                 continue
             rule = verdict(low, high, 0.0) if claim.kind == "greater" else same_verdict(low, high)
+            kept, same = _kept(parts), claim.kind != "greater"
+            decide = objects_to_decide(estimate, low, high, kept, same=same)
             rows.append({**row, "estimate": estimate, "low": low, "high": high,
-                         "detectable": detectable(low, high), "objects": _kept(parts),
-                         "verdict": rule})  # fmt: skip
+                         "detectable": detectable(low, high), "objects": kept,
+                         "to_decide": decide, "verdict": rule})  # fmt: skip
     return {
         "id": claim.id,
         "claim": claim.text,

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from l2g.claims import (
+    INCONCLUSIVE,
     MARGIN,
     POWER,
     SWEPT,
@@ -21,6 +22,7 @@ from l2g.claims import (
     bootstrap,
     check_paper_claim,
     detectable,
+    objects_to_decide,
     study_of,
     sweep_defaults,
     swept_values,
@@ -216,6 +218,8 @@ def check_timing_claim(
     return {**row, "threshold": claim.threshold, "verdict": rule,
             "per_k": [{"k": None, "estimate": estimate, "low": low, "high": high,
                        "detectable": detectable(low, high), "objects": len(fast),
+                       "to_decide": objects_to_decide(estimate, low, high, len(fast),
+                                                      claim.threshold),
                        "verdict": rule}]}  # fmt: skip
 
 
@@ -237,7 +241,11 @@ RULES = (
     f"size: the smallest true difference it would find with {100 * POWER:.0f}% probability, "
     "(1.96 + 0.84) x the standard error its own interval shows; an effect smaller than that "
     "is left inconclusive here, whether or not it is real (more test objects shrink it as "
-    "1 / sqrt(objects))."
+    "1 / sqrt(objects)). 'To decide' projects that to the test objects (clouds, for a timing "
+    "claim) at which an effect of the size measured would be decided with the same "
+    "probability, objects x (detectable / distance to the verdict's bound)^2: for an "
+    "inconclusive row, how much larger the test set would have to be; a projection from this "
+    "test set's spread, not a promise."
 )
 
 
@@ -253,12 +261,12 @@ def claims_markdown(rows: Sequence[Mapping[str, Any]], profile: str, commit: str
         RULES,
         "",
         "| claim | section | setting, k | ours | 95% interval | detectable | objects "
-        "| verdict there | verdict |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| to decide | verdict there | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         if not row["per_k"]:
-            lines.append(f"| {row['claim']} | {row['section']} | | | | | | | {row['verdict']} "
+            lines.append(f"| {row['claim']} | {row['section']} | | | | | | | | {row['verdict']} "
                          f"({row.get('reason', '')}) |")  # fmt: skip
             continue
         scale, unit = (1.0, "") if row.get("kind") == "ratio" else (100.0, " pts")
@@ -276,11 +284,18 @@ def claims_markdown(rows: Sequence[Mapping[str, Any]], profile: str, commit: str
             lines.append(
                 f"| {row['claim'] if first else ''} | {row['section'] if first else ''} | "
                 f"{at} | {ours} | {interval} | {power} | {r.get('objects', '')} | "
-                f"{r['verdict']} | {row['verdict'] if first else ''} |"
+                f"{_to_decide(r)} | {r['verdict']} | {row['verdict'] if first else ''} |"
             )
     lines += ["", "## Not reproduced", ""]
     lines += [f"- {what}: {why}." for what, why in NOT_REPRODUCED]
     return "\n".join(lines) + "\n"
+
+
+def _to_decide(r: Mapping[str, Any]) -> str:
+    """The projected test size of an inconclusive row ("-" for a decided one, blank unknown)."""
+    if r["verdict"] != INCONCLUSIVE:
+        return "-"
+    return "" if r.get("to_decide") is None else str(r["to_decide"])
 
 
 def all_claims(

@@ -317,5 +317,36 @@ def test_claims_table_states_the_detectable_difference_and_the_objects() -> None
     assert at_k["objects"] == 40
     assert 0.05 < at_k["detectable"] < 0.25  # about 2.8 x 0.28 / sqrt(40) = 0.12
     text = claims_markdown([row], "p", "c")
-    assert "| detectable | objects |" in text
-    assert f"{100 * at_k['detectable']:.2f} pts | 40 |" in text
+    assert "| detectable | objects | to decide |" in text
+    decided = "-" if at_k["verdict"] != "inconclusive" else str(at_k["to_decide"])
+    assert f"{100 * at_k['detectable']:.2f} pts | 40 | {decided} |" in text
+
+
+def test_objects_to_decide_projects_the_test_size_that_finds_the_effect() -> None:
+    """The projection: detectable x sqrt(objects / n') reaches the effect's distance from the
+    bound at n'; at that size a real effect of that size is found about POWER of the time."""
+    from l2g.claims import MARGIN, detectable, objects_to_decide, verdict
+
+    se = 0.05 / 1.959964  # an interval of +-0.05
+    assert objects_to_decide(0.05, 0.0, 0.1, 40) == int(np.ceil(40 * (2.801585 * se / 0.05) ** 2))
+    assert objects_to_decide(0.02, -0.03, 0.07, 40, same=True) == int(
+        np.ceil(40 * (2.801585 * se / (MARGIN - 0.02)) ** 2)
+    )
+    assert objects_to_decide(1.7, 1.65, 1.75, 20, bound=2.0) == int(
+        np.ceil(20 * (2.801585 * se / 0.3) ** 2)
+    )
+    assert objects_to_decide(0.0, -0.1, 0.1, 40) is None  # on the bound: no size decides it
+    assert objects_to_decide(-MARGIN, -0.1, 0.0, 40, same=True) is None
+
+    rng = np.random.default_rng(5)
+    effect, sigma, n = 0.1, 0.5, 40
+    d = effect + sigma * rng.standard_normal(n)
+    estimate, low, high = bootstrap(d, np.zeros(n), n_boot=2000)
+    need = objects_to_decide(effect, low, high, n)  # the true effect, this sample's spread
+    assert need > n and detectable(low, high) > effect
+    found = 0
+    for _ in range(40):
+        sample = effect + sigma * rng.standard_normal(need)
+        _, lo, hi = bootstrap(sample, np.zeros(need), n_boot=400)
+        found += verdict(lo, hi, 0.0) == "holds"
+    assert 0.6 <= found / 40 <= 0.97  # about 0.8, from a spread measured on 40 objects
