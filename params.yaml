@@ -139,3 +139,6 @@ budget:               # the budget study (l2g-exp budget, l2g/budget.py; outside
     large: {points: 2048, npoint_factor: 0.25}   # twice (the default before the study)
     wide: {width_factor: 1.0}                    # the paper's encoder widths
     batch12: {batch_size: 12}                    # fewer, larger steps
+workers:              # where the per-object work and the evaluation's simulation run
+  backend: local      # local: this machine's processes | ray: $RAY_ADDRESS's cluster, else a
+                      # local Ray; the same results, so no stage lists it (README: past one machine)

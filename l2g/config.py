@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
+from l2g.workers import WorkersConfig
+
 CATEGORIES = (
     "bowl",
     "bottle",
@@ -589,6 +591,7 @@ class Config:
     timing: TimingConfig = field(default_factory=TimingConfig)
     studies: StudiesConfig = field(default_factory=StudiesConfig)
     budget: BudgetConfig = field(default_factory=BudgetConfig)
+    workers: WorkersConfig = field(default_factory=WorkersConfig)
 
 
 def stage_hash(*sections: Any) -> str:
