@@ -423,6 +423,7 @@ def simulate_views(
     outcome of each ranked grasp (-1 where cfg.sim_per_view's rank-stratified subsample left
     it out), the object's annotations and the view's random-candidate rate."""
     from l2g.sim.parallel import simulate_objects
+    from l2g.workers import simulation_pool
 
     jobs, picks = [], []
     for obj, v, pred, _ in predictions:
@@ -431,7 +432,10 @@ def simulate_views(
         )
         picks.append(pick)
         jobs.append((ds.urdf(obj["id"]), pred.centres[pick], pred.quaternions_wxyz[pick]))
-    results = simulate_objects(jobs, workers=workers, mode=cfg.sim_mode, progress=progress)
+    with simulation_pool(workers) as pool:
+        results = simulate_objects(
+            jobs, workers=workers, mode=cfg.sim_mode, progress=progress, pool=pool
+        )
     grasps_of: dict[str, dict[str, np.ndarray]] = {}
     out = []
     for (obj, _, pred, cleaned), pick, sim in zip(predictions, picks, results, strict=True):

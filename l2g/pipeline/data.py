@@ -299,11 +299,12 @@ def stage_main(stage: str, argv: list[str]) -> None:
     """Entry point of the DVC data stages: `python stages/<stage>.py SET` in the repo root,
     reading ./params.yaml (DVC tracks the keys each stage lists)."""
     from l2g.params import load_config
-    from l2g.workers import default_workers
+    from l2g.workers import default_workers, use_backend
 
     if len(argv) != 1:
         raise SystemExit(f"usage: python stages/{stage}.py SET")
     config = load_config("params.yaml")
+    use_backend(config.workers.backend)
     run_data_stage(
         stage,
         argv[0],
