@@ -5,6 +5,7 @@ the worker count."""
 from __future__ import annotations
 
 import importlib
+import os
 import re
 import sys
 from pathlib import Path
@@ -15,7 +16,7 @@ from typer.core import TyperGroup
 
 from l2g.config import MODELS, Config, ConfigError
 from l2g.params import load_config, profile_path
-from l2g.workers import default_workers
+from l2g.workers import default_workers, use_backend
 
 # the library's errors a user can act on, each naming its file or setting: (module, class)
 USER_ERRORS = (
@@ -25,6 +26,7 @@ USER_ERRORS = (
     ("l2g.cloud_io", "CloudError"),
     ("l2g.recording", "RecordingError"),
     ("l2g.objects.checks", "MeshError"),
+    ("l2g.ray_backend", "BackendError"),
 )
 
 
@@ -98,6 +100,23 @@ data_app = typer.Typer(
     help="Create grasp data: objects -> render -> annotate.", no_args_is_help=True
 )
 bench_app = typer.Typer(help="Benchmarks that print measured figures.", no_args_is_help=True)
+
+
+@app.callback()
+def _global_options(
+    ray_address: str | None = typer.Option(
+        None,
+        "--ray-address",
+        help="The Ray cluster to run on where the profile's workers.backend is ray (sets "
+        "$RAY_ADDRESS, which Ray reads, for this command and the stages it runs; without "
+        "it: $RAY_ADDRESS, else a local Ray with the worker count of CPUs).",
+    ),
+) -> None:
+    """The options before any command: `l2g-exp --ray-address HOST:PORT data annotate ...`."""
+    if ray_address:
+        os.environ["RAY_ADDRESS"] = ray_address
+
+
 app.add_typer(data_app, name="data")
 app.add_typer(bench_app, name="bench")
 
@@ -131,7 +150,8 @@ SeedOpt = typer.Option(0, "--seed", min=0, help="The training seed.")
 
 def read_config(params: Path, profile: str | None) -> Config:
     """params.yaml with the profile overlaid; a missing or malformed file or a bad key is a
-    one-line error naming the file."""
+    one-line error naming the file. The command's per-object work then runs on the
+    profile's workers.backend."""
     if not params.is_file():
         fail(f"--params {params}: {'a directory' if params.is_dir() else 'no such file'}")
     if profile is not None:
@@ -143,9 +163,11 @@ def read_config(params: Path, profile: str | None) -> Config:
                 f"(a profile is a name in {params.parent / 'profiles'}/: {known}; or a .yaml path)"
             )
     try:
-        return load_config(params, profile)
+        config = load_config(params, profile)
     except ConfigError as err:
         fail(str(err))
+    use_backend(config.workers.backend)
+    return config
 
 
 def check_model(name: str) -> str:
