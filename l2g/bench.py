@@ -7,6 +7,7 @@ the same kind of candidates the annotate stage labels.
 
 from __future__ import annotations
 
+import shutil
 import sys
 import tempfile
 import time
@@ -152,6 +153,58 @@ def bench_sim(
                 }
             )
     return out
+
+
+def bench_annotate(
+    workers: int, candidates: int = 1000, categories: tuple[str, ...] = CATEGORIES
+) -> dict:
+    """The annotate stage (l2g.pipeline.data.annotate_set) on the local pool and on Ray, on
+    the same objects (one procedural training object per category, made by the objects
+    stage): trials (labelled candidates) per second of the whole stage, sampling and the
+    workers' start included, Ray's own start-up timed apart; and whether both backends
+    wrote the same grasp files, byte for byte."""
+    from l2g.config import AnnotateConfig, SyntheticObjectsConfig
+    from l2g.dataset import read_npz
+    from l2g.pipeline.data import annotate_set
+    from l2g.pipeline.objects import build_synthetic
+    from l2g.ray_backend import connect
+    from l2g.workers import backend, use_backend
+
+    objects = SyntheticObjectsConfig(categories=categories, train=1, val=0, test=0, seed=BENCH_SEED)
+    cfg = AnnotateConfig(candidates=candidates)
+    seconds, before = {}, backend()
+    with tempfile.TemporaryDirectory() as tmp:
+        made = Path(tmp) / "objects"
+        build_synthetic(objects, made, workers, progress=False)
+        try:
+            for name in ("local", "ray"):
+                shutil.copytree(made, Path(tmp) / name)
+                use_backend(name)
+                if name == "ray":
+                    start = time.perf_counter()
+                    connect(workers)
+                    startup = time.perf_counter() - start
+                start = time.perf_counter()
+                annotate_set(cfg, Path(tmp) / name, workers, progress=False)
+                seconds[name] = time.perf_counter() - start
+        finally:
+            use_backend(before)
+        files = sorted((Path(tmp) / "local" / "grasps").glob("*.npz"))
+        identical = bool(files) and all(
+            f.read_bytes() == (Path(tmp) / "ray" / "grasps" / f.name).read_bytes() for f in files
+        )
+        trials = sum(len(read_npz(f, ("outcome",))["outcome"]) for f in files)
+    local, ray = trials / seconds["local"], trials / seconds["ray"]
+    return {
+        "objects": len(files),
+        "trials": trials,
+        "workers": workers,
+        "local_trials_per_s": round(local, 1),
+        "ray_trials_per_s": round(ray, 1),
+        "ray_vs_local": round(ray / local, 3),
+        "ray_startup_s": round(startup, 2),
+        "identical": identical,
+    }
 
 
 def bench_clouds(

@@ -64,6 +64,29 @@ def bench_sim(
         typer.echo(f"  per fast outcome class: {r['agreement_per_class']}")
 
 
+@bench_app.command("annotate")
+def bench_annotate(
+    workers: int | None = WorkersOpt,
+    candidates: int = typer.Option(1000, min=9, help="Candidates per bench object (8 objects)."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """The annotate stage's throughput on the local process pool and on Ray (workers.backend
+    local and ray; a local Ray unless $RAY_ADDRESS or --ray-address names a cluster), on the
+    same objects, and whether both label them byte for byte the same."""
+    from l2g.bench import bench_annotate as run
+
+    r = run(worker_count(workers), candidates)
+    if as_json:
+        typer.echo(json.dumps(r))
+        return
+    typer.echo(
+        f"annotate, {r['objects']} objects, {r['trials']} trials on {r['workers']} workers: "
+        f"local pool {r['local_trials_per_s']:.0f} trials/s, Ray {r['ray_trials_per_s']:.0f} "
+        f"trials/s (x{r['ray_vs_local']:.2f}); Ray start-up {r['ray_startup_s']:.1f} s; "
+        f"grasp files {'identical' if r['identical'] else 'DIFFERENT'}"
+    )
+
+
 @bench_app.command("render")
 def bench_render(
     views: int = typer.Option(20, min=1, help="Views per bench object."),
