@@ -29,7 +29,7 @@ BACKENDS = ("local", "ray")
 class WorkersConfig:
     """Where the per-object work runs: "local", a pool of this machine's processes, or
     "ray", a Ray cluster ($RAY_ADDRESS, else a local Ray on the workers count of CPUs;
-    l2g.ray_backend). Kept here rather than in l2g.config beside the pool that reads it."""
+    l2g.ray_backend). It lives beside the pool that reads it; l2g.config.Config holds it."""
 
     backend: Literal["local", "ray"] = "local"
 
@@ -79,7 +79,7 @@ def imap(
     items = list(items)
     bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False)
     try:
-        if _backend == "ray":
+        if _backend == "ray" and items:  # no items: no cluster to start or join
             from l2g.ray_backend import imap as ray_imap
 
             for result in ray_imap(fn, items, workers, bar.update):
