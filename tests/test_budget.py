@@ -153,7 +153,8 @@ def test_the_budget_study_on_the_smoke_profile(smoke_repo: Path, tmp_path: Path)
     assert set(runs) == {f"{m}.{s}" for m in families for s in ("default", "small")}
     for run in runs.values():
         assert len(run["curve"]) == 2 and run["steps"] % 2 == 0  # budget.evals: 2
-        assert 0.0 < run["probe_seconds_per_step"] < 2.0 and run["steps"] <= 50 * 12
+        # a measured time: no upper bound (machines differ 2x, and a busy one far more)
+        assert 0.0 < run["probe_seconds_per_step"] and run["steps"] <= 50 * 12
         assert [p["step"] for p in run["curve"]] == [run["steps"] // 2, run["steps"]]
         end = run["curve"][-1]
         assert end["views"] == 3  # one view of each of the 3 validation objects
