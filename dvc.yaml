@@ -126,6 +126,7 @@ stages:
       - l2g/build.py
       - l2g/checkpoints.py
       - l2g/device.py
+      - l2g/distributed.py
       - l2g/losses.py
       - l2g/models/__init__.py   # the modules the trained models run on (not every file in
       - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
@@ -191,6 +192,7 @@ stages:
       - l2g/build.py
       - l2g/checkpoints.py
       - l2g/device.py
+      - l2g/distributed.py
       - l2g/losses.py
       - l2g/models/__init__.py   # the modules the trained models run on (not every file in
       - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
@@ -271,6 +273,7 @@ stages:
       - l2g/build.py
       - l2g/checkpoints.py
       - l2g/device.py
+      - l2g/distributed.py
       - l2g/sim
       - ${paths.data}/runs/${item.model}-${item.seed}
       - ${paths.data}/synthetic/manifest.json
@@ -321,6 +324,7 @@ stages:
       - l2g/build.py
       - l2g/checkpoints.py
       - l2g/device.py
+      - l2g/distributed.py
       - l2g/sim
       - ${paths.data}/runs/${item.model}-${item.seed}
       - ${paths.data}/synthetic/manifest.json
@@ -362,6 +366,7 @@ stages:
       - l2g/build.py
       - l2g/checkpoints.py
       - l2g/device.py
+      - l2g/distributed.py
       - l2g/losses.py
       - l2g/evaluate.py
       - l2g/models/__init__.py

@@ -1,9 +1,13 @@
-"""Where the networks run and in which numeric mode: the device, and float32 denormals
-flushed to zero (training, evaluation, timing and pretraining alike)."""
+"""Where the networks run and in which numeric mode: the device, float32 denormals flushed
+to zero (training, evaluation, timing and pretraining alike), and the training pass in
+bfloat16 autocast on CUDA."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
+from torch import Tensor
 
 DENORMAL = 1e-30  # |w| below this is flushed to zero (float32 denormals start at 1.2e-38)
 
@@ -40,3 +44,20 @@ def resolve_device(spec: str) -> torch.device:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"train.device is {spec!r} but no CUDA device is available")
     return device
+
+
+def bf16_forward(forward: Callable[..., dict[str, Tensor]], device: torch.device):
+    """A network's training pass in bfloat16 autocast on CUDA, its outputs back in float32
+    so that the losses are computed in float32; on the CPU `forward` itself (autocast off,
+    so the CPU runs keep their exact numbers). On a GPU bf16 halves the activations' memory
+    and runs the matrix products on the tensor cores; the geometry, distances and losses
+    outside the network's layers see float32 inputs."""
+    if device.type != "cuda":
+        return forward
+
+    def run(*args: object, **kwargs: object) -> dict[str, Tensor]:
+        with torch.autocast("cuda", dtype=torch.bfloat16):
+            out = forward(*args, **kwargs)
+        return {k: v.float() if v.is_floating_point() else v for k, v in out.items()}
+
+    return run

@@ -210,26 +210,31 @@ def collate(
     nn_: int,
     variant: str = "full",
     m: int = 0,
+    part: slice = slice(None),
 ) -> dict[str, Any]:
     """Tensors on `device` for `L2GNet.forward_train` and `l2g_loss`; nn_: the network's
     neighbourhood size. The ablation variants without a learned sampler get their `m`
     training contacts here ("contacts", (B, m) long): fps the farthest points from a random
     start, no_sample a random subset of the cloud's points (each step a new draw, so the
-    regression sees every point over the run)."""
+    regression sees every point over the run). part: the examples of `batch` the tensors
+    hold (a process's share of a data-parallel step); the draws are made for all of them in
+    order, so that each example gets the draw it gets in the whole batch."""
     contacts = None
     if variant == "fps":
-        starts = rng.integers(0, len(batch[0].cloud), size=len(batch))
+        starts = rng.integers(0, len(batch[0].cloud), size=len(batch))[part]
         contacts = np.stack(
             [
                 farthest_point_sample_np(ex.cloud, m, int(s))
-                for ex, s in zip(batch, starts, strict=True)
+                for ex, s in zip(batch[part], starts, strict=True)
             ]
         )
     elif variant == "no_sample":
-        contacts = np.stack([rng.choice(len(ex.cloud), size=m, replace=False) for ex in batch])
+        every = [rng.choice(len(ex.cloud), size=m, replace=False) for ex in batch]
+        contacts = np.stack(every[part])
     draws = [
         classifier_draw(ex, cfg.classifier_grasps, cfg.classifier_positive, rng) for ex in batch
-    ]
+    ][part]
+    batch = batch[part]
     targets, target_mask = _pad([ex.targets for ex in batch], 3)
     pos_c1, pos_mask = _pad([ex.pos_c1 for ex in batch], 3)
     pos_c2, _ = _pad([ex.pos_c2 for ex in batch], 3)
@@ -268,10 +273,12 @@ def gpnet_collate(
     cfg: GPNetConfig,
     rng: np.random.Generator,
     device: torch.device,
+    part: slice = slice(None),
 ) -> dict[str, Any]:
     """GPNet's batch: each view's draw of proposals and grasp samples (`sample_targets`, a
     generator seeded from rng), padded (`collate_targets`), with the clouds, indices and
-    precomputed features as `collate`'s."""
+    precomputed features as `collate`'s. part: as `collate`'s (every view's draw is made, in
+    order, from the one generator; the batch holds those of `part`)."""
     generator = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
     scale = torch.as_tensor(_SCALE)
     views = []
@@ -291,6 +298,8 @@ def gpnet_collate(
                 generator,
             )
         )
+
+    batch, views = batch[part], views[part]
 
     def t(x: np.ndarray) -> Tensor:
         return torch.from_numpy(np.ascontiguousarray(x)).to(device)
@@ -314,11 +323,13 @@ def make_batch(
     cfg: TrainConfig,
     rng: np.random.Generator,
     device: torch.device,
+    part: slice = slice(None),
 ) -> dict[str, Any]:
-    """The batch the network's step takes (`collate` for L2G, `gpnet_collate` for GPNet)."""
+    """The batch the network's step takes (`collate` for L2G, `gpnet_collate` for GPNet),
+    of the examples `part` of `batch` with the draws they get in the whole batch."""
     if isinstance(net, GPNet):
-        return gpnet_collate(batch, net.cfg, rng, device)
-    return collate(batch, cfg, rng, device, net.cfg.nn, net.cfg.variant, net.cfg.m)
+        return gpnet_collate(batch, net.cfg, rng, device, part)
+    return collate(batch, cfg, rng, device, net.cfg.nn, net.cfg.variant, net.cfg.m, part)
 
 
 def stack_indices(parts: Sequence[PointNet2Indices | None]) -> PointNet2Indices:

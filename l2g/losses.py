@@ -17,6 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from l2g.distributed import Ranks, global_mean
 from l2g.models.geometry import (
     contacts_to_pose_torch,
     denormalise_points,
@@ -179,16 +180,20 @@ def prediction_labels(
         return match.any(-1)
 
 
-def classification_loss(logits: Tensor, labels: Tensor, share: float | None = None) -> Tensor:
+def classification_loss(
+    logits: Tensor, labels: Tensor, share: float | None = None, ranks: Ranks | None = None
+) -> Tensor:
     """Binary cross-entropy of the classifier logits (B, G) against labels (B, G) in {0, 1}.
 
     share: None, the plain mean; else the labels are reweighted so that the positives weigh
     `share` of the total (where there are both classes), the prior of the annotated grasps the
-    classifier also learns from, so that its 0.5 threshold means the same on both."""
+    classifier also learns from, so that its 0.5 threshold means the same on both. ranks: a
+    data-parallel step's processes (`l2g.distributed`), whose labels share the positive
+    share (the batch's, not each process's)."""
     labels = labels.to(logits.dtype)
     if share is None:
         return F.binary_cross_entropy_with_logits(logits, labels)
-    observed = labels.mean()
+    observed = global_mean(labels, ranks)
     if observed.item() in (0.0, 1.0):
         return F.binary_cross_entropy_with_logits(logits, labels)
     weight = torch.where(labels > 0.5, share / observed, (1.0 - share) / (1.0 - observed))
@@ -205,6 +210,7 @@ def l2g_loss(
     label_angle: float = 0.2617993877991494,
     label_share: float | None = None,
     projection: bool = True,
+    ranks: Ranks | None = None,
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """The total L2G loss of `L2GNet.forward_train` output and a batch, normalised frame.
 
@@ -220,6 +226,10 @@ def l2g_loss(
     The sampling ablation (`L2GNet.cfg.variant`): projection False drops L_proj (no_proj;
     sigma is still reported); an output without "sampled" (fps, no_sample: no learned
     sampler) has neither L_cc nor L_proj.
+
+    ranks: a data-parallel step's processes (`l2g.distributed`); every term is a mean over a
+    fixed number of items per cloud but the reweighted BCE_pred, whose positive share is the
+    whole batch's.
     """
     grasps = (out["projected"], out["pred_c2"], out["pred_cos"])
     positives = (batch["pos_c1"], batch["pos_c2"], batch["pos_cos"], batch.get("pos_mask"))
@@ -238,7 +248,7 @@ def l2g_loss(
     parts.update(centre=centre, quat=quat, bce=bce)
     if "pred_cls_logits" in out:
         labels = prediction_labels(*grasps, *positives, label_distance, label_angle)
-        bce_pred = classification_loss(out["pred_cls_logits"], labels, label_share)
+        bce_pred = classification_loss(out["pred_cls_logits"], labels, label_share, ranks)
         total = total + beta * bce_pred
         parts["bce_pred"] = bce_pred
         parts["pred_match"] = labels.float().mean()

@@ -58,6 +58,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from l2g import distributed
 from l2g.build import build_model, frozen_encoder, load_pretrained_encoder, uses_deco
 from l2g.checkpoints import (
     CHECKPOINT_FORMAT,
@@ -68,13 +69,11 @@ from l2g.checkpoints import (
 )
 from l2g.config import MODELS, Config, TrainConfig
 from l2g.device import flush_denormal_arithmetic, flush_denormals_, resolve_device
+from l2g.distributed import Ranks
 from l2g.examples import ViewExample, batch_schedule, load_examples, make_batch
 from l2g.io import source_hash, write_json
 from l2g.losses import l2g_loss
-from l2g.models.gpnet import (
-    GPNet,
-    gpnet_loss,
-)
+from l2g.models.gpnet import GPNet, gpnet_loss
 from l2g.models.l2g_net import L2GNet
 from l2g.precompute import (
     cached,
@@ -105,6 +104,7 @@ TRAIN_CODE = (
     "build.py",
     "checkpoints.py",
     "device.py",
+    "distributed.py",
     "losses.py",
     "dataset.py",
     *MODEL_CODE,
@@ -156,24 +156,28 @@ def run_hash(name: str, seed: int, cfg: Config, pretrained_hash: str | None = No
 # --------------------------------------------------------------------------- the loop
 
 
-def _classifier_stats(logits: Tensor, labels: Tensor) -> dict[str, float]:
+def _classifier_stats(logits: Tensor, labels: Tensor, ranks: Ranks | None) -> dict[str, float]:
     pred = logits > 0
     labels = labels.bool()
     positives = labels.sum().item()
+    recall = (pred & labels).sum().item() / positives if positives else np.nan
+    recall = torch.tensor(recall, dtype=torch.float64)  # exact: a Python float is a double
     return {
         "cls_acc": (pred == labels).float().mean().item(),
-        "cls_recall": (pred & labels).sum().item() / positives if positives else float("nan"),
+        "cls_recall": distributed.rank_part(recall, positives, ranks).item(),
     }
 
 
 def _step_metrics(
-    net: L2GNet | GPNet, batch: dict[str, Any], cfg: TrainConfig
+    net: L2GNet | GPNet, batch: dict[str, Any], cfg: TrainConfig, run: _Run | None = None
 ) -> tuple[Tensor, dict[str, float]]:
+    """The loss and logged values of a batch; of a training step `run`'s, on its ranks."""
+    ranks, forward = (run.ranks, run.step_net) if run else (None, distributed.TrainingPass(net))
     if isinstance(net, GPNet):
-        out = net.forward_train(batch["cloud"], batch["gpnet"], batch["indices"], batch["encoded"])
-        loss, parts = gpnet_loss(out, batch["gpnet"], net.cfg.angle_weight)
+        out = forward(batch["cloud"], batch["gpnet"], batch["indices"], batch["encoded"])
+        loss, parts = gpnet_loss(out, batch["gpnet"], net.cfg.angle_weight, ranks)
         return loss, {"loss": loss.item(), **{k: v.item() for k, v in parts.items()}}
-    out = net.forward_train(
+    out = forward(
         batch["cloud"],
         batch["cls_c1"],
         batch["cls_c2"],
@@ -192,9 +196,10 @@ def _step_metrics(
         label_angle=float(np.deg2rad(cfg.predicted_angle_deg)),
         label_share=cfg.predicted_share or None,
         projection=net.uses_projection_loss,
+        ranks=ranks,
     )
     values = {"loss": loss.item(), **{k: v.item() for k, v in parts.items()}}
-    values.update(_classifier_stats(out["cls_logits"].detach(), batch["cls_labels"]))
+    values.update(_classifier_stats(out["cls_logits"].detach(), batch["cls_labels"], ranks))
     values["t"] = net.projection.t.item()
     return loss, values
 
@@ -312,6 +317,8 @@ class _Run:
     run_id: str | None = None  # MLflow's
     seconds: float = 0.0  # training time, summed over resumes
     window: MetricWindow = dataclasses.field(default_factory=MetricWindow)
+    ranks: Ranks = Ranks()  # the data-parallel processes (l2g/distributed.py)
+    step_net: torch.nn.Module | None = None  # runs net.forward_train (DDP over it: several)
 
     def save(self) -> None:
         save_checkpoint(
@@ -408,13 +415,13 @@ def _optimise(run: _Run, batch: dict[str, Any]) -> None:
     tc = run.cfg.train
     tick = time.perf_counter()
     run.optimiser.param_groups[0]["lr"] = tc.lr * 0.5 ** (run.step // tc.lr_halve_every)
-    loss, values = _step_metrics(run.net, batch, tc)
+    loss, values = _step_metrics(run.net, batch, tc, run)
     run.optimiser.zero_grad(set_to_none=True)
     loss.backward()
     run.optimiser.step()
     flush_denormals_(run.net)
     run.seconds += time.perf_counter() - tick
-    run.window.add(values)
+    run.window.add(distributed.mean_over_ranks(values, run.ranks))  # the batch's values
     run.step += 1
 
 
@@ -427,7 +434,7 @@ def _log(run: _Run, val_objs: list, device: torch.device, tracker: Any | None) -
         row["sigma"] = float(run.net.projection.sigma().item())
     row["lr"] = run.optimiser.param_groups[0]["lr"]
     row["step"] = run.step
-    if run.step % tc.checkpoint_every == 0 or run.step == tc.steps:
+    if (run.step % tc.checkpoint_every == 0 or run.step == tc.steps) and run.ranks.main:
         row.update(validate(run.net, val_objs, tc, device))
     run.history.append(row)
     if tracker is not None:
@@ -444,21 +451,24 @@ def _loop(
     progress: bool,
     on_checkpoint: Callable[[int, float, torch.nn.Module], None] | None,
 ) -> None:
-    """The steps from run.step to train.steps: a batch (seeded by the step), an optimiser
-    step, a history row every log_every steps, a checkpoint every checkpoint_every."""
+    """The steps from run.step to train.steps: a batch (seeded by the step; of several
+    ranks, this rank's part of it), an optimiser step, a history row every log_every steps,
+    a checkpoint every checkpoint_every (by rank 0)."""
     from tqdm import tqdm
 
     tc = run.cfg.train
     run.net.train()
     batches = batch_schedule(train_objs, tc.batch_size, run.seed, run.step)
-    bar = tqdm(total=tc.steps, initial=run.step, disable=not progress, desc=f"train {run.name}")
+    quiet = not progress or not run.ranks.main
+    bar = tqdm(total=tc.steps, initial=run.step, disable=quiet, desc=f"train {run.name}")
     while run.step < tc.steps:
         rng = np.random.default_rng([run.seed, run.step, 0xC1A55])
-        _optimise(run, make_batch(run.net, next(batches), tc, rng, device))
+        part = distributed.local_part(tc.batch_size, run.ranks)
+        _optimise(run, make_batch(run.net, next(batches), tc, rng, device, part))
         done = run.step
         if done % tc.log_every == 0 or done == tc.steps:
             bar.set_postfix(loss=f"{_log(run, val_objs, device, tracker)['loss']:.3f}")
-        if done % tc.checkpoint_every == 0 or done == tc.steps:
+        if (done % tc.checkpoint_every == 0 or done == tc.steps) and run.ranks.main:
             run.save()
             if on_checkpoint is not None:
                 on_checkpoint(done, run.seconds, run.net)
@@ -490,8 +500,10 @@ def train(
     (`l2g.tracking.ended`). cache: the folder of the per-view precomputation cache (None:
     none). on_checkpoint(step, training seconds, net): called after each checkpoint is written
     (the budget study evaluates the network there; it must leave the network's weights as they
-    are, and training resumes in train mode)."""
-    tc = cfg.train
+    are, and training resumes in train mode). Under torchrun each rank trains on its part of
+    each batch (l2g/distributed.py); only rank 0 logs, checkpoints and calls on_checkpoint."""
+    tc, ranks = cfg.train, distributed.current()
+    tracker, on_checkpoint = (tracker, on_checkpoint) if ranks.main else (None, None)
     device = resolve_device(tc.device)
     flush_denormal_arithmetic()
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -502,6 +514,7 @@ def train(
     run = _Run(name, seed, cfg, key, run_dir / "checkpoint.pt", net, _optimiser(net, tc))
     run.resume()
     net.to(device)
+    run.ranks, run.step_net = ranks, distributed.data_parallel(net, ranks)
 
     boxes, radius = not isinstance(net, L2GNet), tc.visible_radius
     train_objs, dropped = load_examples(
@@ -511,9 +524,10 @@ def train(
     if not train_objs:
         raise ValueError(f"{root}: no training view has a visible positive grasp")
     all_examples = [ex for views in train_objs + val_objs for ex in views]
-    feature_seconds, proposal_seconds = _precompute(
-        net, all_examples, frozen, encoder_digest, cache, seed, device
-    )
+    with distributed.main_first(ranks):  # rank 0 fills the cache, the others read it
+        feature_seconds, proposal_seconds = _precompute(
+            net, all_examples, frozen, encoder_digest, cache, seed, device
+        )
 
     if tracker is not None:
         run.run_id = tracker.start(
@@ -529,6 +543,8 @@ def train(
             name, seed, cfg, run.history, run.seconds, train_objs, dropped, val_dropped
         )
         report["device"] = str(device)
+        if ranks.parallel:
+            report["processes"] = ranks.world
         report["fraction"] = tc.fraction
         if isinstance(net, L2GNet):
             l2g_cfg = cfg.model.l2g

@@ -39,6 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from l2g.distributed import Ranks, rank_part
 from l2g.models.encoders import build_encoder
 from l2g.models.geometry import (
     contacts_to_pose_torch,
@@ -311,7 +312,10 @@ def _accuracy(logits: Tensor, labels: Tensor, mask: Tensor) -> Tensor:
 
 
 def gpnet_loss(
-    out: dict[str, Tensor], batch: GPNetBatch, angle_weight: float = 0.01
+    out: dict[str, Tensor],
+    batch: GPNetBatch,
+    angle_weight: float = 0.01,
+    ranks: Ranks | None = None,
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """GPNet's loss of `GPNet.forward_train` output on its batch (REFERENCE.md):
     BCE(antipodal, every sampled proposal) + BCE(grasp classifier, every grasp sample)
@@ -326,28 +330,37 @@ def gpnet_loss(
     Returns (total, parts) with parts (detached) antipodal, grasp, angle, offset (the loss
     terms), antipodal_acc, antipodal_recall (positives predicted positive), grasp_acc and
     positive_share (of the sampled proposals); a term without entries is 0 (an accuracy NaN).
+
+    ranks: a data-parallel step's processes (`l2g.distributed`). Each term and statistic is a
+    mean over a number of entries that varies by view (real or positive proposals, grasp
+    samples); each process's is weighted by its share of the entries of all processes, so
+    that the mean over processes is the mean over the whole batch.
     """
     logits = out["antipodal_logits"]
     real = batch.proposal_mask
     pos = batch.positive & real
-    antipodal = _masked_bce(logits, batch.positive, real)
+    n_real, n_pos, n_grasp = real.sum(), pos.sum(), batch.grasp_mask.sum()
+    antipodal = rank_part(_masked_bce(logits, batch.positive, real), n_real, ranks)
     grasp = _masked_bce(out["grasp_logits"], batch.grasp_label, batch.grasp_mask)
+    grasp = rank_part(grasp, n_grasp, ranks)
     err = (out["cos"][..., None] - batch.cos) ** 2
     err = err.masked_fill(~batch.cos_mask, float("inf")).amin(-1)  # (B, P)
     weight = torch.sigmoid(logits).detach()
     mse = ((out["offset"] - batch.offset) ** 2).mean(-1)
     zero = logits.sum() * 0.0
-    angle = err[pos].mean() if pos.any() else zero
-    offset = (weight * mse)[pos].mean() if pos.any() else zero
+    angle = rank_part(err[pos].mean() if pos.any() else zero, n_pos, ranks)
+    offset = rank_part((weight * mse)[pos].mean() if pos.any() else zero, n_pos, ranks)
     total = antipodal + grasp + angle_weight * angle + offset
     parts = {
         "antipodal": antipodal,
         "grasp": grasp,
         "angle": angle,
         "offset": offset,
-        "antipodal_acc": _accuracy(logits, batch.positive, real),
-        "antipodal_recall": _accuracy(logits, batch.positive, pos),
-        "grasp_acc": _accuracy(out["grasp_logits"], batch.grasp_label, batch.grasp_mask),
-        "positive_share": pos.sum() / real.sum().clamp_min(1),
+        "antipodal_acc": rank_part(_accuracy(logits, batch.positive, real), n_real, ranks),
+        "antipodal_recall": rank_part(_accuracy(logits, batch.positive, pos), n_pos, ranks),
+        "grasp_acc": rank_part(
+            _accuracy(out["grasp_logits"], batch.grasp_label, batch.grasp_mask), n_grasp, ranks
+        ),
+        "positive_share": rank_part(n_pos / n_real.clamp_min(1), n_real, ranks),
     }
     return total, {k: v.detach() for k, v in parts.items()}
