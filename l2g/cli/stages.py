@@ -37,13 +37,25 @@ def train_cmd(
     profile: str | None = ProfileOpt,
     data_root: Path | None = ProfileDataOpt,
     reports_root: Path | None = ReportsOpt,
+    nproc: int = typer.Option(
+        1,
+        "--nproc",
+        min=1,
+        help="Processes of a data-parallel run (torchrun, DDP): train.batch_size is split "
+        "over them, so it must be a multiple of it.",
+    ),
 ) -> None:
     """Train a model (the DVC stage train@MODEL-SEED); resumes an interrupted run."""
+    import os
+
     from l2g.dataset import DataSet
+    from l2g.distributed import launch, process_group
     from l2g.pipeline import pretrained_path, train_stage
 
     model = check_model(model)
     cfg = read_config(params, profile)
+    if cfg.train.batch_size % nproc:
+        fail(f"train.batch_size {cfg.train.batch_size} does not split over --nproc {nproc}")
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
     DataSet(data_root / "synthetic").read_manifest()  # before the run's folder is made
     if MODELS[model][2] == "pretrained":
@@ -54,9 +66,16 @@ def train_cmd(
             load_pretrained(pretrained_path(data_root), deco_config(cfg.model))
         except ValueError as err:
             fail(f"{model} starts from pretrained DeCo weights: {err}")
-    device_of(cfg.train.device, "train.device")
-    report = train_stage(cfg, model, seed, data_root, reports_root)
-    typer.echo(json.dumps({k: report[k] for k in ("model", "seed", "steps", "seconds")}))
+    device = device_of(cfg.train.device, "train.device")
+    if nproc > 1 and "WORLD_SIZE" not in os.environ:  # launch the ranks, each runs this command
+        argv = ["train", model, "--seed", str(seed), "--params", str(params)]
+        argv += ["--profile", profile] if profile else []
+        argv += ["--data-root", str(data_root), "--reports-root", str(reports_root)]
+        raise typer.Exit(launch(argv, nproc))
+    with process_group(device) as ranks:
+        report = train_stage(cfg, model, seed, data_root, reports_root)
+    if ranks.main:
+        typer.echo(json.dumps({k: report[k] for k in ("model", "seed", "steps", "seconds")}))
 
 
 @app.command("budget")

@@ -109,18 +109,22 @@ def _train_run(
     report reports/train/<name>.json with the study fields and, with recording, the training
     curves as reports/recordings/train-<name>.rrd. With plateau_workers, the plateau check
     (`l2g.plateau.PlateauCheck`, its points in data/runs/<name>/plateau.json) runs at the
-    checkpoints and its summary is the report's "plateau"."""
+    checkpoints and its summary is the report's "plateau". Of a data-parallel run's
+    processes, rank 0 alone tracks, checks and writes (l2g/distributed.py); the others
+    return the report without the plateau."""
     from l2g.config import MODELS
     from l2g.device import resolve_device
+    from l2g.distributed import current
     from l2g.plateau import PlateauCheck
     from l2g.recording import record_scalars
     from l2g.tracking import Tracker
     from l2g.train import train
 
-    tracker = Tracker(root=project_root(reports_root))
+    main = current().main
+    tracker = Tracker(root=project_root(reports_root)) if main else None
     run_dir = Path(data_root) / "runs" / name
     check = None
-    if plateau_workers is not None:
+    if plateau_workers is not None and main:
         device = resolve_device(config.train.device)
         check = PlateauCheck(config, device, data_root, run_dir / "plateau.json", plateau_workers)
     result = train(
@@ -145,6 +149,8 @@ def _train_run(
         "mlflow_run_id": result.run_id,
         "commit": git_commit(Path.cwd()),
     }
+    if not main:
+        return report
     if check is not None:
         report["plateau"] = check.summary()
         check.log(tracker, result.run_id)
