@@ -2,13 +2,16 @@
 # The GPU path, checked on a CUDA machine: every model's inference (raw cloud to grasps, ms
 # per shape: `l2g-exp bench infer`) and training step (steps and shapes per second against
 # the authors' 3.1 shapes/s: `l2g-exp bench step`), at the paper profile's network sizes.
+# Training runs the network's pass in bf16 autocast on CUDA and the losses in float32
+# (l2g.device.bf16_forward): the step timing is of that pass, and a 10-step training run of
+# l2g and gpnet on DEVICE must give finite losses (train.txt).
 #
 #   bash scripts/gpu_check.sh              on a machine with CUDA (torch==2.13.0 from PyPI
 #                                          is the CUDA build there; `make venv` installs it)
 #
 # It makes the smoke profile's data first (`l2g-exp repro --profile smoke`, a few minutes)
 # for the training views, unless L2G_GPU_DATA names a data root that has them. Results go to
-# $OUT (default gpu-check/): infer.json, step.json and summary.txt, which it also prints.
+# $OUT (default gpu-check/): infer.json, step.json, train.txt and summary.txt (printed).
 # Settings: L2G_GPU_DEVICE (cuda; cpu runs the same on the CPU, to try the script),
 # L2G_GPU_PROFILE (paper: the network sizes timed), L2G_GPU_VIEWS (5 clouds per bench
 # object), L2G_GPU_STEPS (20 timed training steps after 5 untimed).
@@ -64,6 +67,28 @@ EOF
   --json > "$OUT/infer.json"
 "$BIN/l2g-exp" bench step --profile "$OUT/timed.yaml" --data-root "$DATA" --steps "$STEPS" \
   --warmup 5 --json > "$OUT/step.json"
+
+# a short training run of each network on DEVICE (bf16 autocast on CUDA): finite losses
+"$BIN/python" - "$OUT/timed.yaml" "$DATA" "$OUT" <<'EOF' | tee "$OUT/train.txt"
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+from l2g.params import load_config
+from l2g.train import train
+
+profile, data, out = sys.argv[1:]
+cfg = load_config("params.yaml", profile)
+short = dataclasses.replace(cfg.train, steps=10, log_every=1, checkpoint_every=10)
+cfg = dataclasses.replace(cfg, train=short)
+for name in ("l2g", "gpnet"):
+    result = train(cfg, name, 0, Path(data), Path(out) / "train" / name, progress=False)
+    losses = [row["loss"] for row in result.history]
+    if not all(math.isfinite(v) for v in losses):
+        sys.exit(f"gpu_check: {name} on {result.report['device']}: a loss is not finite: {losses}")
+    print(f"{name} on {result.report['device']}: 10 steps, loss {losses[0]:.3f} -> {losses[-1]:.3f}")
+EOF
 
 "$BIN/python" - "$OUT" <<'EOF' | tee "$OUT/summary.txt"
 import json
