@@ -25,12 +25,15 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from datetime import timedelta
 
 import torch
 import torch.distributed as dist
 from torch import Tensor
 
 from l2g.device import bf16_forward
+
+COLLECTIVE_TIMEOUT = timedelta(hours=2)  # torch's default, 30 min, is below a long check
 
 
 @dataclass(frozen=True)
@@ -61,14 +64,17 @@ def current() -> Ranks:
 def process_group(device: torch.device) -> Iterator[Ranks]:
     """Join torchrun's process group for the block when this process is one of several
     (torchrun's WORLD_SIZE > 1): nccl on CUDA, each rank on GPU LOCAL_RANK, gloo on the CPU.
-    Alone, nothing is set up and the block runs as a plain process."""
+    Alone, nothing is set up and the block runs as a plain process. The others wait in the
+    next step's all-reduce while rank 0 validates and runs the checkpoints' callbacks (the
+    plateau check simulates grasps for minutes), hence the timeout of COLLECTIVE_TIMEOUT."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world == 1 or dist.is_initialized():
         yield current()
         return
     if device.type == "cuda":
         torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
-    dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    backend = "nccl" if device.type == "cuda" else "gloo"
+    dist.init_process_group(backend, timeout=COLLECTIVE_TIMEOUT)
     try:
         yield current()
     finally:

@@ -5,19 +5,25 @@ batch split, and the training pass's bf16 autocast (CUDA only)."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import yaml
 
 import l2g.checkpoints as CK
 import l2g.train as T
+from l2g.dataset import DataSet
 from l2g.device import bf16_forward
 from l2g.distributed import Ranks, local_part
+from l2g.grasp import contacts_to_pose
+from l2g.io import write_npz
+from l2g.objects.urdf import write_object_urdf
 from l2g.params import load_config
 from l2g.tracking import Tracker
 from tests.conftest import ROOT, tool_env
@@ -45,7 +51,23 @@ TINY = {  # tests/test_train.py's tiny networks, 20 steps of a global batch of 4
         "device": "cpu",
     },
     "studies": {"steps": 10},  # at most train.steps
+    "evaluate": {"views_per_object": 1, "sim_per_view": 8, "calibrate": False},  # plateau
 }
+
+
+def _with_urdfs(data: Path) -> Path:
+    """tests/test_train.py's tiny data with what the plateau check that `l2g-exp train` runs
+    on the validation objects reads besides: each box's URDF and its grasps' poses."""
+    ds = DataSet(data / "synthetic")
+    for obj in ds.read_manifest()["objects"]:
+        urdf, mesh = ds.urdf(obj["id"]), ds.mesh(obj["id"])
+        urdf.parent.mkdir(parents=True, exist_ok=True)
+        relative = os.path.relpath(mesh, urdf.parent)
+        write_object_urdf(urdf, obj["id"], relative, relative, 0.1, (0.0, 0.0, 0.05))
+        grasps = dict(np.load(ds.grasps(obj["id"])))
+        centres, quats, widths = contacts_to_pose(grasps["contacts"], grasps["cos"])
+        write_npz(ds.grasps(obj["id"]), **grasps, centres=centres, quats_wxyz=quats, widths=widths)
+    return data
 
 
 def _train_two(model: str, data: Path, profile: Path) -> str:
@@ -67,7 +89,7 @@ def test_two_processes_train_as_one(model: str, tiny_data: Path, tmp_path: Path)
     cfg = load_config(ROOT / "params.yaml", str(profile))
     one = T.train(cfg, model, 0, tiny_data, tmp_path / "one", progress=False)
     two_data = tmp_path / "two" / "data"
-    shutil.copytree(tiny_data, two_data)  # its own checkpoints and view cache
+    shutil.copytree(_with_urdfs(tiny_data), two_data)  # its own checkpoints and view cache
     printed = _train_two(model, two_data, profile)
 
     run = two_data / "runs" / f"{model}-0"
@@ -86,6 +108,7 @@ def test_two_processes_train_as_one(model: str, tiny_data: Path, tmp_path: Path)
     assert len(printed.strip().splitlines()) == 1 and json.loads(printed)["steps"] == STEPS
     report = json.loads((tmp_path / "two" / "reports" / "train" / f"{model}-0.json").read_text())
     assert report["processes"] == 2 and "processes" not in one.report
+    assert report["plateau"]["points"]  # rank 0 ran the check at the checkpoints
     tracker = Tracker(root=tmp_path / "two")
     runs = tracker.client.search_runs([tracker.experiment_id("main")])
     assert [r.info.run_id for r in runs] == [report["mlflow_run_id"]]
