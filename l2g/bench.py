@@ -280,7 +280,7 @@ def bench_infer(
     from l2g.build import build_model
     from l2g.checkpoints import model_from_checkpoint
     from l2g.config import MODELS
-    from l2g.device import flush_denormal_arithmetic, resolve_device
+    from l2g.device import denormals_flushed, resolve_device
     from l2g.evaluate import Predictor
 
     dev = resolve_device(device)
@@ -301,14 +301,11 @@ def bench_infer(
         if progress:
             print(f"{name}: {timed_as(how)}", file=sys.stderr)
     clouds = bench_clouds(views, progress=progress)
-    flush_denormal_arithmetic()  # after the ray casting: Embree crashes in this mode
-    try:
+    with denormals_flushed():  # after the ray casting: Embree crashes in this mode
         return {
             name: _time_model(predictor, how, clouds, warmup, name, progress)
             for name, how, predictor in timed
         }
-    finally:
-        torch.set_flush_denormal(False)  # as it was: the rendering above needs it off
 
 
 def _time_model(
@@ -366,13 +363,13 @@ def bench_step(
     features, PointNet++'s sampling and grouping indices, GPNet's proposals) is computed
     before the timed steps, as the train stage does.
     """
-    from l2g.device import flush_denormal_arithmetic
+    from l2g.device import denormals_flushed
 
-    flush_denormal_arithmetic()
-    return {
-        name: _StepBench(config, name, data_root, progress).run(steps, warmup, top)
-        for name in models
-    }
+    with denormals_flushed():
+        return {
+            name: _StepBench(config, name, data_root, progress).run(steps, warmup, top)
+            for name in models
+        }
 
 
 class _StepBench:

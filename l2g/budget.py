@@ -228,7 +228,7 @@ def budget_run(
     and returned; a finished one with the same settings is read back instead. (One function,
     ~90 lines: identity, probe, step sizing, training with validation and the report read in
     the order they run; each part is a helper already.)"""
-    from l2g.device import flush_denormal_arithmetic, resolve_device
+    from l2g.device import denormals_flushed, resolve_device
     from l2g.pipeline import cache_folder, pretrained_path, project_root
     from l2g.studies import annealed
     from l2g.tracking import git_commit
@@ -260,54 +260,56 @@ def budget_run(
             "`dvc repro pretrain_deco` first"
         )
     device = resolve_device(cfg.train.device)
-    flush_denormal_arithmetic()
-    per_step = _probe(cfg, model, seed, data_root, cache, pretrained)
-    most = MAX_STEPS_FACTOR * config.train.steps
-    steps, every = sized_steps(budget.seconds, per_step, budget.evals, cfg.train.log_every, most)
-    tc = dataclasses.replace(
-        annealed(cfg.train, steps),
-        checkpoint_every=every,
-        log_every=min(cfg.train.log_every, every),
-    )
-    run_cfg = dataclasses.replace(cfg, train=tc)
-    ecfg = dataclasses.replace(cfg.evaluate, views_per_object=budget.views_per_object)
-    curve: list[dict[str, Any]] = []
-    evaluate = _validator(run_cfg, ecfg, device, data_root, workers, curve)
-    with tempfile.TemporaryDirectory(prefix=f"l2g-budget-{key}-") as tmp:
-        result = train(
-            run_cfg, model, seed, data_root, Path(tmp) / "run", tracker,
-            tags={"study": "budget", "budget_setting": name, "budget_seconds": budget.seconds},
-            progress=progress, pretrained=pretrained, experiment="budget", label=key,
-            cache=cache, on_checkpoint=evaluate,
-        )  # fmt: skip
-    losses = {row["step"]: row.get("val_loss") for row in result.history}
-    for point in curve:
-        point["val_loss"] = losses.get(point["step"])
-    if tracker is not None and result.run_id:
-        _log_curve(tracker, result.run_id, curve)
-    change = last_quarter_change(curve)
-    report = {
-        "run": key,
-        "model": model,
-        "setting": name,
-        "changes": {k: v for k, v in dataclasses.asdict(setting).items() if v is not None},
-        "profile": config.profile,
-        "seed": seed,
-        "params_hash": digest,
-        "budget_seconds": budget.seconds,
-        "probe_seconds_per_step": float(f"{per_step:.4g}"),
-        "steps": steps,
-        # the loop's own clock at its last step (the training report rounds it to 0.1 s)
-        "train_seconds": curve[-1]["seconds"] if curve else float(result.report["seconds"]),
-        "settings": _settings(run_cfg),
-        "curve": curve,
-        "last_quarter_change": change,
-        "flat": change is not None and abs(change) <= FLAT + 1e-12,
-        "mlflow_run_id": result.run_id,
-        "commit": git_commit(project_root(Path(reports_root))),
-    }
-    write_json(path, report)
-    return report
+    with denormals_flushed():
+        per_step = _probe(cfg, model, seed, data_root, cache, pretrained)
+        most = MAX_STEPS_FACTOR * config.train.steps
+        steps, every = sized_steps(
+            budget.seconds, per_step, budget.evals, cfg.train.log_every, most
+        )
+        tc = dataclasses.replace(
+            annealed(cfg.train, steps),
+            checkpoint_every=every,
+            log_every=min(cfg.train.log_every, every),
+        )
+        run_cfg = dataclasses.replace(cfg, train=tc)
+        ecfg = dataclasses.replace(cfg.evaluate, views_per_object=budget.views_per_object)
+        curve: list[dict[str, Any]] = []
+        evaluate = _validator(run_cfg, ecfg, device, data_root, workers, curve)
+        with tempfile.TemporaryDirectory(prefix=f"l2g-budget-{key}-") as tmp:
+            result = train(
+                run_cfg, model, seed, data_root, Path(tmp) / "run", tracker,
+                tags={"study": "budget", "budget_setting": name, "budget_seconds": budget.seconds},
+                progress=progress, pretrained=pretrained, experiment="budget", label=key,
+                cache=cache, on_checkpoint=evaluate,
+            )  # fmt: skip
+        losses = {row["step"]: row.get("val_loss") for row in result.history}
+        for point in curve:
+            point["val_loss"] = losses.get(point["step"])
+        if tracker is not None and result.run_id:
+            _log_curve(tracker, result.run_id, curve)
+        change = last_quarter_change(curve)
+        report = {
+            "run": key,
+            "model": model,
+            "setting": name,
+            "changes": {k: v for k, v in dataclasses.asdict(setting).items() if v is not None},
+            "profile": config.profile,
+            "seed": seed,
+            "params_hash": digest,
+            "budget_seconds": budget.seconds,
+            "probe_seconds_per_step": float(f"{per_step:.4g}"),
+            "steps": steps,
+            # the loop's own clock at its last step (the training report rounds it to 0.1 s)
+            "train_seconds": curve[-1]["seconds"] if curve else float(result.report["seconds"]),
+            "settings": _settings(run_cfg),
+            "curve": curve,
+            "last_quarter_change": change,
+            "flat": change is not None and abs(change) <= FLAT + 1e-12,
+            "mlflow_run_id": result.run_id,
+            "commit": git_commit(project_root(Path(reports_root))),
+        }
+        write_json(path, report)
+        return report
 
 
 def read_runs(reports_root: Path, profile: str | None = None) -> list[dict[str, Any]]:

@@ -4,10 +4,16 @@ bfloat16 autocast on CUDA."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import functools
+from collections.abc import Callable, Iterator
+from typing import ParamSpec, TypeVar
 
 import torch
 from torch import Tensor
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 DENORMAL = 1e-30  # |w| below this is flushed to zero (float32 denormals start at 1.2e-38)
 
@@ -26,14 +32,40 @@ def flush_denormals_(module: torch.nn.Module) -> None:
         p.masked_fill_(p.abs() < DENORMAL, 0.0)
 
 
-def flush_denormal_arithmetic() -> None:
+_flushing = 0  # how many denormals_flushed blocks this thread is in (they nest)
+
+
+@contextlib.contextmanager
+def denormals_flushed() -> Iterator[None]:
     """Flush float32 denormals to zero in this process's CPU arithmetic (activations and
-    gradients). GPNet's backward pass slowed from 0.25 s to 1.7 s a step once trained
-    weights made denormal intermediates (measured at step 400 of the default profile: the
-    same batch, fresh weights 0.2-0.4 s); values below 1.2e-38 become 0. Every training,
-    evaluation and timing process sets it, for every model alike. Embree's ray casting
-    (trimesh, embreex) crashes in this mode: set it only where no rendering follows."""
-    torch.set_flush_denormal(True)
+    gradients) for the block, and turn it off again after the outermost one. GPNet's
+    backward pass slowed from 0.25 s to 1.7 s a step once trained weights made denormal
+    intermediates (measured at step 400 of the default profile: the same batch, fresh
+    weights 0.2-0.4 s); values below 1.2e-38 become 0. Every training, evaluation and timing
+    call runs in it, for every model alike. The mode is the CPU's, process-wide: left on, it
+    crashes Embree's ray casting (trimesh, embreex) and scipy's cKDTree build segfaulted
+    after an in-process training, hence the block."""
+    global _flushing
+    if _flushing == 0:
+        torch.set_flush_denormal(True)
+    _flushing += 1
+    try:
+        yield
+    finally:
+        _flushing -= 1
+        if _flushing == 0:
+            torch.set_flush_denormal(False)
+
+
+def flushing_denormals(fn: Callable[P, R]) -> Callable[P, R]:
+    """`fn` run inside denormals_flushed."""
+
+    @functools.wraps(fn)
+    def run(*args: P.args, **kwargs: P.kwargs) -> R:
+        with denormals_flushed():
+            return fn(*args, **kwargs)
+
+    return run
 
 
 def resolve_device(spec: str) -> torch.device:

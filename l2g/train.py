@@ -68,7 +68,7 @@ from l2g.checkpoints import (
     save_checkpoint,
 )
 from l2g.config import MODELS, Config, TrainConfig
-from l2g.device import flush_denormal_arithmetic, flush_denormals_, resolve_device
+from l2g.device import flush_denormals_, flushing_denormals, resolve_device
 from l2g.distributed import Ranks
 from l2g.examples import ViewExample, batch_schedule, load_examples, make_batch
 from l2g.io import source_hash, write_json
@@ -477,6 +477,7 @@ def _loop(
     bar.close()
 
 
+@flushing_denormals
 def train(
     cfg: Config,
     name: str,
@@ -505,7 +506,6 @@ def train(
     tc, ranks = cfg.train, distributed.current()
     tracker, on_checkpoint = (tracker, on_checkpoint) if ranks.main else (None, None)
     device = resolve_device(tc.device)
-    flush_denormal_arithmetic()
     run_dir.mkdir(parents=True, exist_ok=True)
     root = Path(data_root) / "synthetic"
 

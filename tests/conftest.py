@@ -71,17 +71,6 @@ class SmokeRun:
     output: str
 
 
-@pytest.fixture(autouse=True)
-def _denormals_as_the_process_started():
-    """torch.set_flush_denormal is process-wide (the CPU's flush-to-zero flags): a test that
-    trains in this process (l2g.device.flush_denormal_arithmetic) leaves it on, and scipy's
-    cKDTree build in l2g/objects/collision.py then crashed the whole run with a segfault
-    (tests/test_objects.py after tests/test_ddp.py). Each test ends with it off again."""
-    yield
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_flush_denormal(False)
-
-
 @pytest.fixture(scope="session")
 def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> SmokeRun:
     """`l2g-exp repro --profile smoke` in a user's clone of the repository, once (with

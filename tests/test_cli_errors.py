@@ -20,15 +20,6 @@ ROOT = Path(__file__).resolve().parents[1]
 PARAMS = str(ROOT / "params.yaml")
 
 
-@pytest.fixture(autouse=True)
-def arithmetic_as_found():
-    """CliRunner runs each command in this process; `validate` turns on flush-denormal
-    arithmetic (l2g.train.flush_denormal_arithmetic), in which Embree's ray casting in a
-    later test would crash. Off again after each test."""
-    yield
-    torch.set_flush_denormal(False)
-
-
 @pytest.fixture
 def inputs(tmp_path: Path) -> Path:
     """A folder of bad inputs: malformed params files, a directory, a plain file, a file

@@ -245,6 +245,28 @@ def test_a_resume_mid_window_logs_what_an_uninterrupted_run_logs(
         assert [got[k] for k in want] == pytest.approx([want[k] for k in want], rel=1e-6)
 
 
+def denormals_kept() -> bool:
+    """The CPU keeps float32 denormals (flush-to-zero off): the process's own mode."""
+    return (torch.tensor([1e-39]) * 1.0).item() != 0.0
+
+
+def test_training_flushes_denormals_only_while_it_runs(tiny_data: Path, tmp_path: Path):
+    """The mode is process-wide: left on after an in-process training, scipy's cKDTree
+    build segfaulted and Embree's ray casting crashes (l2g.device.denormals_flushed)."""
+    from l2g.device import denormals_flushed
+
+    assert denormals_kept()
+    with denormals_flushed():
+        with denormals_flushed():
+            assert not denormals_kept()
+        assert not denormals_kept()  # the inner block leaves the outer's mode on
+    assert denormals_kept()
+    seen = []
+    T.train(tiny_config(steps=2), "l2g", 0, tiny_data, tmp_path / "run", progress=False,
+            on_checkpoint=lambda *_: seen.append(denormals_kept()))  # fmt: skip
+    assert seen and not any(seen) and denormals_kept()
+
+
 def test_checkpoint_round_trip_and_refusals(tiny_data: Path, tmp_path: Path):
     result = T.train(tiny_config(steps=2), "l2g", 0, tiny_data, tmp_path / "run", progress=False)
     net, model_cfg, payload = CK.model_from_checkpoint(result.checkpoint)

@@ -266,45 +266,45 @@ def validate_cmd(
     does the test objects (the profile's evaluate settings): for comparing budgets and
     settings without touching a test object. Writes nothing."""
     from l2g.dataset import DatasetError
-    from l2g.device import flush_denormal_arithmetic
+    from l2g.device import denormals_flushed
     from l2g.evaluate import evaluate_set, load_predictor
 
     cfg = read_config(params, profile)
     data_root, _ = roots_of(cfg, data_root)
     ecfg = cfg.evaluate
     device = device_of(cfg.train.device, "train.device")
-    flush_denormal_arithmetic()
-    try:
-        predictor, payload = load_predictor(checkpoint, None, ecfg, device)
-        summary, _, _ = evaluate_set(
-            predictor, data_root, "synthetic", ecfg, cfg.train.visible_radius,
-            worker_count(workers), split="val",
-        )  # fmt: skip
-    except (DatasetError, ValueError) as err:  # CheckpointError is a ValueError
-        fail(str(err))
-    out = {
-        "checkpoint": str(checkpoint),
-        "model": payload["model"],
-        "step": payload["step"],
-        "views": summary["views"],
-        "views_without_grasps": summary["views_without_grasps"],
-        "sim_success": summary["sim_success"],
-        "sim_success_zero": summary["counted_as_zero"]["sim_success"],
-        "coverage": summary["coverage"],
-    }
-    if as_json:
-        typer.echo(json.dumps(out))
-        return
+    with denormals_flushed():
+        try:
+            predictor, payload = load_predictor(checkpoint, None, ecfg, device)
+            summary, _, _ = evaluate_set(
+                predictor, data_root, "synthetic", ecfg, cfg.train.visible_radius,
+                worker_count(workers), split="val",
+            )  # fmt: skip
+        except (DatasetError, ValueError) as err:  # CheckpointError is a ValueError
+            fail(str(err))
+        out = {
+            "checkpoint": str(checkpoint),
+            "model": payload["model"],
+            "step": payload["step"],
+            "views": summary["views"],
+            "views_without_grasps": summary["views_without_grasps"],
+            "sim_success": summary["sim_success"],
+            "sim_success_zero": summary["counted_as_zero"]["sim_success"],
+            "coverage": summary["coverage"],
+        }
+        if as_json:
+            typer.echo(json.dumps(out))
+            return
 
-    def pct(values: dict) -> str:
-        return " / ".join("-" if v is None else f"{100 * v:.1f}" for v in values.values())
+        def pct(values: dict) -> str:
+            return " / ".join("-" if v is None else f"{100 * v:.1f}" for v in values.values())
 
-    typer.echo(
-        f"{checkpoint} ({out['model']}, step {out['step']}), validation objects, "
-        f"{out['views']} views, {out['views_without_grasps']} without a grasp\n"
-        f"  sim success@{'/'.join(out['sim_success'])}: {pct(out['sim_success'])}% "
-        f"(views without a grasp as 0: {pct(out['sim_success_zero'])}%)"
-    )
+        typer.echo(
+            f"{checkpoint} ({out['model']}, step {out['step']}), validation objects, "
+            f"{out['views']} views, {out['views_without_grasps']} without a grasp\n"
+            f"  sim success@{'/'.join(out['sim_success'])}: {pct(out['sim_success'])}% "
+            f"(views without a grasp as 0: {pct(out['sim_success_zero'])}%)"
+        )
 
 
 @app.command("report")

@@ -255,7 +255,7 @@ def evaluate_run(
     recording reports/recordings/<name>-<set>.rrd; one MLflow run in each experiment of the
     study (`study_experiments`)."""
     from l2g.config import MODELS
-    from l2g.device import flush_denormal_arithmetic, resolve_device
+    from l2g.device import denormals_flushed, resolve_device
     from l2g.evaluate import calibrate, evaluate_set, load_predictor
     from l2g.models.gpnet import GPNet
     from l2g.recording import record_predictions
@@ -263,54 +263,54 @@ def evaluate_run(
 
     ecfg = config.evaluate
     device = resolve_device(config.train.device)
-    flush_denormal_arithmetic()
-    predictor, payload = load_predictor(checkpoint, model, ecfg, device)
-    calibration = None  # GPNet thresholds inside its inference, before its NMS
-    if ecfg.calibrate and not isinstance(predictor.net, GPNet):
-        calibration = calibrate(predictor, Path(data_root), "synthetic", ecfg)
-        predictor.score_min = calibration["threshold"]
-    also_at = ecfg.score_min if predictor.score_min < ecfg.score_min else None
-    tracker = Tracker(root=project_root(reports_root))
-    described = {"model": model, "encoder": MODELS[model][1],
-                 "encoder_init": MODELS[model][2], "seed": seed, **fields}  # fmt: skip
-    tags = {
-        "stage": "evaluate",
-        "dvc_stage": dvc_stage,
-        **described,
-        "params_hash": payload["run_hash"],
-        "profile": config.profile,
-    }
-    run_ids = [
-        tracker.start(experiment, f"evaluate-{name}", tags, {"evaluate": asdict(ecfg)})
-        for experiment in study_experiments(str(fields["study"]))
-    ]
-    with ended(tracker, *run_ids):
-        out: dict[str, dict] = {}
-        for test_set in test_sets:
-            summary, rows, records = evaluate_set(
-                predictor, Path(data_root), test_set, ecfg, config.train.visible_radius,
-                workers=workers, progress=progress, also_at=also_at,
-            )  # fmt: skip
-            summary = {
-                **described,
-                "run": name,
-                **summary,
-                "calibration": calibration,
-                "profile": config.profile,
-                "commit": git_commit(Path.cwd()),
-                "device": str(device),
-            }
-            _write_predictions(Path(data_root) / "eval" / name / test_set, records, rows)
-            metrics_path = Path(reports_root) / "metrics" / f"{name}-{test_set}.json"
-            write_json(metrics_path, summary)
-            if record:
-                shown = [r for r in records if r["view"] < ecfg.record_views_per_object]
-                recording = Path(reports_root) / "recordings" / f"{name}-{test_set}.rrd"
-                record_predictions(recording, shown, ecfg.ks)
+    with denormals_flushed():
+        predictor, payload = load_predictor(checkpoint, model, ecfg, device)
+        calibration = None  # GPNet thresholds inside its inference, before its NMS
+        if ecfg.calibrate and not isinstance(predictor.net, GPNet):
+            calibration = calibrate(predictor, Path(data_root), "synthetic", ecfg)
+            predictor.score_min = calibration["threshold"]
+        also_at = ecfg.score_min if predictor.score_min < ecfg.score_min else None
+        tracker = Tracker(root=project_root(reports_root))
+        described = {"model": model, "encoder": MODELS[model][1],
+                     "encoder_init": MODELS[model][2], "seed": seed, **fields}  # fmt: skip
+        tags = {
+            "stage": "evaluate",
+            "dvc_stage": dvc_stage,
+            **described,
+            "params_hash": payload["run_hash"],
+            "profile": config.profile,
+        }
+        run_ids = [
+            tracker.start(experiment, f"evaluate-{name}", tags, {"evaluate": asdict(ecfg)})
+            for experiment in study_experiments(str(fields["study"]))
+        ]
+        with ended(tracker, *run_ids):
+            out: dict[str, dict] = {}
+            for test_set in test_sets:
+                summary, rows, records = evaluate_set(
+                    predictor, Path(data_root), test_set, ecfg, config.train.visible_radius,
+                    workers=workers, progress=progress, also_at=also_at,
+                )  # fmt: skip
+                summary = {
+                    **described,
+                    "run": name,
+                    **summary,
+                    "calibration": calibration,
+                    "profile": config.profile,
+                    "commit": git_commit(Path.cwd()),
+                    "device": str(device),
+                }
+                _write_predictions(Path(data_root) / "eval" / name / test_set, records, rows)
+                metrics_path = Path(reports_root) / "metrics" / f"{name}-{test_set}.json"
+                write_json(metrics_path, summary)
+                if record:
+                    shown = [r for r in records if r["view"] < ecfg.record_views_per_object]
+                    recording = Path(reports_root) / "recordings" / f"{name}-{test_set}.rrd"
+                    record_predictions(recording, shown, ecfg.ks)
+                    for run_id in run_ids:
+                        tracker.log_artifact(run_id, recording, "recording")
                 for run_id in run_ids:
-                    tracker.log_artifact(run_id, recording, "recording")
-            for run_id in run_ids:
-                tracker.log_metrics(run_id, _flat_metrics(summary, test_set))
-                tracker.log_artifact(run_id, metrics_path, "metrics")
-            out[test_set] = summary
-    return out
+                    tracker.log_metrics(run_id, _flat_metrics(summary, test_set))
+                    tracker.log_artifact(run_id, metrics_path, "metrics")
+                out[test_set] = summary
+        return out
