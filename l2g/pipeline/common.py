@@ -66,11 +66,16 @@ def _write_meta(ds: DataSet, meta: dict) -> None:
     write_json(_meta_path(ds, meta["id"]), meta)
 
 
+def timing_folder(ds: DataSet, stage: str) -> Path:
+    """Where a data stage keeps the time each object took: data/<set>/timings/<stage>/, one
+    <id>.json per object, outside the folders DVC tracks, so that the per-object files
+    (meta, views, grasps) are the same bytes on a rerun and a resumed stage still reports
+    every object's time."""
+    return ds.root / "timings" / stage
+
+
 def timing_path(ds: DataSet, stage: str, obj_id: str) -> Path:
-    """Where a data stage keeps the time one object took: data/<set>/timings/<stage>/<id>.json,
-    outside the folders DVC tracks, so that the per-object files (meta, views, grasps) are
-    the same bytes on a rerun and a resumed stage still reports every object's time."""
-    return ds.root / "timings" / stage / f"{obj_id}.json"
+    return timing_folder(ds, stage) / f"{obj_id}.json"
 
 
 def write_timing(ds: DataSet, stage: str, obj_id: str, **figures: float) -> None:

@@ -23,6 +23,7 @@ from l2g.pipeline.common import (
     _key,
     _write_meta,
     read_timing,
+    timing_folder,
     write_timing,
 )
 from l2g.workers import object_rng, run_all
@@ -320,14 +321,13 @@ def import_meshes(
 
 def _prune(ds: DataSet, keep: set[str]) -> None:
     """Remove per-object files of objects no longer in the set (e.g. fewer per category)."""
-    for sub, suffix in (
-        ("meta", ".json"),
-        ("timings/objects", ".json"),
-        ("meshes", ".obj"),
-        ("collision", ".obj"),
-        ("urdf", ".urdf"),
+    for folder, suffix in (
+        (ds.root / "meta", ".json"),
+        (timing_folder(ds, "objects"), ".json"),
+        (ds.root / "meshes", ".obj"),
+        (ds.root / "collision", ".obj"),
+        (ds.root / "urdf", ".urdf"),
     ):
-        folder = ds.root / sub
         if folder.exists():
             for path in folder.glob(f"*{suffix}"):
                 if path.name[: -len(suffix)] not in keep:
