@@ -3,7 +3,7 @@
 # hash of what made them, so an interrupted stage resumes and finished objects are kept.
 stages:
   objects:
-    foreach: [synthetic, external]
+    foreach: ${data.generate}   # the sets made here (l2g/sets.py); the rest are imported
     do:
       cmd: python stages/objects.py ${item}
       deps:
@@ -28,7 +28,7 @@ stages:
         - ${paths.reports}/data/objects-${item}.json:
             cache: false
   render:
-    foreach: [synthetic, external]
+    foreach: ${data.generate}   # the sets made here (l2g/sets.py); the rest are imported
     do:
       cmd: python stages/render.py ${item}
       deps:
@@ -46,7 +46,7 @@ stages:
         - ${paths.reports}/data/render-${item}.json:
             cache: false
   annotate:
-    foreach: [synthetic, external]
+    foreach: ${data.generate}   # the sets made here (l2g/sets.py); the rest are imported
     do:
       cmd: python stages/annotate.py ${item}
       deps:
@@ -68,7 +68,27 @@ stages:
             persist: true
         - ${paths.reports}/data/annotate-${item}.json:
             cache: false
-  data_report:
+  import_released:   # a set read from the authors' released layout instead of made
+    foreach: ${data.released}   # role: {path, ...} (profiles/released.yaml; none by default)
+    do:
+      cmd: python stages/import_released.py ${key}
+      deps:
+        - stages/import_released.py
+        - l2g/released.py
+        - l2g/pipeline/common.py
+        - l2g/pipeline/data.py
+        - ${item.path}
+      params:
+        - data.released.${key}
+      outs:
+        - ${paths.data}/${key}/manifest.json
+        - ${paths.data}/${key}/views
+        - ${paths.data}/${key}/grasps
+        - ${paths.data}/${key}/urdf
+        - ${paths.data}/${key}/meshes
+        - ${paths.reports}/data/objects-${key}.json:
+            cache: false
+  data_report:   # reads the annotate stages' reports where they exist (made with the grasps)
     cmd: python stages/data_report.py
     deps:
       - stages/data_report.py
@@ -80,8 +100,6 @@ stages:
       - ${paths.data}/external/views
       - ${paths.reports}/data/objects-synthetic.json
       - ${paths.reports}/data/objects-external.json
-      - ${paths.reports}/data/annotate-synthetic.json
-      - ${paths.reports}/data/annotate-external.json
     params:
       - profile
     outs:

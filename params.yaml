@@ -5,6 +5,9 @@ profile: default      # the name reports/ carry; each profile overrides it
 paths:                # this profile's outputs (dvc.yaml's ${paths.*}); every other profile
   data: data          # has its own (data/profiles/<name>, reports/profiles/<name>): running
   reports: reports    # it never touches these, and its report reads only its own runs
+data:                 # where the chain's two sets come from (l2g/sets.py): made by the data
+  generate: [synthetic, external]  # stages (objects, render, annotate) or imported by the
+  released: {}        # import stage from the authors' released layout (profiles/released.yaml)
 objects:
   synthetic:          # procedural ShapeNetSem-8-like set (l2g/objects/procedural.py)
     categories: [bowl, bottle, mug, cylinder, cuboid, tissue_box, soda_can, toy_car]

@@ -18,22 +18,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
+from l2g.errors import ConfigError
+from l2g.sets import DataConfig
 from l2g.workers import WorkersConfig
 
-CATEGORIES = (
-    "bowl",
-    "bottle",
-    "mug",
-    "cylinder",
-    "cuboid",
-    "tissue_box",
-    "soda_can",
-    "toy_car",
-)  # the ShapeNetSem-8 categories; l2g.objects.procedural generates each
-
-
-class ConfigError(ValueError):
-    """A params file has an unknown, missing or mistyped key, or a value out of range."""
+CATEGORIES = ("bowl", "bottle", "mug", "cylinder", "cuboid", "tissue_box", "soda_can", "toy_car")
+# the ShapeNetSem-8 categories; l2g.objects.procedural generates each
 
 
 POSITIVE, NON_NEGATIVE = "> 0", ">= 0"
@@ -581,6 +571,7 @@ class PathsConfig:
 class Config:
     profile: str = "default"  # each profile sets its own name; reports say which made them
     paths: PathsConfig = field(default_factory=PathsConfig)
+    data: DataConfig = field(default_factory=DataConfig)  # generated or imported (l2g/sets.py)
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     annotate: AnnotateConfig = field(default_factory=AnnotateConfig)

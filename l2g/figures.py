@@ -370,11 +370,14 @@ def qualitative_rows(
 def qualitative_objects(data_root: Path, test_set: str, count: int = 5) -> list[str]:
     """The objects of the qualitative figure, by a rule fixed without looking at results:
     the first object (by id) of each of the first `count` categories (by name) of the test
-    set's test objects."""
+    set's test objects; with fewer categories (a released set has none), the next objects
+    by id after them."""
     from l2g.evaluate import test_objects
 
     _, objects = test_objects(Path(data_root), test_set)
+    ids = sorted(o["id"] for o in objects)
     first: dict[str, str] = {}
     for obj in sorted(objects, key=lambda o: o["id"]):
         first.setdefault(obj["category"], obj["id"])
-    return [first[c] for c in sorted(first)[:count]]
+    picked = [first[c] for c in sorted(first)[:count]]
+    return picked + [i for i in ids if i not in picked][: count - len(picked)]

@@ -19,13 +19,14 @@ from l2g.config import Config, ConfigError, PathsConfig
 
 
 def deep_merge(base: dict, overlay: dict, source: str, prefix: str = "") -> dict:
-    """Overlay `overlay` on `base`; a key of the overlay absent from base is an error."""
+    """Overlay `overlay` on `base`; a key of the overlay absent from base is an error, but
+    under an empty mapping of base (a mapping of names, e.g. data.released: {}) any key."""
     merged = dict(base)
     for key, value in overlay.items():
         name = f"{prefix}{key}"
         if key not in base:
             raise ConfigError(f"{source}: unknown key '{name}' (not in params.yaml)")
-        if isinstance(value, dict) and isinstance(base[key], dict):
+        if isinstance(value, dict) and isinstance(base[key], dict) and base[key]:
             merged[key] = deep_merge(base[key], value, source, prefix=f"{name}.")
         else:
             merged[key] = value
@@ -109,9 +110,32 @@ def load_params(params: str | Path = "params.yaml", profile: str | Path | None =
     params = Path(params)
     data = _read_yaml(params)
     if profile is not None:
-        path = profile_path(params, profile)
-        data = deep_merge(data, _read_yaml(path), str(path))
+        data = deep_merge(data, read_profile(params, profile), str(profile_path(params, profile)))
     return data
+
+
+def read_profile(params: str | Path, profile: str | Path, seen: tuple[Path, ...] = ()) -> dict:
+    """A profile's overlay. `extends: NAME` (a profile, or a .yaml path) takes that profile's
+    overlay first and this file's keys over it, key by key: profiles/released.yaml is the
+    paper's profile on the released data."""
+    path = profile_path(params, profile)
+    data = _read_yaml(path)
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise ConfigError(f"{path}: 'extends' must name a profile, got {base!r}")
+    if path.resolve() in seen:
+        raise ConfigError(f"{path}: 'extends' goes round in a circle ({base})")
+    return _overlay(read_profile(params, base, (*seen, path.resolve())), data)
+
+
+def _overlay(base: dict, top: dict) -> dict:
+    merged = dict(base)
+    for key, value in top.items():
+        both = isinstance(value, dict) and isinstance(base.get(key), dict)
+        merged[key] = _overlay(base[key], value) if both else value
+    return merged
 
 
 def profile_path(params: str | Path, profile: str | Path) -> Path:

@@ -300,16 +300,23 @@ def _grasps(root: Path, shape: str) -> tuple[dict[str, np.ndarray], float]:
 
 
 def import_released(
-    path: Path, root: Path, resolution: int = AUTHORS_SIZE, val_share: float = 0.1
+    path: Path,
+    root: Path,
+    resolution: int = AUTHORS_SIZE,
+    val_share: float = 0.1,
+    test_only: bool = False,
 ) -> dict[str, Any]:
     """The released folder `path` as the suite's set at `root` (manifest, views, grasps,
-    URDFs). A shape that cannot be read is skipped with its reason; returns the report."""
+    URDFs, meshes). `test_only`: every listed shape is a test object (a set only tested on,
+    as YCB-76). A shape that cannot be read is skipped with its reason; returns the report."""
     path, ds = Path(path), DataSet(Path(root))
     if not path.is_dir():
         raise ReleasedError(f"{path}: not a folder")
     splits = _split_lists(path)
+    if test_only:
+        splits = dict.fromkeys(splits, "test")
     train = sorted(s for s, split in splits.items() if split == "train")
-    if val_share > 0 and not any(split == "val" for split in splits.values()):
+    if val_share > 0 and train and not any(split == "val" for split in splits.values()):
         step = max(2, round(1 / val_share))
         for shape in train[::step]:
             splits[shape] = "val"
@@ -323,7 +330,7 @@ def import_released(
             grasps, offset_error = _grasps(path, shape)
             mesh = _copy_urdf(urdf, ds.root, shape)
         except ReleasedError as err:
-            skipped.append({"id": shape, "reason": str(err)})
+            skipped.append({"id": shape, "source": shape, "reason": str(err)})
             continue
         write_npz(ds.views(shape), **views)
         write_npz(ds.grasps(shape), **grasps)
@@ -338,8 +345,15 @@ def import_released(
         })  # fmt: skip
     if not objects:
         raise ReleasedError(f"{path}: no shape could be read ({len(skipped)} skipped)")
-    config = {"source": str(path.resolve()), "resolution": resolution, "val_share": val_share}
-    ds.write_manifest({"set": ds.name, "kind": "released", "config": config, "objects": objects})
+    (ds.root / "meshes").mkdir(parents=True, exist_ok=True)  # empty where no mesh is an .obj
+    config = {
+        "source": str(path.resolve()), "resolution": resolution, "val_share": val_share,
+        "test_only": test_only,
+    }  # fmt: skip
+    ds.write_manifest({
+        "set": ds.name, "kind": "released", "config": config, "objects": objects,
+        "skipped": skipped,
+    })  # fmt: skip
     finite = [e for e in offset_errors if np.isfinite(e)]
     return {
         "set": ds.name,

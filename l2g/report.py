@@ -18,7 +18,7 @@ import io
 import json
 import sys
 from collections import defaultdict
-from collections.abc import Collection, Iterator, Sequence
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,6 +36,8 @@ from l2g.report_common import (
     mean_std,
     model_order,
     pct_text,
+    set_titles,
+    tables,
     variant_block,
     view_counts,
 )
@@ -225,8 +227,10 @@ def render_markdown(
     commit: str,
     pretraining: dict[str, Any] | None = None,
     timing: dict[str, Any] | None = None,
+    titles: Mapping[str, str] | None = None,
 ) -> str:
-    """reports/tables.md from the long-format rows (timing: reports/timing.json). (~95 lines:
+    """reports/tables.md from the long-format rows (timing: reports/timing.json; titles: the
+    imported sets', report_common.set_titles). (~95 lines:
     Tables I and II as they print, a header, a row per model and variant; the other sections
     are report_sections' functions.)"""
     index = {(r["table"], r["model"], r["metric"], str(r["k"])): r for r in rows}
@@ -242,7 +246,7 @@ def render_markdown(
         "candidates with both contacts visible in the view, at every k.",
         "",
     ]
-    for table, test_set, title in TABLES:
+    for table, test_set, title in tables(titles):
         models = model_order(
             {r["model"] for r in rows if r["table"] == table and r["model"] != RANDOM}
         )
@@ -308,7 +312,7 @@ def render_markdown(
         lines += paper_lines(
             paper_figures.TABLE_I if table == "Table I" else paper_figures.TABLE_II
         )
-    lines += study_lines(metrics)
+    lines += study_lines(metrics, titles)
     lines += timing_lines(timing)
     lines += pretrain_lines(pretraining)
     lines += training_lines(training)
@@ -316,7 +320,11 @@ def render_markdown(
 
 
 def write_tables(
-    results: Results, out_dir: Path, profile: str, commit: str
+    results: Results,
+    out_dir: Path,
+    profile: str,
+    commit: str,
+    titles: Mapping[str, str] | None = None,
 ) -> list[dict[str, Any]]:
     """Write out_dir/tables.csv and tables.md; returns the CSV rows."""
     metrics, timing = results.metrics, results.timing
@@ -333,7 +341,9 @@ def write_tables(
     write_text(Path(out_dir) / "tables.csv", buf.getvalue())
     write_text(
         Path(out_dir) / "tables.md",
-        render_markdown(rows, metrics, training, profile, commit, results.pretraining, timing),
+        render_markdown(
+            rows, metrics, training, profile, commit, results.pretraining, timing, titles
+        ),
     )
     return rows
 
@@ -382,7 +392,7 @@ def write_figures(
     folder = Path(out_dir) / "figures"
     written = []
     main = main_runs(metrics)
-    for table, test_set, title in TABLES:
+    for table, test_set, title in tables(set_titles(Path(data_root))):
         runs = [m for m in main if m["test_set"] == test_set]
         if runs:
             name = test_set.split("-")[0]

@@ -3,7 +3,9 @@ figures, the models' order, a mean and spread over seeds and how a cell prints i
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -14,6 +16,29 @@ TABLES = (
     ("Table I", "synthetic-test", "procedural test set (ShapeNetSem-8-like, held-out objects)"),
     ("Table II", "external", "external unseen set (pybullet_data meshes in resting poses)"),
 )
+
+
+def set_titles(data_root: Path) -> dict[str, str]:
+    """The tables' titles of the sets imported from the released layout (their manifests
+    say so), by test set; the generated sets keep TABLES' titles."""
+    titles = {}
+    for test_set, role in (("synthetic-test", "synthetic"), ("external", "external")):
+        path = Path(data_root) / role / "manifest.json"
+        manifest = json.loads(path.read_text()) if path.is_file() else {}
+        if manifest.get("kind") == "released":
+            source = Path(manifest["config"]["source"]).name
+            titles[test_set] = (
+                f"released {source}, every shape a test object"
+                if manifest["config"].get("test_only")
+                else f"released {source}, the shapes of its test list"
+            )
+    return titles
+
+
+def tables(titles: Mapping[str, str] | None = None) -> tuple[tuple[str, str, str], ...]:
+    """TABLES with the titles of `titles` (set_titles) in place of theirs."""
+    titles = titles or {}
+    return tuple((t, test_set, titles.get(test_set, title)) for t, test_set, title in TABLES)
 
 
 BLOCKS = (

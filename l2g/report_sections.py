@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from l2g import paper_figures
@@ -15,10 +15,10 @@ from l2g.config import MODELS
 from l2g.names import MODEL_NAMES, ORDER, VARIANT_NAMES, model_name
 from l2g.report_common import (
     BLOCKS,
-    TABLES,
     count_text,
     mean_std,
     pct_text,
+    tables,
     view_counts,
 )
 
@@ -98,7 +98,9 @@ def study_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def study_lines(metrics: Sequence[dict[str, Any]]) -> list[str]:
+def study_lines(
+    metrics: Sequence[dict[str, Any]], titles: Mapping[str, str] | None = None
+) -> list[str]:
     """The Studies section of tables.md: every study run's fields and simulation success@k."""
     groups = study_groups(metrics)
     if not groups:
@@ -117,7 +119,7 @@ def study_lines(metrics: Sequence[dict[str, Any]]) -> list[str]:
         "sweep-m.png, sweep-nn.png, fractions.png; the claims they bear on: "
         "reports/claims.md.",
     ]
-    for _, test_set, title in TABLES:
+    for _, test_set, title in tables(titles):
         rows = [(f, runs) for f, runs in groups if f["test_set"] == test_set]
         if not rows:
             continue

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import yaml
 
-from l2g.config import ConfigError
+from l2g.config import Config, ConfigError
 from l2g.io import write_bytes
-from l2g.params import load_config, profile_path
+from l2g.params import load_config, read_profile
 from l2g.tracking import local_store, tracking_uri
 
 DEFAULT = "default"
@@ -36,25 +36,38 @@ def profile_overrides(params: Path, profile: str) -> list[str]:
     """The profile's keys as `dvc exp run -S` overrides ("train.steps=4000", lists and
     strings as JSON), after checking that params.yaml with the profile is a valid config."""
     load_config(params, profile)
-    overlay = yaml.safe_load(profile_path(params, profile).read_text()) or {}
+    overlay = read_profile(params, profile)
+    base = yaml.safe_load(Path(params).read_text()) or {}
 
-    def flat(data: dict, prefix: str = "") -> list[str]:
+    def flat(data: dict, under: dict, prefix: str = "") -> list[str]:
         out = []
         for key, value in data.items():
-            if isinstance(value, dict):
-                out += flat(value, f"{prefix}{key}.")
+            if isinstance(value, dict) and under.get(key):
+                out += flat(value, under[key], f"{prefix}{key}.")
+            elif isinstance(value, dict):  # names params.yaml's empty mapping lacks: add them
+                out.append(f"++{prefix}{key}={hydra_value(value)}")
             else:
                 out.append(f"{prefix}{key}={json.dumps(value, separators=(',', ':'))}")
         return out
 
-    return flat(overlay)
+    return flat(overlay, base)
+
+
+def hydra_value(value: object) -> str:
+    """A value in the override grammar of `dvc exp run -S` (Hydra's): mappings with bare
+    keys, strings quoted, the rest as JSON."""
+    if isinstance(value, dict):
+        return "{" + ",".join(f"{k}:{hydra_value(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list):
+        return "[" + ",".join(hydra_value(v) for v in value) + "]"
+    return json.dumps(value)
 
 
 def repro_command(params: Path, profile: str) -> list[str]:
     """`dvc repro` for the default profile; `dvc exp run -S ...` with another's keys."""
+    folder = Path(params).resolve().parent
+    check_released(load_config(params, None if profile == DEFAULT else profile), folder, profile)
     if profile == DEFAULT:
-        load_config(params)
-        folder = Path(params).resolve().parent
         if Path(params).name != "params.yaml" or not (folder / "dvc.yaml").is_file():
             raise ConfigError(
                 f"{params}: `dvc repro` reads the params.yaml beside dvc.yaml, so --params "
@@ -68,6 +81,18 @@ def repro_command(params: Path, profile: str) -> list[str]:
         "run",
         *(a for o in profile_overrides(params, profile) for a in ("-S", o)),
     ]
+
+
+def check_released(config: Config, root: Path, profile: str) -> None:
+    """Every folder the import stage is to read exists, before DVC starts (its own error
+    would name the stage, not the key to set)."""
+    for role, cfg in config.data.released.items():
+        path = Path(cfg.path) if Path(cfg.path).is_absolute() else root / cfg.path
+        if not path.is_dir():
+            raise ConfigError(
+                f"{path}: no folder there for data.released.{role}.path of profile {profile} "
+                "(put the released set there, or link it, or set the key in the profile)"
+            )
 
 
 def results_folder(params: Path, profile: str) -> Path:

@@ -256,3 +256,66 @@ def test_export_then_import_gives_the_same_set_and_the_same_scores(
     busy = CliRunner().invoke(app, ["data", "export-released", "synthetic", str(tmp_path / "rel"),
                                     "--data-root", str(smoke_repo / SMOKE_DATA)])  # fmt: skip
     assert busy.exit_code == 2 and "not empty" in busy.output
+
+
+RELEASED_SMOKE = """\
+extends: smoke
+profile: released-smoke
+paths: {data: data/profiles/released-smoke, reports: reports/profiles/released-smoke}
+data:
+  generate: []
+  released:
+    synthetic: {path: released/ShapeNetSem-8, resolution: 0, val_share: 0.1, test_only: false}
+    external: {path: released/YCB-76, resolution: 224, val_share: 0.0, test_only: true}
+train: {deco_models: []}
+studies: {ablation: [], models: [], fraction_models: [], m: [], nn: []}
+"""
+
+
+@pytest.mark.slow
+def test_the_released_profile_runs_the_chain_on_imported_sets(smoke_repo: Path, tmp_path: Path):
+    """profiles/released.yaml's data section on the smoke profile's sizes: the smoke sets
+    written in the released layout, then the chain from the import stage to the report in
+    a user's clone, as `l2g-exp repro --profile` runs it."""
+    import yaml
+
+    from tests.conftest import SMOKE_DATA, run, user_clone
+
+    repo = user_clone(tmp_path / "repo")
+    for role, folder in (("synthetic", "ShapeNetSem-8"), ("external", "YCB-76")):
+        out = CliRunner().invoke(app, ["data", "export-released", role,
+                                       str(repo / "released" / folder),
+                                       "--data-root", str(smoke_repo / SMOKE_DATA)])  # fmt: skip
+        assert out.exit_code == 0, out.output
+    shipped = yaml.safe_load((repo / "profiles" / "released.yaml").read_text())["data"]
+    profile = yaml.safe_load(RELEASED_SMOKE)
+    assert {r: c["path"] for r, c in shipped["released"].items()} == {
+        r: c["path"] for r, c in profile["data"]["released"].items()
+    } and shipped["generate"] == profile["data"]["generate"]
+    (tmp_path / "released-smoke.yaml").write_text(RELEASED_SMOKE)
+    run(["l2g-exp", "repro", "--profile", str(tmp_path / "released-smoke.yaml")], repo)
+
+    data, reports = repo / "data/profiles/released-smoke", repo / "reports/profiles/released-smoke"
+    stages = yaml.safe_load((reports / "dvc.lock").read_text())["stages"]
+    assert {"import_released@synthetic", "import_released@external"} <= set(stages)
+    assert not [s for s in stages if s.split("@")[0] in ("objects", "render", "annotate")]
+    status = run(["git", "status", "--porcelain", "--untracked-files=normal"], repo).stdout
+    assert status.split() == ["??", "reports/profiles/"]  # the default's files as they were
+    # the sets as released: the synthetic one lossless at resolution 0, the external all test
+    a, b = DataSet(smoke_repo / SMOKE_DATA / "synthetic"), DataSet(data / "synthetic")
+    assert sorted((o["id"], o["split"]) for o in a.objects()) == sorted(
+        (o["id"], o["split"]) for o in b.objects()
+    )
+    obj = a.objects("test")[0]["id"]
+    assert np.abs(read_npz(a.views(obj))["points"] - read_npz(b.views(obj))["points"]).max() < 1e-6
+    external = DataSet(data / "external").objects()
+    assert external and {o["split"] for o in external} == {"test"}
+    # trained on the imported train split, tested on its test list and on the unseen set
+    metrics = json.loads((reports / "metrics" / "l2g-0-synthetic.json").read_text())
+    assert sorted(metrics["objects"]) == sorted(o["id"] for o in a.objects("test"))
+    assert metrics["views"] == 2 * len(metrics["objects"])  # every view of each (smoke: 2)
+    tables = (reports / "tables.md").read_text()
+    assert "## Table I: released ShapeNetSem-8, the shapes of its test list" in tables
+    assert "## Table II: released YCB-76, every shape a test object" in tables
+    assert "Imported from the released layout" in (reports / "data.md").read_text()
+    assert (reports / "figures" / "qualitative-external.png").is_file()

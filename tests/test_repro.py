@@ -72,3 +72,73 @@ def test_one_profile_run_at_a_time(tmp_path: Path) -> None:
     with profile_workspace(params, "smoke"):
         with pytest.raises(ConfigError, match="another"), profile_workspace(params, "cpu-full"):
             pass
+
+
+def test_a_profile_extends_another_key_by_key(tmp_path: Path) -> None:
+    params = workspace(tmp_path)
+    (tmp_path / "profiles" / "mine.yaml").write_text(
+        "extends: smoke\nprofile: mine\npaths: {data: data/profiles/mine, reports: "
+        "reports/profiles/mine}\ntrain: {steps: 20}\n"
+    )
+    mine, smoke = load_config(params, "mine"), load_config(params, "smoke")
+    assert mine.train.steps == 20 and mine.train.batch_size == smoke.train.batch_size
+    assert mine.model == smoke.model and mine.profile == "mine"
+    released, paper = load_config(params, "released"), load_config(params, "paper")
+    assert released.model == paper.model and released.train == paper.train
+    assert released.data.generate == () and set(released.data.released) == {"synthetic", "external"}
+    (tmp_path / "profiles" / "a.yaml").write_text("extends: b\n")
+    (tmp_path / "profiles" / "b.yaml").write_text("extends: a\n")
+    with pytest.raises(ConfigError, match="circle"):
+        load_config(params, "a")
+
+
+def test_a_released_set_is_given_to_dvc_as_a_new_mapping(tmp_path: Path) -> None:
+    """params.yaml's data.released is empty: `dvc exp run -S` must add its names (++)."""
+    from l2g.repro import profile_overrides
+
+    overrides = profile_overrides(workspace(tmp_path), "released")
+    assert "data.generate=[]" in overrides
+    assert (
+        '++data.released={synthetic:{path:"released/ShapeNetSem-8",resolution:224,'
+        'val_share:0.1,test_only:false},external:{path:"released/YCB-76",resolution:224,'
+        "val_share:0.0,test_only:true}}"
+    ) in overrides
+
+
+def test_a_missing_released_folder_is_named_before_dvc_runs(tmp_path: Path) -> None:
+    from l2g.repro import repro_command
+
+    params = workspace(tmp_path)
+    with pytest.raises(ConfigError, match=r"released/ShapeNetSem-8: no folder there for "
+                       r"data.released.synthetic.path of profile released"):  # fmt: skip
+        repro_command(params, "released")
+    (tmp_path / "released" / "ShapeNetSem-8").mkdir(parents=True)
+    (tmp_path / "released" / "YCB-76").mkdir()
+    assert repro_command(params, "released")[:3] == ["dvc", "exp", "run"]
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"generate": ["synthetic", "shapenet"]}, "unknown set 'shapenet'"),
+        ({"generate": ["synthetic"]}, r"\['external'\] neither made"),
+        ({"released": {"synthetic": {"path": "x"}}}, "each set is made once"),
+        (
+            {"generate": ["synthetic"], "released": {"external": {"path": ""}}},
+            "data.released.external.path: the folder",
+        ),
+        (
+            {"generate": ["synthetic"], "released": {"external": {"path": "x", "val_share": 0.9}}},
+            r"val_share must be in \[0, 0.5\]",
+        ),
+    ],  # fmt: skip
+)
+def test_each_set_is_made_or_imported_exactly_once(tmp_path: Path, data, message) -> None:
+    import yaml
+
+    params = workspace(tmp_path)
+    mine = tmp_path / "mine.yaml"
+    paths = {"data": "data/profiles/mine", "reports": "reports/profiles/mine"}
+    mine.write_text(yaml.safe_dump({"profile": "mine", "paths": paths, "data": data}))
+    with pytest.raises(ConfigError, match=message):
+        load_config(params, mine)

@@ -162,6 +162,11 @@ def data_import_released(
         max=0.5,
         help="Share of the training list held out as validation objects (the release has none).",
     ),
+    test_only: bool = typer.Option(
+        False,
+        "--test-only",
+        help="Every listed shape a test object (a set only tested on: YCB-76).",
+    ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
     data_root: Path | None = ProfileDataOpt,
@@ -177,7 +182,7 @@ def data_import_released(
     cfg = read_config(params, profile)
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
     try:
-        report = import_released(path, data_root / name, resolution, val_share)
+        report = import_released(path, data_root / name, resolution, val_share, test_only)
     except ReleasedError as err:
         fail(str(err))
     write_json(reports_root / "data" / f"objects-{name}.json", report)

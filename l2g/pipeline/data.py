@@ -24,6 +24,7 @@ from l2g.pipeline.common import (
     _read_report,
     project_root,
     read_timing,
+    timing_folder,
     write_timing,
 )
 from l2g.pipeline.objects import build_external, build_synthetic, skipped_line
@@ -86,7 +87,7 @@ def render_set(cfg: RenderConfig, root: Path, workers: int, progress: bool = Tru
     ]
     results = run_all(_render_object, tasks, workers, desc=f"render {ds.name}", progress=progress)
     _prune_folder(ds.root / "views", {o["id"] for o in manifest["objects"]}, ".npz")
-    _prune_folder(ds.root / "timings" / "render", {o["id"] for o in manifest["objects"]}, ".json")
+    _prune_folder(timing_folder(ds, "render"), {o["id"] for o in manifest["objects"]}, ".json")
     fresh = [r for r in results if not r["cached"]]
     points = [p for r in results for p in r["points"]]
     return {
@@ -180,7 +181,7 @@ def annotate_set(cfg: AnnotateConfig, root: Path, workers: int, progress: bool =
         _annotate_object, tasks, workers, desc=f"annotate {ds.name}", progress=progress
     )
     _prune_folder(ds.root / "grasps", {o["id"] for o in manifest["objects"]}, ".npz")
-    _prune_folder(ds.root / "timings" / "annotate", {o["id"] for o in manifest["objects"]}, ".json")
+    _prune_folder(timing_folder(ds, "annotate"), {o["id"] for o in manifest["objects"]}, ".json")
     return annotation_report(ds.name, results)
 
 
@@ -295,15 +296,47 @@ def run_data_stage(
     return report
 
 
+def run_import_stage(
+    set_name: str,
+    config: Config,
+    data_root: Path = Path("data"),
+    reports_root: Path = Path("reports"),
+    repo_root: Path = Path("."),
+) -> dict:
+    """The import stage: the released folder of `data.released.<set>` read into data/<set>
+    (l2g.released.import_released), its report in reports/data/objects-<set>.json, as the
+    objects stage's. A folder that cannot be read at all is a one-line error."""
+    from l2g.released import ReleasedError, import_released
+
+    cfg = config.data.released.get(set_name)
+    if cfg is None:
+        raise ValueError(f"data.released has no set {set_name!r}: {sorted(config.data.released)}")
+    source = Path(cfg.path) if Path(cfg.path).is_absolute() else Path(repo_root) / cfg.path
+    start = time.perf_counter()
+    try:
+        report = import_released(
+            source, Path(data_root) / set_name, cfg.resolution, cfg.val_share, cfg.test_only
+        )
+    except ReleasedError as err:
+        raise SystemExit(f"data.released.{set_name}: {err}") from None
+    report["stage_seconds"] = round(time.perf_counter() - start, 2)
+    write_json(Path(reports_root) / "data" / f"objects-{set_name}.json", report)
+    return report
+
+
 def stage_main(stage: str, argv: list[str]) -> None:
     """Entry point of the DVC data stages: `python stages/<stage>.py SET` in the repo root,
-    reading ./params.yaml (DVC tracks the keys each stage lists)."""
+    reading ./params.yaml (DVC tracks the keys each stage lists); `import` is the import
+    stage (run_import_stage)."""
     from l2g.params import load_config
     from l2g.workers import default_workers, use_backend
 
     if len(argv) != 1:
         raise SystemExit(f"usage: python stages/{stage}.py SET")
     config = load_config("params.yaml")
+    if stage == "import":
+        run_import_stage(argv[0], config, config.paths.data_root, config.paths.reports_root)
+        return
     use_backend(config.workers.backend)
     run_data_stage(
         stage,
@@ -343,15 +376,31 @@ def data_report(data_root: Path, reports_root: Path, profile: str = "default") -
             "| category | objects | grasps | positive | " + " | ".join(names[1:]) + " |",
             "|---" * (4 + len(names) - 1) + "|",
         ]
+        released = bool(objects) and "hausdorff_mm_max" not in objects  # the import's report
         for cat, c in s["categories"].items():
             shares = [_pct(c["outcomes"][k] / max(1, c["grasps"])) for k in names[1:]]
+            shares = ["-"] * len(shares) if released else shares  # no failure causes released
             lines.append(
                 f"| {cat} | {c['objects']} | {c['grasps']} | {_pct(c['positive_rate'])} | "
                 + " | ".join(shares)
                 + " |"
             )
         lines.append("")
-        if objects:
+        if released:
+            check = objects.get("centre_check_mm")
+            lines += [
+                "Imported from the released layout (its labels say success or failure, not "
+                "why)"
+                + (
+                    f"; released centres, less their 15 mm offset, within {check:.3f} mm of "
+                    "the centres computed from the contacts."
+                    if check is not None
+                    else "."
+                )
+            ]
+            for skip in objects.get("skipped", []):
+                lines.append(f"- skipped {skipped_line(skip)}")
+        elif objects:
             cats = objects.get("categories", {})
             lines += [
                 f"Collision models: worst Hausdorff distance to the mesh "

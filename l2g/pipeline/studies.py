@@ -92,87 +92,91 @@ def timing_stage(
     most of it the report's and the MLflow run's fields, written out where they are made.)"""
     from l2g.config import MODELS
     from l2g.dataset import view_rng
-    from l2g.device import flush_denormal_arithmetic, resolve_device
+    from l2g.device import denormals_flushed, resolve_device
     from l2g.evaluate import load_predictor
     from l2g.tracking import Tracker
 
     ecfg, tcfg = config.evaluate, config.timing
     seed = config.train.seeds[0]
     device = resolve_device(config.train.device)
-    flush_denormal_arithmetic()
-    clouds = timing_clouds(Path(data_root), tcfg.clouds)
-    tracker = Tracker(root=project_root(reports_root))
-    results: dict[str, dict] = {}
-    timed = [(model, model, run_name(model, seed), "full")
-             for model in [*config.train.models, *config.train.deco_models]]  # fmt: skip
-    timed += [(f"l2g.{v}", "l2g", f"l2g.{v}-{seed}", v) for v in config.studies.ablation]
-    for key, model, name, variant in timed:
-        checkpoint = Path(data_root) / "runs" / name / "checkpoint.pt"
-        predictor, payload = load_predictor(checkpoint, model, ecfg, device, proposal_cap=0)
-        first_id, first_view, first_cloud = clouds[0]
-        for _ in range(tcfg.warmup):
-            predictor(first_cloud, view_rng(ecfg.seed, first_id, first_view))
-        preds = [predictor(raw, view_rng(ecfg.seed, oid, v)) for oid, v, raw in clouds]
-        ms = np.array([1000.0 * p.seconds for p in preds])
-        result = {
-            "model": model,
-            "variant": variant,
-            "steps": int(payload["step"]),
-            "encoder": MODELS[model][1],
-            "seed": seed,
-            "points": predictor.points,
-            "min_ms": float(ms.min()),
-            "median_ms": float(np.median(ms)),
-            "max_ms": float(ms.max()),
-            "mean_ms": float(ms.mean()),
-            "ms": [round(float(t), 3) for t in ms],  # per cloud, in the order of "views"
-            "grasps_per_cloud": float(np.mean([len(p.scores) for p in preds])),
-        }
-        if MODELS[model][0] == "gpnet":
-            n = np.array([p.proposals for p in preds])
-            result["proposals"] = {
-                "mean": float(n.mean()),
-                "min": int(n.min()),
-                "max": int(n.max()),
-            }
-            result["capped"] = int(sum(p.capped for p in preds))  # 0: every proposal scored
-        results[key] = result
-        run_id = tracker.start(
-            "timing",
-            f"timing-{name}",
-            {
-                "stage": "timing",
-                "dvc_stage": "timing",
-                "study": "timing",
+    with denormals_flushed():
+        clouds = timing_clouds(Path(data_root), tcfg.clouds)
+        tracker = Tracker(root=project_root(reports_root))
+        results: dict[str, dict] = {}
+        timed = [(model, model, run_name(model, seed), "full")
+                 for model in [*config.train.models, *config.train.deco_models]]  # fmt: skip
+        timed += [(f"l2g.{v}", "l2g", f"l2g.{v}-{seed}", v) for v in config.studies.ablation]
+        for key, model, name, variant in timed:
+            checkpoint = Path(data_root) / "runs" / name / "checkpoint.pt"
+            predictor, payload = load_predictor(checkpoint, model, ecfg, device, proposal_cap=0)
+            first_id, first_view, first_cloud = clouds[0]
+            for _ in range(tcfg.warmup):
+                predictor(first_cloud, view_rng(ecfg.seed, first_id, first_view))
+            preds = [predictor(raw, view_rng(ecfg.seed, oid, v)) for oid, v, raw in clouds]
+            ms = np.array([1000.0 * p.seconds for p in preds])
+            result = {
                 "model": model,
-                "encoder": MODELS[model][1],
                 "variant": variant,
-                "seed": seed,
-                "fraction": 1.0,
                 "steps": int(payload["step"]),
-                "params_hash": payload["run_hash"],
-                "profile": config.profile,
-            },
-            {"timing": asdict(tcfg)},
-        )
-        with ended(tracker, run_id):
-            tracker.log_metrics(
-                run_id,
-                {k: v for k, v in result.items() if k.endswith("_ms") or k == "grasps_per_cloud"},
+                "encoder": MODELS[model][1],
+                "seed": seed,
+                "points": predictor.points,
+                "min_ms": float(ms.min()),
+                "median_ms": float(np.median(ms)),
+                "max_ms": float(ms.max()),
+                "mean_ms": float(ms.mean()),
+                "ms": [round(float(t), 3) for t in ms],  # per cloud, in the order of "views"
+                "grasps_per_cloud": float(np.mean([len(p.scores) for p in preds])),
+            }
+            if MODELS[model][0] == "gpnet":
+                n = np.array([p.proposals for p in preds])
+                result["proposals"] = {
+                    "mean": float(n.mean()),
+                    "min": int(n.min()),
+                    "max": int(n.max()),
+                }
+                result["capped"] = int(sum(p.capped for p in preds))  # 0: every proposal scored
+            results[key] = result
+            run_id = tracker.start(
+                "timing",
+                f"timing-{name}",
+                {
+                    "stage": "timing",
+                    "dvc_stage": "timing",
+                    "study": "timing",
+                    "model": model,
+                    "encoder": MODELS[model][1],
+                    "variant": variant,
+                    "seed": seed,
+                    "fraction": 1.0,
+                    "steps": int(payload["step"]),
+                    "params_hash": payload["run_hash"],
+                    "profile": config.profile,
+                },
+                {"timing": asdict(tcfg)},
             )
-    report = {
-        "test_set": "synthetic-test",
-        "clouds": len(clouds),
-        "views": [f"{oid}/view_{v}" for oid, v, _ in clouds],
-        "warmup": tcfg.warmup,
-        "device": str(device),
-        "torch_threads": torch_threads(),
-        "models": results,
-        "profile": config.profile,
-        "commit": git_commit(Path.cwd()),
-    }
-    write_json(Path(reports_root) / "timing.json", report)
-    return report
+            with ended(tracker, run_id):
+                tracker.log_metrics(
+                    run_id,
+                    {
+                        k: v
+                        for k, v in result.items()
+                        if k.endswith("_ms") or k == "grasps_per_cloud"
+                    },
+                )
+        report = {
+            "test_set": "synthetic-test",
+            "clouds": len(clouds),
+            "views": [f"{oid}/view_{v}" for oid, v, _ in clouds],
+            "warmup": tcfg.warmup,
+            "device": str(device),
+            "torch_threads": torch_threads(),
+            "models": results,
+            "profile": config.profile,
+            "commit": git_commit(Path.cwd()),
+        }
+        write_json(Path(reports_root) / "timing.json", report)
+        return report
 
 
 def profile_runs(config: Config) -> set[str]:
@@ -193,11 +197,13 @@ def report_stage(
     reports/headline.json; reports/claims.md; reports/figures/ (with the qualitative scene's
     recording, from the predictions under data/eval)."""
     from l2g.report import headline, read_results, write_claims, write_figures, write_tables
+    from l2g.report_common import set_titles
 
     reports_root = Path(reports_root)
     commit = git_commit(project_root(reports_root))
     results = read_results(reports_root, config.profile, profile_runs(config))
-    rows = write_tables(results, reports_root, config.profile, commit)
+    titles = set_titles(Path(data_root))
+    rows = write_tables(results, reports_root, config.profile, commit, titles)
     write_json(reports_root / "headline.json", headline(results.metrics))
     write_claims(results.metrics, results.timing, reports_root, config.profile, commit)
     write_figures(results.metrics, Path(data_root), reports_root, config.evaluate.ks)
