@@ -241,14 +241,16 @@ def _view_means(rows: Sequence[Mapping[str, Any]], ks: Sequence[int]) -> dict[st
     with_grasps = [r for r in rows if r["grasps"] > 0]
     out: dict[str, Any] = {"views": len(rows), "views_without_grasps": len(rows) - len(with_grasps)}
     zero: dict[str, Any] = {}
+    annotated = [r for r in rows if r.get("annotated", True)]  # rule metrics: these views
     for name in METRICS:
         out[name], zero[name] = {}, {}
+        scored = rows if name == "sim_success" else annotated
         for k in ks:
             vals = np.array([r[name][str(k)] for r in with_grasps], dtype=float)
             vals = vals[np.isfinite(vals)]
             out[name][str(k)] = float(vals.mean()) if len(vals) else None
             total = float(vals.sum()) if len(vals) else 0.0
-            zero[name][str(k)] = total / len(rows) if rows else None
+            zero[name][str(k)] = total / len(scored) if scored else None
     out["counted_as_zero"] = zero
     rates = np.array([r["random_candidate"] for r in rows], dtype=float)
     rates = rates[np.isfinite(rates)]
@@ -407,7 +409,11 @@ def _view_row(
             symmetric,
         )
         success, coverage = rule_metrics(match, cfg.ks)
+        if not obj.get("annotated", True):  # a released shape without annotations: not
+            success = coverage = dict.fromkeys(success, float("nan"))  # measured, not 0
         row["rule_success" + suffix], row["coverage" + suffix] = success, coverage
+    if not obj.get("annotated", True):
+        row["annotated"] = False
     return row
 
 

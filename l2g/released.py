@@ -259,11 +259,21 @@ def _views(root: Path, shape: str, resolution: int) -> dict[str, np.ndarray]:
     }
 
 
-def _grasps(root: Path, shape: str) -> tuple[dict[str, np.ndarray], float]:
+def _grasps(root: Path, shape: str, optional: bool = False) -> tuple[dict[str, np.ndarray], float]:
     """The grasps file of one shape and the largest distance (m) between a released centre,
-    less its 15 mm offset, and the centre computed here (NaN without released centres)."""
+    less its 15 mm offset, and the centre computed here (NaN without released centres).
+    optional: a shape with no annotation file at all gets an empty grasps file (YCB-76 is
+    annotated only on its YCB-8 subset; the rest is scored in simulation alone)."""
     cand = root / "annotations" / "candidate"
     label_path = root / "annotations" / "simulateResult" / f"{shape}.npy"
+    named = (cand / f"{shape}_contact.npy", cand / f"{shape}_cos.npy", label_path)
+    if optional and not any(p.exists() for p in named):
+        empty = {
+            "contacts": np.zeros((0, 2, 3)), "cos": np.zeros(0), "centres": np.zeros((0, 3)),
+            "quats_wxyz": np.zeros((0, 4)), "widths": np.zeros(0),
+            "success": np.zeros(0, dtype=bool), "outcome": np.zeros(0, dtype=np.int8),
+        }  # fmt: skip
+        return empty, float("nan")
     try:
         contacts = np.load(cand / f"{shape}_contact.npy", allow_pickle=False).astype(np.float64)
         cos = np.load(cand / f"{shape}_cos.npy", allow_pickle=False).astype(np.float64).reshape(-1)
@@ -327,7 +337,7 @@ def import_released(
             if not urdf.is_file():
                 raise ReleasedError(f"{urdf}: missing")
             views = _views(path, shape, resolution)
-            grasps, offset_error = _grasps(path, shape)
+            grasps, offset_error = _grasps(path, shape, optional=test_only)
             mesh = _copy_urdf(urdf, ds.root, shape)
         except ReleasedError as err:
             skipped.append({"id": shape, "source": shape, "reason": str(err)})
@@ -342,6 +352,7 @@ def import_released(
             "id": shape, "category": "released", "split": splits[shape], "source": str(path),
             "files": {"mesh": f"meshes/{shape}.obj", "urdf": f"urdf/{shape}.urdf"},
             "views": int(len(views["offsets"]) - 1), "candidates": int(len(grasps["success"])),
+            **({} if len(grasps["success"]) else {"annotated": False}),  # rule metrics: none
         })  # fmt: skip
     if not objects:
         raise ReleasedError(f"{path}: no shape could be read ({len(skipped)} skipped)")

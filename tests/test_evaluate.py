@@ -133,6 +133,20 @@ def test_views_without_grasps_left_out_and_counted_as_zero():
     assert out["random_candidate"] == {"success": 0.25, "views": 3}
 
 
+def test_views_of_an_unannotated_shape_count_for_simulation_only():
+    """A released shape without annotations (YCB-76 beyond YCB-8): its rule-based metrics
+    are not measured (NaN, marked), so neither mean nor the counted-as-zero variant takes it."""
+    rows = [_row(4, 1.0, "a"), _row(2, 0.5, "b")]
+    for name in ("rule_success", "rule_success_strict", "coverage", "coverage_strict"):
+        rows[1][name] = {"10": float("nan")}
+    rows[1]["annotated"] = False
+    out = aggregate(rows, (10,))
+    assert out["sim_success"]["10"] == pytest.approx(0.75)
+    assert out["counted_as_zero"]["sim_success"]["10"] == pytest.approx(0.75)
+    assert out["rule_success"]["10"] == pytest.approx(1.0)
+    assert out["counted_as_zero"]["rule_success"]["10"] == pytest.approx(1.0)  # not 0.5
+
+
 def test_per_object_means():
     rows = [_row(4, 1.0, "a"), _row(2, 0.5, "a"), _row(0, float("nan"), "b"), _row(1, 0.0, "b")]
     objects = aggregate(rows, (10,))["objects"]

@@ -187,6 +187,30 @@ def test_a_ycb_scene_reads_its_clouds(tmp_path: Path):
         assert np.array_equal(view_points(views, v), pc[pc[:, 2] > 0.002].astype(np.float32))
 
 
+def test_a_test_only_scene_without_annotations_is_scored_in_simulation_alone(tmp_path: Path):
+    """YCB-76 is annotated only on its YCB-8 subset: in a test-only import a shape with no
+    annotation file gets an empty grasps file and is marked, so its views count for the
+    simulation metrics and not for the rule-based ones; elsewhere it is skipped."""
+    root = tmp_path / "ycb"
+    rng = np.random.default_rng(2)
+    for shape in ("mug", "peach"):
+        _shape(root, shape, trimesh.creation.box((0.04, 0.04, 0.05)).apply_translation(
+            (0, 0, 0.025)), rng)  # fmt: skip
+    for path in (root / "annotations").rglob("peach*.npy"):
+        path.unlink()
+    (root / "test_set.csv").write_text("mug.obj\npeach.obj\n")
+    report = import_released(root, tmp_path / "data" / "ycb", test_only=True)
+    assert report["objects"] == 2 and not report["skipped"]
+    ds = DataSet(tmp_path / "data" / "ycb")
+    marked = {o["id"]: o.get("annotated", True) for o in ds.objects("test")}
+    assert marked == {"mug": True, "peach": False}
+    grasps = read_npz(ds.grasps("peach"))
+    assert grasps["contacts"].shape == (0, 2, 3) and grasps["success"].dtype == bool
+    report = import_released(root, tmp_path / "data" / "strict")
+    assert [s["id"] for s in report["skipped"]] == ["peach"]
+    assert "peach_contact.npy: missing" in report["skipped"][0]["reason"]
+
+
 def test_malformed_shapes_are_skipped_with_their_reason(released, tmp_path: Path):
     root, _ = released
     (root / "images" / "boxA" / "render1Depth0001.exr").write_bytes(b"not an exr")
