@@ -249,9 +249,12 @@ RULES = (
 )
 
 
-def claims_markdown(rows: Sequence[Mapping[str, Any]], profile: str, commit: str) -> str:
+def claims_markdown(
+    rows: Sequence[Mapping[str, Any]], profile: str, commit: str, imported: bool = False
+) -> str:
     """reports/claims.md: every claim's figures, interval and verdict, then the results this
-    suite does not reproduce."""
+    suite does not reproduce (imported: the unseen set is the released YCB-76, which then
+    is not among them)."""
     lines = [
         "# The paper's claims, checked",
         "",
@@ -287,7 +290,9 @@ def claims_markdown(rows: Sequence[Mapping[str, Any]], profile: str, commit: str
                 f"{_to_decide(r)} | {r['verdict']} | {row['verdict'] if first else ''} |"
             )
     lines += ["", "## Not reproduced", ""]
-    lines += [f"- {what}: {why}." for what, why in NOT_REPRODUCED]
+    lines += [
+        f"- {what}: {why}." for what, why in NOT_REPRODUCED if not (imported and "YCB" in what)
+    ]
     return "\n".join(lines) + "\n"
 
 

@@ -358,10 +358,13 @@ def write_claims(
     out_dir: Path,
     profile: str,
     commit: str,
+    titles: Mapping[str, str] | None = None,
 ) -> list[dict[str, Any]]:
-    """reports/claims.md: the paper's claims against these metrics (l2g.claims)."""
+    """reports/claims.md: the paper's claims against these metrics (l2g.claims); titles:
+    the imported sets' (report_common.set_titles)."""
     rows = all_claims(metrics, timing)
-    write_text(Path(out_dir) / "claims.md", claims_markdown(rows, profile, commit))
+    imported = "external" in (titles or {})
+    write_text(Path(out_dir) / "claims.md", claims_markdown(rows, profile, commit, imported))
     return rows
 
 

@@ -343,3 +343,5 @@ def test_the_released_profile_runs_the_chain_on_imported_sets(smoke_repo: Path, 
     assert "## Table II: released YCB-76, every shape a test object" in tables
     assert "Imported from the released layout" in (reports / "data.md").read_text()
     assert (reports / "figures" / "qualitative-external.png").is_file()
+    claims = (reports / "claims.md").read_text()  # YCB-76 is no longer among the not reproduced
+    assert "Table I, GraspNet row" in claims and "Table II (right), YCB-76" not in claims
