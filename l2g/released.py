@@ -265,9 +265,9 @@ def _grasps(root: Path, shape: str, optional: bool = False) -> tuple[dict[str, n
     optional: a shape with no annotation file at all gets an empty grasps file (YCB-76 is
     annotated only on its YCB-8 subset; the rest is scored in simulation alone)."""
     cand = root / "annotations" / "candidate"
+    contact_path, cos_path = cand / f"{shape}_contact.npy", cand / f"{shape}_cos.npy"
     label_path = root / "annotations" / "simulateResult" / f"{shape}.npy"
-    named = (cand / f"{shape}_contact.npy", cand / f"{shape}_cos.npy", label_path)
-    if optional and not any(p.exists() for p in named):
+    if optional and not any(p.exists() for p in (contact_path, cos_path, label_path)):
         empty = {
             "contacts": np.zeros((0, 2, 3)), "cos": np.zeros(0), "centres": np.zeros((0, 3)),
             "quats_wxyz": np.zeros((0, 4)), "widths": np.zeros(0),
@@ -275,8 +275,8 @@ def _grasps(root: Path, shape: str, optional: bool = False) -> tuple[dict[str, n
         }  # fmt: skip
         return empty, float("nan")
     try:
-        contacts = np.load(cand / f"{shape}_contact.npy", allow_pickle=False).astype(np.float64)
-        cos = np.load(cand / f"{shape}_cos.npy", allow_pickle=False).astype(np.float64).reshape(-1)
+        contacts = np.load(contact_path, allow_pickle=False).astype(np.float64)
+        cos = np.load(cos_path, allow_pickle=False).astype(np.float64).reshape(-1)
         success = np.load(label_path, allow_pickle=False).astype(bool).reshape(-1)
     except FileNotFoundError as err:
         raise ReleasedError(f"{err.filename}: missing") from None
