@@ -8,7 +8,7 @@ stages:
       cmd: python stages/objects.py ${item}
       deps:
         - stages/objects.py
-        - l2g/objects
+        - l2g/data/objects
         - l2g/io.py
         - l2g/pipeline/common.py
         - l2g/pipeline/objects.py
@@ -33,7 +33,7 @@ stages:
       cmd: python stages/render.py ${item}
       deps:
         - stages/render.py
-        - l2g/render.py
+        - l2g/data/render.py
         - l2g/pipeline/common.py
         - l2g/pipeline/data.py
         - ${paths.data}/${item}/manifest.json
@@ -51,11 +51,11 @@ stages:
       cmd: python stages/annotate.py ${item}
       deps:
         - stages/annotate.py
-        - l2g/annotate.py
+        - l2g/data/annotate.py
         - l2g/pipeline/common.py
         - l2g/pipeline/data.py
         - l2g/grasp.py
-        - l2g/sim
+        - l2g/data/sim
         - ${paths.data}/${item}/manifest.json
         - ${paths.data}/${item}/meshes
         - ${paths.data}/${item}/urdf
@@ -74,7 +74,7 @@ stages:
       cmd: python stages/import_released.py ${key}
       deps:
         - stages/import_released.py
-        - l2g/released.py
+        - l2g/data/released.py
         - l2g/pipeline/common.py
         - l2g/pipeline/data.py
         - ${item.path}
@@ -111,15 +111,15 @@ stages:
     cmd: python stages/pretrain_deco.py
     deps:
       - stages/pretrain_deco.py
-      - l2g/pretrain.py
+      - l2g/training/pretrain.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/device.py
-      - l2g/tracking.py
+      - l2g/tracking/tracker.py
       - l2g/models/deco.py
       - l2g/models/geometry.py
-      - l2g/objects/procedural.py
-      - l2g/objects/shapes.py
+      - l2g/data/objects/procedural.py
+      - l2g/data/objects/shapes.py
     params:
       - pretrain
       - model.deco
@@ -136,32 +136,32 @@ stages:
     cmd: python stages/train.py ${item.model} ${item.seed}
     deps:
       - stages/train.py
-      - l2g/train.py
+      - l2g/training/train.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
-      - l2g/examples.py
-      - l2g/precompute.py
-      - l2g/build.py
-      - l2g/checkpoints.py
+      - l2g/training/examples.py
+      - l2g/training/precompute.py
+      - l2g/training/build.py
+      - l2g/training/checkpoints.py
       - l2g/device.py
       - l2g/distributed.py
-      - l2g/losses.py
+      - l2g/training/losses.py
       - l2g/models/__init__.py   # the modules the trained models run on (not every file in
       - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
-      - l2g/models/pointnet2.py  # finished runs stale; l2g/train.py TRAIN_CODE is the same list)
+      - l2g/models/pointnet2.py  # finished runs stale; l2g/training/train.py TRAIN_CODE is the same list)
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
       - l2g/models/gpnet.py
       - l2g/models/gpnet_proposals.py
       - l2g/models/gpnet_targets.py
-      - l2g/dataset.py
+      - l2g/data/dataset.py
       - l2g/grasp.py
-      - l2g/render.py
-      - l2g/tracking.py
-      - l2g/recording.py
-      - l2g/studies.py
-      - l2g/plateau.py  # the plateau check, measured as the run trains (the evaluation's code
-                        # and keys are not deps: a finished run keeps its points, l2g/plateau.py)
+      - l2g/data/render.py
+      - l2g/tracking/tracker.py
+      - l2g/tracking/recording.py
+      - l2g/studies/runs.py
+      - l2g/evaluation/plateau.py  # the plateau check, measured as the run trains (the evaluation's code
+                        # and keys are not deps: a finished run keeps its points, l2g/evaluation/plateau.py)
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
       - ${paths.data}/synthetic/grasps
@@ -202,34 +202,34 @@ stages:
     cmd: python stages/train.py ${item.model} ${item.seed}
     deps:
       - stages/train.py
-      - l2g/train.py
+      - l2g/training/train.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
-      - l2g/examples.py
-      - l2g/precompute.py
-      - l2g/build.py
-      - l2g/checkpoints.py
+      - l2g/training/examples.py
+      - l2g/training/precompute.py
+      - l2g/training/build.py
+      - l2g/training/checkpoints.py
       - l2g/device.py
       - l2g/distributed.py
-      - l2g/losses.py
+      - l2g/training/losses.py
       - l2g/models/__init__.py   # the modules the trained models run on (not every file in
       - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
-      - l2g/models/pointnet2.py  # finished runs stale; l2g/train.py TRAIN_CODE is the same list)
+      - l2g/models/pointnet2.py  # finished runs stale; l2g/training/train.py TRAIN_CODE is the same list)
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
       - l2g/models/gpnet.py
       - l2g/models/gpnet_proposals.py
       - l2g/models/gpnet_targets.py
       - l2g/models/deco.py
-      - l2g/pretrain.py
+      - l2g/training/pretrain.py
       - ${paths.data}/pretrain/deco.pt
-      - l2g/dataset.py
+      - l2g/data/dataset.py
       - l2g/grasp.py
-      - l2g/render.py
-      - l2g/tracking.py
-      - l2g/recording.py
-      - l2g/studies.py
-      - l2g/plateau.py
+      - l2g/data/render.py
+      - l2g/tracking/tracker.py
+      - l2g/tracking/recording.py
+      - l2g/studies/runs.py
+      - l2g/evaluation/plateau.py
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
       - ${paths.data}/synthetic/grasps
@@ -271,8 +271,8 @@ stages:
     cmd: python stages/evaluate.py ${item.model} ${item.seed}
     deps:
       - stages/evaluate.py
-      - l2g/evaluate.py
-      - l2g/recording.py
+      - l2g/evaluation/evaluate.py
+      - l2g/tracking/recording.py
       - l2g/models/__init__.py
       - l2g/models/geometry.py
       - l2g/models/pointnet2.py
@@ -282,17 +282,17 @@ stages:
       - l2g/models/gpnet_proposals.py
       - l2g/models/gpnet_targets.py
       - l2g/grasp.py
-      - l2g/dataset.py
-      - l2g/train.py
+      - l2g/data/dataset.py
+      - l2g/training/train.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
-      - l2g/examples.py
-      - l2g/precompute.py
-      - l2g/build.py
-      - l2g/checkpoints.py
+      - l2g/training/examples.py
+      - l2g/training/precompute.py
+      - l2g/training/build.py
+      - l2g/training/checkpoints.py
       - l2g/device.py
       - l2g/distributed.py
-      - l2g/sim
+      - l2g/data/sim
       - ${paths.data}/runs/${item.model}-${item.seed}
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
@@ -321,8 +321,8 @@ stages:
     cmd: python stages/evaluate.py ${item.model} ${item.seed}
     deps:
       - stages/evaluate.py
-      - l2g/evaluate.py
-      - l2g/recording.py
+      - l2g/evaluation/evaluate.py
+      - l2g/tracking/recording.py
       - l2g/models/__init__.py
       - l2g/models/geometry.py
       - l2g/models/pointnet2.py
@@ -333,17 +333,17 @@ stages:
       - l2g/models/gpnet_targets.py
       - l2g/models/deco.py
       - l2g/grasp.py
-      - l2g/dataset.py
-      - l2g/train.py
+      - l2g/data/dataset.py
+      - l2g/training/train.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
-      - l2g/examples.py
-      - l2g/precompute.py
-      - l2g/build.py
-      - l2g/checkpoints.py
+      - l2g/training/examples.py
+      - l2g/training/precompute.py
+      - l2g/training/build.py
+      - l2g/training/checkpoints.py
       - l2g/device.py
       - l2g/distributed.py
-      - l2g/sim
+      - l2g/data/sim
       - ${paths.data}/runs/${item.model}-${item.seed}
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
@@ -365,7 +365,7 @@ stages:
           cache: false
       - ${paths.reports}/metrics/${item.model}-${item.seed}-external.json:
           cache: false
-  # The studies (l2g/studies.py): every run trains (data/runs/<key>-<seed>) and is evaluated
+  # The studies (l2g/studies/runs.py): every run trains (data/runs/<key>-<seed>) and is evaluated
   # like the main runs on the synthetic test split; MLflow experiment = the study.
   reference:   # the ablation's and sweeps' reference: the main run's settings, studies.steps
     matrix:
@@ -374,19 +374,19 @@ stages:
     cmd: python stages/study.py ${item.model}.ref ${item.seed}
     deps: &study_deps  # the study stages' code and data (robustness, fractions too)
       - stages/study.py
-      - l2g/studies.py
-      - l2g/train.py
+      - l2g/studies/runs.py
+      - l2g/training/train.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/pipeline/studies.py
-      - l2g/examples.py
-      - l2g/precompute.py
-      - l2g/build.py
-      - l2g/checkpoints.py
+      - l2g/training/examples.py
+      - l2g/training/precompute.py
+      - l2g/training/build.py
+      - l2g/training/checkpoints.py
       - l2g/device.py
       - l2g/distributed.py
-      - l2g/losses.py
-      - l2g/evaluate.py
+      - l2g/training/losses.py
+      - l2g/evaluation/evaluate.py
       - l2g/models/__init__.py
       - l2g/models/geometry.py
       - l2g/models/pointnet2.py
@@ -396,13 +396,13 @@ stages:
       - l2g/models/gpnet_proposals.py
       - l2g/models/gpnet_targets.py
       - l2g/models/deco.py
-      - l2g/pretrain.py
+      - l2g/training/pretrain.py
       - ${paths.data}/pretrain/deco.pt
-      - l2g/dataset.py
+      - l2g/data/dataset.py
       - l2g/grasp.py
-      - l2g/render.py
-      - l2g/tracking.py
-      - l2g/sim
+      - l2g/data/render.py
+      - l2g/tracking/tracker.py
+      - l2g/data/sim
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
       - ${paths.data}/synthetic/grasps
@@ -537,10 +537,10 @@ stages:
       - stages/timing.py
       - l2g/pipeline/common.py
       - l2g/pipeline/studies.py   # the stage's code (timing_stage)
-      - l2g/evaluate.py
+      - l2g/evaluation/evaluate.py
       - l2g/models
       - l2g/grasp.py
-      - l2g/dataset.py
+      - l2g/data/dataset.py
       - ${paths.data}/runs
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
@@ -560,21 +560,21 @@ stages:
     cmd: python stages/report.py
     deps:
       - stages/report.py
-      - l2g/report.py
-      - l2g/report_common.py
-      - l2g/report_sections.py
-      - l2g/paper_figures.py
-      - l2g/names.py
+      - l2g/report/tables.py
+      - l2g/report/common.py
+      - l2g/report/sections.py
+      - l2g/report/paper_figures.py
+      - l2g/report/names.py
       - l2g/pipeline/common.py
       - l2g/pipeline/studies.py
       - ${paths.reports}/metrics
       - ${paths.reports}/train
       - ${paths.reports}/pretrain
       - ${paths.reports}/timing.json
-      - l2g/claims.py
-      - l2g/paper_claims.py
-      - l2g/figures.py
-      - l2g/recording.py
+      - l2g/report/claims.py
+      - l2g/report/paper_claims.py
+      - l2g/report/figures.py
+      - l2g/tracking/recording.py
       - ${paths.data}/eval
       - ${paths.data}/external/views
       - ${paths.data}/external/manifest.json
@@ -592,6 +592,6 @@ stages:
           cache: false
       - ${paths.reports}/recordings/qualitative-external.rrd:
           cache: false
-    metrics:   # the headline figures only (l2g.report.headline): per main model and test set,
+    metrics:   # the headline figures only (l2g.report.tables.headline): per main model and test set,
       - ${paths.reports}/headline.json:   # success and coverage at each k, views without a
           cache: false                    # grasp, grasps per view, inference ms

@@ -9,7 +9,7 @@ data:                 # where the chain's two sets come from (l2g/sets.py): made
   generate: [synthetic, external]  # stages (objects, render, annotate) or imported by the
   released: {}        # import stage from the authors' released layout (profiles/released.yaml)
 objects:
-  synthetic:          # procedural ShapeNetSem-8-like set (l2g/objects/procedural.py)
+  synthetic:          # procedural ShapeNetSem-8-like set (l2g/data/objects/procedural.py)
     categories: [bowl, bottle, mug, cylinder, cuboid, tissue_box, soda_can, toy_car]
     train: 8          # objects per category and split, split by instance
     val: 2
@@ -68,7 +68,7 @@ model:                # l2g/models; the paper's sizes are in profiles/paper.yaml
     k_global: 24
     rank: 11
     finetune: false   # frozen after pretraining: features computed once (paper: fine-tuned)
-pretrain:             # pretrain_deco (l2g/pretrain.py): denoise + contrast on a procedural corpus
+pretrain:             # pretrain_deco (l2g/training/pretrain.py): denoise + contrast on a procedural corpus
   shapes: 1000        # full-object clouds, half outside the 8 categories (paper: ShapeNetPart)
   val_shapes: 64      # held out, for the pretext metrics
   points: 1024        # (paper: 2048; 1024 x 4 shapes: ~2.2 s a step here)
@@ -78,7 +78,7 @@ pretrain:             # pretrain_deco (l2g/pretrain.py): denoise + contrast on a
   noise: 0.02
   seed: 0
   device: auto
-train:                # l2g/train.py
+train:                # l2g/training/train.py
   models: [l2g, gpnet]  # on PointNet++
   deco_models: [l2g_deco, gpnet_deco]  # on DeCo, pretrained (cpu-full adds the control,
   seeds: [0]                            # l2g_deco_scratch, an untrained DeCo: the budget)
@@ -100,7 +100,7 @@ train:                # l2g/train.py
   fraction: 1.0       # training objects per category kept (the fractions study sets it)
   data_seed: 0        # which objects a fraction keeps (nested, stratified; not the seed)
   device: auto
-evaluate:             # l2g/evaluate.py
+evaluate:             # l2g/evaluation/evaluate.py
   score_min: 0.5      # the authors' threshold; the metrics at it are reported beside
   calibrate: true     # L2G's threshold: the largest multiple of 0.05 up to 0.5 that leaves
   calibrate_max_empty: 0.1  # at most 10% of the validation views without a grasp (README:
@@ -120,7 +120,7 @@ evaluate:             # l2g/evaluate.py
 timing:               # the time-complexity study: every model on the same clouds
   clouds: 20
   warmup: 3
-studies:              # the paper's Fig. 4 (l2g/studies.py), on the synthetic test split
+studies:              # the paper's Fig. 4 (l2g/studies/runs.py), on the synthetic test split
   steps: 300          # the ablation's, the M / nn runs' and their reference's budget, the
                       # fractions' floor; each annealed within its steps (README: the studies)
   ablation: [no_sample, fps, no_proj]
@@ -130,7 +130,7 @@ studies:              # the paper's Fig. 4 (l2g/studies.py), on the synthetic te
   fraction_models: [l2g, gpnet, l2g_deco, gpnet_deco]
   fractions: [0.25, 0.5]    # fraction x train.steps steps, at least studies.steps; 1: the main runs
   data_seed: 0
-budget:               # the budget study (l2g-exp budget, l2g/budget.py; outside the default chain):
+budget:               # the budget study (l2g-exp budget, l2g/studies/budget.py; outside the default chain):
   seconds: 240.0      # training seconds per run, about a main run's here (README: the budget study)
   evals: 4            # validation points per run, evenly spaced
   probe_steps: 8      # steps timed (their median) after as many warm-up steps, to size a run

@@ -1,4 +1,4 @@
-# The budget study (l2g/budget.py), outside the default chain: `dvc repro budget/dvc.yaml`
+# The budget study (l2g/studies/budget.py), outside the default chain: `dvc repro budget/dvc.yaml`
 # runs it on the default profile (the same as `l2g-exp budget`), after the default chain has
 # made the data and DeCo's pretrained weights. Finished runs (reports/budget/*.json) are
 # kept and reused, so an interrupted study resumes.
@@ -7,16 +7,16 @@ stages:
     wdir: ..
     cmd: l2g-exp budget
     deps:
-      - l2g/budget.py
-      - l2g/plateau.py
-      - l2g/train.py
-      - l2g/losses.py
-      - l2g/evaluate.py
-      - l2g/studies.py
+      - l2g/studies/budget.py
+      - l2g/evaluation/plateau.py
+      - l2g/training/train.py
+      - l2g/training/losses.py
+      - l2g/evaluation/evaluate.py
+      - l2g/studies/runs.py
       - l2g/models
-      - l2g/dataset.py
+      - l2g/data/dataset.py
       - l2g/grasp.py
-      - l2g/sim
+      - l2g/data/sim
       - data/synthetic/manifest.json
       - data/synthetic/views
       - data/synthetic/grasps

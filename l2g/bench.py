@@ -18,19 +18,19 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from l2g.config import CATEGORIES, Config
-from l2g.workers import object_rng
+from l2g.workers.pool import object_rng
 
 if TYPE_CHECKING:
-    from l2g.evaluate import Predictor
+    from l2g.evaluation.evaluate import Predictor
 
 BENCH_SEED = 12345
 
 
 def bench_objects(folder: Path, categories: tuple[str, ...] = CATEGORIES) -> list[dict]:
     """Write one procedural object per category under `folder`; their manifest entries."""
-    from l2g.dataset import DataSet
-    from l2g.objects.build import write_object
-    from l2g.objects.procedural import generate
+    from l2g.data.dataset import DataSet
+    from l2g.data.objects.build import write_object
+    from l2g.data.objects.procedural import generate
 
     ds = DataSet(Path(folder))
     objects = []
@@ -47,7 +47,7 @@ def bench_objects(folder: Path, categories: tuple[str, ...] = CATEGORIES) -> lis
 def bench_views(views: int, categories: tuple[str, ...] = CATEGORIES) -> Iterator[tuple]:
     """Per bench object, a Renderer and `views` camera poses on the upper hemisphere (20-70
     degrees of elevation, 0.45-0.6 m away), from the fixed bench seed."""
-    from l2g.render import Renderer, sample_camera_poses
+    from l2g.data.render import Renderer, sample_camera_poses
 
     with tempfile.TemporaryDirectory() as tmp:
         for obj in bench_objects(Path(tmp), categories):
@@ -67,7 +67,7 @@ def bench_render(
     categories: tuple[str, ...] = CATEGORIES,
 ) -> dict:
     """ms per view (ray casting + back-projection + table removal), after a warm-up."""
-    from l2g.render import Intrinsics, depth_to_points, remove_table
+    from l2g.data.render import Intrinsics, depth_to_points, remove_table
 
     intrinsics = Intrinsics.from_fov(width, height, fov_y_deg)
     times, points = [], []
@@ -95,7 +95,7 @@ def bench_jobs(
 ) -> list[tuple]:
     """Simulator jobs (urdf, centres, quats_wxyz) of the bench objects: `candidates`
     annotated antipodal candidates each, as the annotate stage samples them."""
-    from l2g.annotate import annotate_candidates
+    from l2g.data.annotate import annotate_candidates
 
     jobs = []
     for obj in bench_objects(folder, categories):
@@ -118,8 +118,8 @@ def bench_sim(
 ) -> dict:
     """Fast-mode throughput on one core and on `workers` processes, ms per trial kind, and
     the fast mode's agreement with the faithful one on a fixed stratified sample."""
-    from l2g.sim.bench import agreement
-    from l2g.sim.bench import bench_sim as timings
+    from l2g.data.sim.bench import agreement
+    from l2g.data.sim.bench import bench_sim as timings
 
     with tempfile.TemporaryDirectory() as tmp:
         jobs = bench_jobs(Path(tmp), candidates, categories=categories)
@@ -164,11 +164,11 @@ def bench_annotate(
     workers' start included, Ray's own start-up timed apart; and whether both backends
     wrote the same grasp files, byte for byte."""
     from l2g.config import AnnotateConfig, SyntheticObjectsConfig
-    from l2g.dataset import read_npz
+    from l2g.data.dataset import read_npz
     from l2g.pipeline.data import annotate_set
     from l2g.pipeline.objects import build_synthetic
-    from l2g.ray_backend import connect
-    from l2g.workers import backend, use_backend
+    from l2g.workers.pool import backend, use_backend
+    from l2g.workers.ray_backend import connect
 
     objects = SyntheticObjectsConfig(categories=categories, train=1, val=0, test=0, seed=BENCH_SEED)
     cfg = AnnotateConfig(candidates=candidates)
@@ -214,7 +214,7 @@ def bench_clouds(
     clouds `bench_infer` times every model on. progress: a bar per object on stderr."""
     from tqdm import tqdm
 
-    from l2g.render import Intrinsics, depth_to_points, remove_table
+    from l2g.data.render import Intrinsics, depth_to_points, remove_table
 
     intrinsics = Intrinsics.from_fov(640, 480, 45.0)
     clouds = []
@@ -258,8 +258,8 @@ def bench_infer(
     fresh_proposal_cap: int | None = None,
     progress: bool = False,
 ) -> dict[str, dict]:
-    """Inference time per shape, raw cloud to filtered grasps (l2g.evaluate.Predictor), of
-    each model on the same bench clouds in one process, after `warmup` untimed runs.
+    """Inference time per shape, raw cloud to filtered grasps (l2g.evaluation.evaluate.Predictor),
+    of each model on the same bench clouds in one process, after `warmup` untimed runs.
 
     models: name -> checkpoint path, or None for the profile's network freshly initialised
     (torch seed 0). A trained GPNet scores every proposal its algorithm forms (as the timing
@@ -277,11 +277,11 @@ def bench_infer(
     """
     import torch
 
-    from l2g.build import build_model
-    from l2g.checkpoints import model_from_checkpoint
     from l2g.config import MODELS
     from l2g.device import denormals_flushed, resolve_device
-    from l2g.evaluate import Predictor
+    from l2g.evaluation.evaluate import Predictor
+    from l2g.training.build import build_model
+    from l2g.training.checkpoints import model_from_checkpoint
 
     dev = resolve_device(device)
     fresh_cap = config.evaluate.proposal_cap if fresh_proposal_cap is None else fresh_proposal_cap
@@ -380,13 +380,17 @@ class _StepBench:
     def __init__(self, config: Config, name: str, data_root: Path, progress: bool) -> None:
         import torch
 
-        from l2g.build import build_model, frozen_encoder, load_pretrained_encoder
         from l2g.config import MODELS
         from l2g.device import resolve_device
-        from l2g.examples import batch_schedule, load_examples
         from l2g.pipeline import pretrained_path
-        from l2g.precompute import precompute_features, precompute_gpnet, precompute_indices
-        from l2g.train import L2GNet
+        from l2g.training.build import build_model, frozen_encoder, load_pretrained_encoder
+        from l2g.training.examples import batch_schedule, load_examples
+        from l2g.training.precompute import (
+            precompute_features,
+            precompute_gpnet,
+            precompute_indices,
+        )
+        from l2g.training.train import L2GNet
 
         self.name, self.progress, self.tc = name, progress, config.train
         self.config, self.device = config, resolve_device(config.train.device)
@@ -432,8 +436,8 @@ class _StepBench:
 
     def step(self, i: int, timed: bool) -> None:
         from l2g.device import flush_denormals_
-        from l2g.examples import make_batch
-        from l2g.train import _step_metrics
+        from l2g.training.examples import make_batch
+        from l2g.training.train import _step_metrics
 
         rng = np.random.default_rng([0, i, 0xC1A55])
         t0 = self._now()

@@ -20,10 +20,10 @@ from typing import Any, ClassVar, Literal
 
 from l2g.errors import ConfigError
 from l2g.sets import DataConfig
-from l2g.workers import WorkersConfig
+from l2g.workers.pool import WorkersConfig
 
 CATEGORIES = ("bowl", "bottle", "mug", "cylinder", "cuboid", "tissue_box", "soda_can", "toy_car")
-# the ShapeNetSem-8 categories; l2g.objects.procedural generates each
+# the ShapeNetSem-8 categories; l2g.data.objects.procedural generates each
 
 
 POSITIVE, NON_NEGATIVE = "> 0", ">= 0"
@@ -263,9 +263,9 @@ MODELS: dict[str, tuple[str, str, str]] = {
 
 @dataclass(frozen=True)
 class PretrainConfig:
-    """DeCo's self-supervised pretraining (l2g/pretrain.py): denoising and contrast on full-object
-    clouds of a procedural corpus (never a test object), in the frame the downstream models
-    see (the table frame scaled by NORMALISE; the paper: ShapeNetPart in the unit sphere).
+    """DeCo's self-supervised pretraining (l2g/training/pretrain.py): denoising and contrast on
+    full-object clouds of a procedural corpus (never a test object), in the frame the downstream
+    models see (the table frame scaled by NORMALISE; the paper: ShapeNetPart in the unit sphere).
     noise: the denoising task's Gaussian std in those units. val_shapes: held-out corpus shapes
     the pretext metrics are measured on (S = batch_size shapes per contrastive batch)."""
 
@@ -290,7 +290,7 @@ class PretrainConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One training loop for every model (l2g/train.py).
+    """One training loop for every model (l2g/training/train.py).
 
     The paper trains 500 epochs of one random view per shape at batch 1 (~98k steps), lr 1e-4
     halved every 100 epochs. Here the length is in optimiser steps (the CPU profiles use lr
@@ -321,7 +321,7 @@ class TrainConfig:
     predicted_distance: float = 0.01  # m
     predicted_angle_deg: float = 15.0
     predicted_share: float = 0.0  # > 0: those labels reweighted to this positive share
-    # the training objects: this share of each category (l2g.dataset.fraction_subset, nested,
+    # the training objects: this share of each category (l2g.data.dataset.fraction_subset, nested,
     # drawn from data_seed, not the training seed); set by the sample-complexity study
     fraction: float = 1.0
     data_seed: int = 0
@@ -360,7 +360,7 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class EvaluateConfig:
-    """Predictions on the test sets and their metrics (l2g/evaluate.py, REFERENCE.md).
+    """Predictions on the test sets and their metrics (l2g/evaluation/evaluate.py, REFERENCE.md).
 
     The test sets are the synthetic set's test split and the whole external set.
     views_per_object: the first this many views of each test object (0: every view).
@@ -369,7 +369,7 @@ class EvaluateConfig:
     stage always scores every proposal.
     score_min: the authors' score threshold. With calibrate, an L2G model's threshold is
     instead the largest multiple of calibrate_step up to score_min that leaves at most
-    calibrate_max_empty of the validation views without a grasp (l2g.evaluate.calibrate);
+    calibrate_max_empty of the validation views without a grasp (l2g.evaluation.evaluate.calibrate);
     its metrics at score_min are computed from the same predictions and reported beside.
     GPNet thresholds inside its inference, before its NMS: it keeps score_min."""
 
@@ -429,7 +429,7 @@ class TimingConfig:
 
 @dataclass(frozen=True)
 class StudiesConfig:
-    """The paper's studies (l2g/studies.py; its Fig. 4), each run evaluated like the main runs
+    """The paper's studies (l2g/studies/runs.py; its Fig. 4), each run evaluated like the main runs
     on the synthetic test split.
 
     steps: the budget of the ablation and robustness runs; their reference (L2G, L2G+DeCo at
@@ -499,7 +499,7 @@ class BudgetSetting:
 
 @dataclass(frozen=True)
 class BudgetConfig:
-    """The budget study (`l2g-exp budget`, l2g/budget.py; not part of the default chain):
+    """The budget study (`l2g-exp budget`, l2g/studies/budget.py; not part of the default chain):
     each model of `models` trained under each setting for `seconds` of training time (the
     steps sized from a timed probe of `probe_steps` steps, the schedule annealed within them),
     evaluated on the synthetic set's validation objects (the first `views_per_object` views

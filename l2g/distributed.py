@@ -2,7 +2,7 @@
 or GPU (gloo on the CPU, nccl on CUDA), with results that do not depend on the number of
 processes beyond float rounding.
 
-How a run splits (l2g/train.py's loop): every rank walks the same batch schedule and draws
+How a run splits (l2g/training/train.py's loop): every rank walks the same batch schedule and draws
 the same per-step randomness (generators seeded by (seed, step), never a per-process stream);
 rank r keeps examples [r * b, (r + 1) * b) of each global batch of train.batch_size = world * b
 (`local_part`). DDP averages the ranks' gradients, so a loss that is a mean over a fixed

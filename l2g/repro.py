@@ -27,7 +27,7 @@ import yaml
 from l2g.config import Config, ConfigError
 from l2g.io import write_bytes
 from l2g.params import load_config, read_profile
-from l2g.tracking import local_store, tracking_uri
+from l2g.tracking.tracker import local_store, tracking_uri
 
 DEFAULT = "default"
 

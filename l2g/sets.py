@@ -1,6 +1,6 @@
 """Where the chain's two sets come from: made here by the data stages (objects, render,
 annotate) or imported from folders in the authors' released layout by the import stage
-(l2g/released.py). The `data` key of a profile.
+(l2g/data/released.py). The `data` key of a profile.
 
 The chain knows its sets by role, and a role is a folder of the profile's data (data/<role>):
   synthetic  the set the models train, are validated and are tested on (Table I): the

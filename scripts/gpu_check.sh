@@ -76,7 +76,7 @@ import sys
 from pathlib import Path
 
 from l2g.params import load_config
-from l2g.train import train
+from l2g.training.train import train
 
 profile, data, out = sys.argv[1:]
 cfg = load_config("params.yaml", profile)

@@ -1,5 +1,5 @@
 """DVC study stages (reference, ablation, robustness_m, robustness_nn, fractions):
-python stages/study.py KEY SEED, KEY a study run of l2g.studies (e.g. l2g.fps, gpnet.f0.25)."""
+python stages/study.py KEY SEED, KEY a study run of l2g.studies.runs (e.g. l2g.fps, gpnet.f0.25)."""
 
 import sys
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from l2g.annotate import annotate_candidates, pitch_candidates, sample_antipodal_pairs
+from l2g.data.annotate import annotate_candidates, pitch_candidates, sample_antipodal_pairs
 from l2g.grasp import canonical_contacts, quat_wxyz_to_matrix
 
 

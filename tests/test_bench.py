@@ -10,10 +10,10 @@ import torch
 from typer.testing import CliRunner
 
 from l2g.bench import bench_sim
-from l2g.build import build_model
-from l2g.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, save_checkpoint
 from l2g.cli import app
 from l2g.params import load_config
+from l2g.training.build import build_model
+from l2g.training.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, save_checkpoint
 
 PARAMS = str(Path(__file__).resolve().parents[1] / "params.yaml")
 

@@ -1,4 +1,4 @@
-"""The budget study (l2g.budget, `l2g-exp budget`): settings, run sizing, the plateau test,
+"""The budget study (l2g.studies.budget, `l2g-exp budget`): settings, run sizing, the plateau test,
 the choice and the report on hand-made runs, and the real study on the smoke profile."""
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from l2g import budget as B
 from l2g.cli import app
 from l2g.config import BudgetSetting, Config, ConfigError
 from l2g.params import config_from_dict, default_params
+from l2g.studies import budget as B
 from tests.conftest import SMOKE_DATA
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -199,4 +199,4 @@ def test_the_budget_stage_is_outside_the_default_chain():
     stage = yaml.safe_load((ROOT / "budget" / "dvc.yaml").read_text())["stages"]["budget"]
     assert stage["wdir"] == ".." and stage["cmd"] == "l2g-exp budget"
     assert {"budget", "model", "train", "evaluate"} <= set(stage["params"])
-    assert "data/pretrain/deco.pt" in stage["deps"] and "l2g/budget.py" in stage["deps"]
+    assert "data/pretrain/deco.pt" in stage["deps"] and "l2g/studies/budget.py" in stage["deps"]

@@ -7,7 +7,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from l2g.claims import FAILS, HOLDS, INCONCLUSIVE, Claim, bootstrap, check, per_object, verdict
+from l2g.report.claims import (
+    FAILS,
+    HOLDS,
+    INCONCLUSIVE,
+    Claim,
+    bootstrap,
+    check,
+    per_object,
+    verdict,
+)
 
 BEATS = Claim("beats", "A beats B at k = 10")
 
@@ -98,8 +107,8 @@ def _metrics(
 
 
 def test_paper_claims_hold_fail_or_are_not_measured() -> None:
-    from l2g.claims import check_paper_claim
-    from l2g.paper_claims import PAPER_CLAIMS
+    from l2g.report.claims import check_paper_claim
+    from l2g.report.paper_claims import PAPER_CLAIMS
 
     rng = np.random.default_rng(3)
     objs = [f"o{i}" for i in range(25)]
@@ -118,8 +127,8 @@ def test_paper_claims_hold_fail_or_are_not_measured() -> None:
 
 
 def test_same_and_drop_claims() -> None:
-    from l2g.claims import check_paper_claim, combine, same_verdict
-    from l2g.paper_claims import PAPER_CLAIMS
+    from l2g.report.claims import check_paper_claim, combine, same_verdict
+    from l2g.report.paper_claims import PAPER_CLAIMS
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     rng = np.random.default_rng(4)
@@ -141,8 +150,8 @@ def test_same_and_drop_claims() -> None:
 
 
 def test_a_claim_without_a_common_object_is_inconclusive() -> None:
-    from l2g.claims import check_paper_claim
-    from l2g.paper_claims import PAPER_CLAIMS, claims_markdown
+    from l2g.report.claims import check_paper_claim
+    from l2g.report.paper_claims import PAPER_CLAIMS, claims_markdown
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     a = _metrics("l2g", values={"o1": 0.5, "o2": 0.6})
@@ -165,8 +174,8 @@ def _shifted(values: dict[str, float], shift: float, noise: float = 0.0, seed: i
 
 
 def test_ablation_claims_compare_the_variant_with_the_reference_run() -> None:
-    from l2g.claims import Runs, check_paper_claim
-    from l2g.paper_claims import PAPER_CLAIMS
+    from l2g.report.claims import Runs, check_paper_claim
+    from l2g.report.paper_claims import PAPER_CLAIMS
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     base = _objects(5)
@@ -199,8 +208,8 @@ def _sweep(model: str, base: dict, shifts: dict, key: str = "m", noise: float = 
 
 
 def test_robustness_claim_holds_fails_or_is_inconclusive() -> None:
-    from l2g.claims import check_paper_claim
-    from l2g.paper_claims import PAPER_CLAIMS, claims_markdown
+    from l2g.report.claims import check_paper_claim
+    from l2g.report.paper_claims import PAPER_CLAIMS, claims_markdown
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     base = _objects(6)
@@ -229,8 +238,8 @@ def test_robustness_claim_holds_fails_or_is_inconclusive() -> None:
 
 
 def test_sweep_advantage_covers_the_reference_and_every_swept_value() -> None:
-    from l2g.claims import PaperClaim, check_paper_claim
-    from l2g.paper_claims import PAPER_CLAIMS
+    from l2g.report.claims import PaperClaim, check_paper_claim
+    from l2g.report.paper_claims import PAPER_CLAIMS
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     base = _objects(7)
@@ -249,8 +258,8 @@ def test_sweep_advantage_covers_the_reference_and_every_swept_value() -> None:
 
 
 def test_fraction_claim_covers_every_studied_fraction_and_the_main_runs() -> None:
-    from l2g.claims import check_paper_claim
-    from l2g.paper_claims import PAPER_CLAIMS, all_claims
+    from l2g.report.claims import check_paper_claim
+    from l2g.report.paper_claims import PAPER_CLAIMS, all_claims
 
     claims = {c.id: c for c in PAPER_CLAIMS}
     base = _objects(8)
@@ -284,7 +293,7 @@ def test_detectable_difference_matches_the_known_standard_error() -> None:
     """Paired differences of spread sigma over n objects: the bootstrap's standard error is
     sigma / sqrt(n), so the test finds, with 80% power, differences of 2.80 sigma / sqrt(n);
     four times the objects halve it."""
-    from l2g.claims import detectable
+    from l2g.report.claims import detectable
 
     rng = np.random.default_rng(3)
     for n in (100, 400):
@@ -296,8 +305,8 @@ def test_detectable_difference_matches_the_known_standard_error() -> None:
 
 
 def test_claims_table_states_the_detectable_difference_and_the_objects() -> None:
-    from l2g.claims import PaperClaim, Term, check_paper_claim
-    from l2g.paper_claims import GPNET, L2G, PROC, claims_markdown
+    from l2g.report.claims import PaperClaim, Term, check_paper_claim
+    from l2g.report.paper_claims import GPNET, L2G, PROC, claims_markdown
 
     rng = np.random.default_rng(4)
     objs = [f"o{i}" for i in range(40)]
@@ -325,7 +334,7 @@ def test_claims_table_states_the_detectable_difference_and_the_objects() -> None
 def test_objects_to_decide_projects_the_test_size_that_finds_the_effect() -> None:
     """The projection: detectable x sqrt(objects / n') reaches the effect's distance from the
     bound at n'; at that size a real effect of that size is found about POWER of the time."""
-    from l2g.claims import MARGIN, detectable, objects_to_decide, verdict
+    from l2g.report.claims import MARGIN, detectable, objects_to_decide, verdict
 
     se = 0.05 / 1.959964  # an interval of +-0.05
     assert objects_to_decide(0.05, 0.0, 0.1, 40) == int(np.ceil(40 * (2.801585 * se / 0.05) ** 2))

@@ -13,8 +13,8 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from l2g.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
 from l2g.cli import app
+from l2g.training.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = str(ROOT / "params.yaml")

@@ -1,4 +1,4 @@
-"""Reading user point clouds (l2g.cloud_io) and finding the table frame of a camera cloud."""
+"""Reading user point clouds (l2g.data.cloud_io) and finding the table frame of a camera cloud."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from l2g.cloud_io import (
+from l2g.data.cloud_io import (
     SUFFIXES,
     CloudError,
     check_cloud,

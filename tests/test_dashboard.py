@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from l2g.dashboard import START_TIMEOUT_S, DashboardError, ServerGroup, check_port_free
-from l2g.tracking import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG, Tracker
+from l2g.tracking.dashboard import START_TIMEOUT_S, DashboardError, ServerGroup, check_port_free
+from l2g.tracking.tracker import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG, Tracker
 
 CHROMIUM = "/usr/bin/chromium"
 # The machine's network is closed: nothing that would reach out (updates, sync, QUIC).

@@ -16,16 +16,16 @@ import pytest
 import torch
 import yaml
 
-import l2g.checkpoints as CK
-import l2g.train as T
-from l2g.dataset import DataSet
+import l2g.training.checkpoints as CK
+import l2g.training.train as T
+from l2g.data.dataset import DataSet
+from l2g.data.objects.urdf import write_object_urdf
 from l2g.device import bf16_forward
 from l2g.distributed import Ranks, local_part
 from l2g.grasp import contacts_to_pose
 from l2g.io import write_npz
-from l2g.objects.urdf import write_object_urdf
 from l2g.params import load_config
-from l2g.tracking import Tracker
+from l2g.tracking.tracker import Tracker
 from tests.conftest import ROOT, tool_env
 from tests.test_train import tiny_data  # noqa: F401 (fixture)
 

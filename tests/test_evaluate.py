@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from l2g.config import ConfigError, EvaluateConfig, ModelConfig
-from l2g.evaluate import (
+from l2g.evaluation.evaluate import (
     Predictor,
     aggregate,
     choose_threshold,

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from l2g import figures as F
+from l2g.report import figures as F
 
 KS = (10, 30, 50, 100)
 
@@ -180,7 +180,7 @@ def test_study_figures_skip_the_plots_without_runs(tmp_path: Path):
 
 
 def test_write_figures_reads_the_main_runs_for_the_curves(tmp_path: Path, monkeypatch):
-    from l2g import report
+    from l2g.report import tables as report
 
     curves = []
     curve = F.success_coverage_figure

@@ -16,9 +16,14 @@ import numpy as np
 import pytest
 import torch
 
-from l2g.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, load_checkpoint, save_checkpoint
 from l2g.io import atomic_path, current_umask, write_bytes, write_json, write_npz, write_text
-from l2g.recording import record_scalars
+from l2g.tracking.recording import record_scalars
+from l2g.training.checkpoints import (
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    load_checkpoint,
+    save_checkpoint,
+)
 
 
 @pytest.fixture

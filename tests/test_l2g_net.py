@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from l2g.grasp import contacts_to_pose, grasp_frame
-from l2g.losses import l2g_loss
 from l2g.models.geometry import (
     contacts_to_pose_torch,
     denormalise_points,
@@ -16,6 +15,7 @@ from l2g.models.geometry import (
 )
 from l2g.models.l2g_net import GraspClassifier, L2GConfig, L2GNet, SoftProjection
 from l2g.models.pointnet2 import PointNet2Config
+from l2g.training.losses import l2g_loss
 
 N, M, NN = 256, 16, 8
 

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from l2g.losses import (
+from l2g.training.losses import (
     classification_loss,
     closeness_coverage_loss,
     l2g_loss,

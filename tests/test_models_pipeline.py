@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from l2g.dataset import DataSet, read_npz, view_points
-from l2g.recording import entity_paths, verify_rrd
+from l2g.data.dataset import DataSet, read_npz, view_points
+from l2g.tracking.recording import entity_paths, verify_rrd
 from tests.conftest import SMOKE_DATA, SMOKE_PARAMS, SMOKE_REPORTS, run
 
 pytestmark = pytest.mark.slow
@@ -302,7 +302,7 @@ def test_timing_study_times_every_model_on_the_same_clouds(smoke_repo: Path):
 
 
 def test_views_per_object_takes_the_first_views(smoke_repo: Path):
-    from l2g.evaluate import predict_set, test_objects
+    from l2g.evaluation.evaluate import predict_set, test_objects
 
     ds, objects = test_objects(smoke_repo / SMOKE_DATA, "synthetic")
     calls = []
@@ -319,7 +319,7 @@ def test_views_per_object_takes_the_first_views(smoke_repo: Path):
 
 
 def test_claims_and_figures_are_written(smoke_repo: Path):
-    from l2g.paper_claims import NOT_REPRODUCED, PAPER_CLAIMS, TIMING_CLAIMS
+    from l2g.report.paper_claims import NOT_REPRODUCED, PAPER_CLAIMS, TIMING_CLAIMS
 
     text = (smoke_repo / SMOKE_REPORTS / "claims.md").read_text()
     assert "Profile `smoke`" in text and "## Not reproduced" in text
@@ -345,9 +345,9 @@ def test_claims_and_figures_are_written(smoke_repo: Path):
 def test_every_study_is_trained_evaluated_tracked_and_drawn(smoke_repo: Path):
     from mlflow.tracking import MlflowClient
 
-    from l2g.checkpoints import load_checkpoint
     from l2g.params import load_config
-    from l2g.studies import study_runs
+    from l2g.studies.runs import study_runs
+    from l2g.training.checkpoints import load_checkpoint
 
     config = load_config(smoke_repo / SMOKE_PARAMS)
     runs = study_runs(config)
@@ -415,9 +415,9 @@ def test_the_authors_threshold_is_the_prefix_of_the_calibrated_predictions(smoke
     a separate evaluation at it gives: the same predictions cut, the same simulations."""
     from dataclasses import replace
 
-    from l2g.checkpoints import model_from_checkpoint
-    from l2g.evaluate import Predictor, calibrate, evaluate_set
+    from l2g.evaluation.evaluate import Predictor, calibrate, evaluate_set
     from l2g.params import load_config
+    from l2g.training.checkpoints import model_from_checkpoint
 
     config = load_config(smoke_repo / SMOKE_PARAMS)
     net, model_cfg, _ = model_from_checkpoint(

@@ -8,17 +8,17 @@ import pybullet
 import pytest
 import trimesh
 
-from l2g.objects.build import chamfer_distance, nearest_training_distance, write_object
-from l2g.objects.checks import MeshError, graspable_width, validate_mesh
-from l2g.objects.collision import (
+from l2g.data.objects.build import chamfer_distance, nearest_training_distance, write_object
+from l2g.data.objects.checks import MeshError, graspable_width, validate_mesh
+from l2g.data.objects.collision import (
     convex_decomposition,
     convex_hull_parts,
     hausdorff_distance,
     points_inside_parts,
 )
-from l2g.objects.external import EXTERNAL_SIZE, HOUSEHOLD, list_external_sources, load_external
-from l2g.objects.importer import load_user_mesh
-from l2g.objects.procedural import (
+from l2g.data.objects.external import EXTERNAL_SIZE, HOUSEHOLD, list_external_sources, load_external
+from l2g.data.objects.importer import load_user_mesh
+from l2g.data.objects.procedural import (
     CATEGORIES,
     HELD_OUT,
     RANGES,
@@ -26,8 +26,8 @@ from l2g.objects.procedural import (
     generate_from_spec,
     make_procedural_specs,
 )
-from l2g.objects.resting import place_resting, resting_poses
-from l2g.objects.urdf import read_convex_parts_obj
+from l2g.data.objects.resting import place_resting, resting_poses
+from l2g.data.objects.urdf import read_convex_parts_obj
 
 SEEDS = (0, 1, 2)
 SPLITS = ("train", "val", "test")
@@ -310,7 +310,7 @@ def test_coacd_and_hull_parts():
 
 
 def test_union_keeps_separate_solids_and_merges_touching_ones():
-    from l2g.objects.collision import UNION_GAP, union_mesh
+    from l2g.data.objects.collision import UNION_GAP, union_mesh
 
     a = trimesh.creation.box((0.02, 0.02, 0.02))
     apart, touching = a.copy(), a.copy()

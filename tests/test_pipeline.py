@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from l2g.dataset import DataSet, read_npz
+from l2g.data.dataset import DataSet, read_npz
 from l2g.params import load_config
 from l2g.pipeline import data_stats, import_meshes, render_set, run_data_stage
 from tests.conftest import SMOKE_DATA, SMOKE_PARAMS, SMOKE_REPORTS, SmokeRun, run

@@ -14,14 +14,14 @@ import torch
 from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
-import l2g.planner as P
-from l2g.build import build_model
-from l2g.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, save_checkpoint
+import l2g.evaluation.planner as P
 from l2g.cli import app
 from l2g.config import EncoderConfig, L2GModelConfig, ModelConfig
-from l2g.dataset import read_npz
-from l2g.evaluate import Prediction
-from l2g.recording import entity_paths, verify_rrd
+from l2g.data.dataset import read_npz
+from l2g.evaluation.evaluate import Prediction
+from l2g.tracking.recording import entity_paths, verify_rrd
+from l2g.training.build import build_model
+from l2g.training.checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, save_checkpoint
 
 TINY_MODEL = ModelConfig(
     points=256,

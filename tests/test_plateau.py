@@ -1,6 +1,6 @@
-"""The plateau check of the main runs (l2g/plateau.py): which checkpoints it evaluates, the
-last quarter's change, and the points an interrupted run keeps. The evaluation itself runs
-for real in the smoke chain (tests/test_models_pipeline.py)."""
+"""The plateau check of the main runs (l2g/evaluation/plateau.py): which checkpoints it evaluates,
+the last quarter's change, and the points an interrupted run keeps. The evaluation itself runs for
+real in the smoke chain (tests/test_models_pipeline.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from l2g import plateau as P
+from l2g.evaluation import plateau as P
 from l2g.params import load_config
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from l2g.models.deco import DeCoConfig, DeCoEncoder
-from l2g.pretrain import (
+from l2g.training.pretrain import (
     OTHER_KINDS,
     PretextHeads,
     augment,
@@ -85,7 +85,7 @@ def test_corpus_is_seeded_mixed_and_full_object() -> None:
 
 def test_pretrain_writes_weights_metrics_and_refuses_other_files(tmp_path) -> None:
     from l2g.config import PretrainConfig
-    from l2g.pretrain import load_pretrained, pretrain
+    from l2g.training.pretrain import load_pretrained, pretrain
 
     cfg = PretrainConfig(shapes=6, val_shapes=4, points=64, steps=3, batch_size=2, device="cpu")
     deco = DeCoConfig(width_factor=0.25, k_local=4, k_global=6)

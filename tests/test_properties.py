@@ -18,10 +18,10 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from l2g.cli.data import RESERVED_FOLDERS, SET_NAME, check_new_set_name
-from l2g.cloud_io import CloudError, check_cloud, check_surface
 from l2g.config import ConfigError
-from l2g.objects.checks import MeshError
-from l2g.objects.importer import load_user_mesh
+from l2g.data.cloud_io import CloudError, check_cloud, check_surface
+from l2g.data.objects.checks import MeshError
+from l2g.data.objects.importer import load_user_mesh
 from l2g.params import load_config
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""The ray backend (l2g/ray_backend.py) on a real local Ray of 2 CPUs, started once for the
+"""The ray backend (l2g/workers/ray_backend.py) on a real local Ray of 2 CPUs, started once for the
 module: the same object, view and grasp files and the same simulated outcomes as the local
 pool, a task that fails once or loses its worker is retried, a task's own error comes back as
 itself, and a clear error when ray is not installed."""
@@ -15,13 +15,13 @@ import pytest
 import yaml
 
 from l2g.config import AnnotateConfig, ConfigError, RenderConfig, SyntheticObjectsConfig
-from l2g.dataset import DataSet, read_npz
+from l2g.data.dataset import DataSet, read_npz
+from l2g.data.sim.parallel import simulate_objects
 from l2g.params import config_from_dict, default_params
 from l2g.pipeline.data import annotate_set, render_set
 from l2g.pipeline.objects import build_synthetic
-from l2g.ray_backend import BackendError
-from l2g.sim.parallel import simulate_objects
-from l2g.workers import run_all, simulation_pool, use_backend
+from l2g.workers.pool import run_all, simulation_pool, use_backend
+from l2g.workers.ray_backend import BackendError
 
 ROOT = Path(__file__).resolve().parents[1]
 OBJECTS = SyntheticObjectsConfig(categories=("cuboid", "mug"), train=1, val=0, test=1)

@@ -1,4 +1,4 @@
-"""Tests for l2g.recording: gripper wireframes by hand, top-k counts, .rrd files written,
+"""Tests for l2g.tracking.recording: gripper wireframes by hand, top-k counts, .rrd files written,
 verified and read back, atomic writes, and the viewer's refusals without a display."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
-from l2g import recording as rec
+from l2g.data.sim import OUTCOME_NAMES
 from l2g.grasp import quat_wxyz_to_matrix
-from l2g.sim import OUTCOME_NAMES
+from l2g.tracking import recording as rec
 
 IDENTITY = np.array([[1.0, 0.0, 0.0, 0.0]])
 CENTRE = np.array([[0.0, 0.0, 0.05]])

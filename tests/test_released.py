@@ -1,4 +1,4 @@
-"""The released benchmark's layout (l2g/released.py): fixtures written here in that exact
+"""The released benchmark's layout (l2g/data/released.py): fixtures written here in that exact
 layout (OpenEXR depth, CameraInfo, candidates, labels, URDFs) for two shapes and one YCB
 scene; the back-projection against a hand-built camera; the export -> import round trip of
 the smoke set, scored on the round trip's views; each malformed input."""
@@ -16,9 +16,8 @@ import trimesh
 from typer.testing import CliRunner
 
 from l2g.cli import app
-from l2g.dataset import DataSet, read_npz, view_points
-from l2g.grasp import contacts_to_pose, quat_wxyz_to_matrix
-from l2g.released import (
+from l2g.data.dataset import DataSet, read_npz, view_points
+from l2g.data.released import (
     AUTHORS_SIZE,
     CAMERA_DTYPE,
     FAR,
@@ -30,7 +29,8 @@ from l2g.released import (
     nearest_resize,
     read_camera_info,
 )
-from l2g.render import Intrinsics, Renderer, look_at_poses
+from l2g.data.render import Intrinsics, Renderer, look_at_poses
+from l2g.grasp import contacts_to_pose, quat_wxyz_to_matrix
 
 QUAT = np.array([0.9, 0.1, -0.3, 0.2]) / np.linalg.norm([0.9, 0.1, -0.3, 0.2])  # wxyz
 
@@ -241,8 +241,8 @@ def test_malformed_shapes_are_skipped_with_their_reason(released, tmp_path: Path
 def test_export_then_import_gives_the_same_set_and_the_same_scores(
     smoke_repo: Path, tmp_path: Path
 ):
+    from l2g.evaluation.score import score_set
     from l2g.params import load_config
-    from l2g.score import score_set
     from tests.conftest import SMOKE_DATA, SMOKE_PARAMS
 
     source = smoke_repo / SMOKE_DATA / "synthetic"

@@ -27,8 +27,8 @@ import yaml
 from typer.testing import CliRunner
 
 from l2g.cli import app
-from l2g.dashboard import ServerGroup
 from l2g.params import load_params
+from l2g.tracking.dashboard import ServerGroup
 from tests.conftest import ROOT, tool_env, user_clone
 
 STAGES = ("objects@synthetic", "pretrain_deco")
@@ -149,7 +149,7 @@ def test_a_second_clone_pulls_the_outputs_and_has_nothing_to_run(
 def test_a_sqlite_store_elsewhere_keeps_its_artifacts_beside_it(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from l2g.tracking import Tracker
+    from l2g.tracking.tracker import Tracker
 
     repo, shared = tmp_path / "repo", tmp_path / "shared"
     repo.mkdir()

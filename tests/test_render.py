@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from l2g import render
-from l2g.render import (
+from l2g.data import render
+from l2g.data.render import (
     Intrinsics,
     Renderer,
     depth_to_points,

@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from l2g import report, report_sections
 from l2g.params import load_config
 from l2g.pipeline.studies import profile_runs
+from l2g.report import sections as report_sections
+from l2g.report import tables as report
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from l2g.cli import app
 from l2g.params import load_config
-from l2g.scale import Job, Rates, duration, makespan, measured_rates, parts, table
+from l2g.studies.scale import Job, Rates, duration, makespan, measured_rates, parts, table
 
 ROOT = Path(__file__).resolve().parents[1]
 RATES = Rates(

@@ -12,8 +12,8 @@ import pytest
 from typer.testing import CliRunner
 
 from l2g.cli import app
+from l2g.evaluation.score import ScoreError, prediction_files, read_prediction, score_set
 from l2g.params import load_config
-from l2g.score import ScoreError, prediction_files, read_prediction, score_set
 from tests.conftest import SMOKE_DATA, SMOKE_PARAMS, SMOKE_REPORTS
 
 pytestmark = pytest.mark.slow
@@ -44,7 +44,7 @@ def test_score_gives_back_the_evaluate_stages_metrics(smoke_repo: Path, test_set
 def test_the_score_command_writes_a_table_row_and_an_mlflow_run(smoke_repo: Path, tmp_path: Path):
     from mlflow.tracking import MlflowClient
 
-    from l2g import report
+    from l2g.report import tables as report
 
     source = smoke_repo / SMOKE_DATA / "eval" / "gpnet-0" / "synthetic" / "predictions"
     mine = tmp_path / "mine"
@@ -79,7 +79,7 @@ def test_the_score_command_writes_a_table_row_and_an_mlflow_run(smoke_repo: Path
 
 
 def test_malformed_predictions_are_errors_naming_the_file(smoke_repo: Path, tmp_path: Path):
-    from l2g.dataset import DataSet
+    from l2g.data.dataset import DataSet
 
     ds = DataSet(smoke_repo / SMOKE_DATA / "synthetic")
     obj = ds.objects("test")[0]["id"]

@@ -11,16 +11,16 @@ import pybullet as pb
 import pytest
 import trimesh
 
-from l2g.objects.urdf import GPNET_DENSITY, write_convex_parts_obj, write_object_urdf
-from l2g.sim import (
+from l2g.data.objects.urdf import GPNET_DENSITY, write_convex_parts_obj, write_object_urdf
+from l2g.data.sim import (
     COLLISION_GROUND,
     COLLISION_OBJECT,
     OUTCOME_NAMES,
     SUCCESS,
     UNTOUCHED,
 )
-from l2g.sim.bench import agreement, bench_sim, stratified_sample
-from l2g.sim.gripper import (
+from l2g.data.sim.bench import agreement, bench_sim, stratified_sample
+from l2g.data.sim.gripper import (
     FINGER_TRAVEL,
     MAX_OPENING,
     gripper_urdf_path,
@@ -28,8 +28,8 @@ from l2g.sim.gripper import (
     hand_joint_targets,
     length_to_joint,
 )
-from l2g.sim.parallel import simulate_objects
-from l2g.sim.trial import FINGERS, GraspSimulator
+from l2g.data.sim.parallel import simulate_objects
+from l2g.data.sim.trial import FINGERS, GraspSimulator
 
 TOP_DOWN = np.array([1.0, 0.0, 0.0, 0.0])  # wxyz: gripper frame = world frame
 

@@ -1,4 +1,4 @@
-"""The studies' runs (l2g.studies): keys, their configs and schedules, the per-view
+"""The studies' runs (l2g.studies.runs): keys, their configs and schedules, the per-view
 precomputation cache and the DVC stages that run them."""
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ import pytest
 import torch
 import yaml
 
-import l2g.examples as EX
-import l2g.precompute as PC
-import l2g.train as T
+import l2g.training.examples as EX
+import l2g.training.precompute as PC
+import l2g.training.train as T
 from l2g.config import Config, ConfigError
 from l2g.params import check_studies, load_config
-from l2g.studies import annealed, main_fields, parse_key, study_runs
+from l2g.studies.runs import annealed, main_fields, parse_key, study_runs
 from tests.test_train import tiny_config, tiny_data  # noqa: F401 (fixture)
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""The MLflow store under concurrency and a run's end status (l2g.tracking)."""
+"""The MLflow store under concurrency and a run's end status (l2g.tracking.tracker)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from l2g.tracking import MetricWindow, Tracker, ended
+from l2g.tracking.tracker import MetricWindow, Tracker, ended
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 
@@ -26,7 +26,7 @@ def test_processes_starting_together_on_a_fresh_store_all_succeed(tmp_path: Path
     script = textwrap.dedent(
         """
         import os, sys
-        from l2g.tracking import Tracker
+        from l2g.tracking.tracker import Tracker
         tracker = Tracker(root=sys.argv[1])
         run = tracker.start("main", f"race-{os.getpid()}", {"x": 1})
         tracker.finish(run)
@@ -71,7 +71,7 @@ def test_a_terminated_process_marks_its_run_killed(tmp_path: Path) -> None:
     script = textwrap.dedent(
         """
         import sys, time
-        from l2g.tracking import Tracker, ended
+        from l2g.tracking.tracker import Tracker, ended
         tracker = Tracker(root=sys.argv[1])
         run = tracker.start("main", "long", {})
         print(run, flush=True)

@@ -11,11 +11,11 @@ import pytest
 import torch
 import trimesh
 
-import l2g.build as BU
-import l2g.checkpoints as CK
-import l2g.examples as EX
-import l2g.precompute as PC
-import l2g.train as T
+import l2g.training.build as BU
+import l2g.training.checkpoints as CK
+import l2g.training.examples as EX
+import l2g.training.precompute as PC
+import l2g.training.train as T
 from l2g.config import (
     Config,
     DeCoModelConfig,
@@ -26,9 +26,9 @@ from l2g.config import (
     PretrainConfig,
     TrainConfig,
 )
-from l2g.dataset import DataSet
+from l2g.data.dataset import DataSet
+from l2g.data.render import visible_contacts
 from l2g.io import write_npz
-from l2g.render import visible_contacts
 
 TINY_MODEL = ModelConfig(
     points=256,
@@ -325,7 +325,7 @@ def test_dvc_train_and_evaluate_deps_list_the_model_code():
 
 
 def test_deco_models_train_frozen_from_the_pretrained_weights(tiny_data: Path, tmp_path: Path):
-    from l2g.pretrain import pretrain
+    from l2g.training.pretrain import pretrain
 
     cfg = Config(model=TINY_DECO, train=TINY_TRAIN)
     weights = tmp_path / "deco.pt"
@@ -368,7 +368,7 @@ def test_precomputed_features_equal_the_encoder_pass():
 
 
 def test_gpnet_trains_deterministically_and_predicts(tiny_data: Path, tmp_path: Path):
-    from l2g.evaluate import Predictor
+    from l2g.evaluation.evaluate import Predictor
     from l2g.models.gpnet import GPNet
 
     cfg = Config(model=TINY_GPNET, train=TINY_TRAIN)
@@ -405,7 +405,7 @@ def test_dvc_train_params_name_every_key_that_shapes_a_run():
 
 
 def test_fractions_are_nested_stratified_and_fixed_by_the_data_seed():
-    from l2g.dataset import fraction_subset
+    from l2g.data.dataset import fraction_subset
 
     objects = [
         {"id": f"{c}-{i:03d}", "category": c} for c in ("bowl", "mug", "can") for i in range(8)

@@ -1,4 +1,4 @@
-"""l2g.viewer and `l2g-exp view`: predict's JSON as a recording (cloud, score colours,
+"""l2g.tracking.viewer and `l2g-exp view`: predict's JSON as a recording (cloud, score colours,
 approach arrows), refusals as one-line errors, and the real web viewer: bound to 127.0.0.1
 only, its page served, the recording streamed to the page, stopped by SIGTERM and gone with
 its parent."""
@@ -24,13 +24,13 @@ import pytest
 from rerun.chunk import RrdReader
 from typer.testing import CliRunner
 
-from l2g import viewer as V
 from l2g.cli import app
-from l2g.cloud_io import transform_points
-from l2g.evaluate import Prediction
+from l2g.data.cloud_io import transform_points
+from l2g.evaluation.evaluate import Prediction
+from l2g.evaluation.planner import Plan, write_plan
 from l2g.grasp import contacts_to_pose, quat_wxyz_to_matrix
-from l2g.planner import Plan, write_plan
-from l2g.recording import RecordingError, entity_paths, record_scalars, verify_rrd
+from l2g.tracking import viewer as V
+from l2g.tracking.recording import RecordingError, entity_paths, record_scalars, verify_rrd
 
 READ_MESSAGES = "/rerun.sdk_comms.v1alpha1.MessageProxyService/ReadMessages"
 

@@ -214,7 +214,7 @@ def bench_step(
     the forward time of each part of the network; the top operators (torch.profiler). On the
     profile's training views (its batch size and cloud)."""
     from l2g.bench import bench_step as run
-    from l2g.dataset import DataSet
+    from l2g.data.dataset import DataSet
 
     cfg = read_config(params, profile)
     data_root, _ = roots_of(cfg, data_root)
@@ -261,10 +261,10 @@ def bench_scale(
     workers: list[int] = typer.Option([1, 8, 64], "--workers", min=1, help="Worker cores."),
     gpus: list[int] = typer.Option([1, 8], "--gpus", min=1, help="GPUs."),
 ) -> None:
-    """A profile's wall time on paper (l2g/scale.py): its units of work x the per-unit costs
+    """A profile's wall time on paper (l2g/studies/scale.py): its units of work x the per-unit costs
     measured here, over worker cores (objects, rendering, annotation, evaluation) and GPUs
     (training, at an assumed GPU speed), as two Markdown tables."""
-    from l2g.scale import measured_rates, table
+    from l2g.studies.scale import measured_rates, table
 
     cfg = read_config(params, profile)
     try:

@@ -16,17 +16,17 @@ from typer.core import TyperGroup
 
 from l2g.config import MODELS, Config, ConfigError
 from l2g.params import load_config, profile_path
-from l2g.workers import default_workers, use_backend
+from l2g.workers.pool import default_workers, use_backend
 
 # the library's errors a user can act on, each naming its file or setting: (module, class)
 USER_ERRORS = (
     ("l2g.config", "ConfigError"),
-    ("l2g.dataset", "DatasetError"),
-    ("l2g.checkpoints", "CheckpointError"),
-    ("l2g.cloud_io", "CloudError"),
-    ("l2g.recording", "RecordingError"),
-    ("l2g.objects.checks", "MeshError"),
-    ("l2g.ray_backend", "BackendError"),
+    ("l2g.data.dataset", "DatasetError"),
+    ("l2g.training.checkpoints", "CheckpointError"),
+    ("l2g.data.cloud_io", "CloudError"),
+    ("l2g.tracking.recording", "RecordingError"),
+    ("l2g.data.objects.checks", "MeshError"),
+    ("l2g.workers.ray_backend", "BackendError"),
 )
 
 

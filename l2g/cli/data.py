@@ -37,7 +37,7 @@ def _data_stage(
     reports_root: Path | None,
     workers: int | None,
 ) -> None:
-    from l2g.dataset import DatasetError
+    from l2g.data.dataset import DatasetError
     from l2g.pipeline import run_data_stage
 
     if not SET_NAME.fullmatch(set_name):
@@ -172,11 +172,11 @@ def data_import_released(
     data_root: Path | None = ProfileDataOpt,
     reports_root: Path | None = ReportsOpt,
 ) -> None:
-    """Read the released benchmark's layout (l2g/released.py) into a set of the suite:
+    """Read the released benchmark's layout (l2g/data/released.py) into a set of the suite:
     depth back-projected as the authors' loader, candidates and labels, URDFs and meshes.
     Then `l2g-exp score` or the evaluate stage run on it like any set."""
+    from l2g.data.released import ReleasedError, import_released
     from l2g.io import write_json
-    from l2g.released import ReleasedError, import_released
 
     check_new_set_name(name)
     cfg = read_config(params, profile)
@@ -204,8 +204,8 @@ def data_export_released(
 ) -> None:
     """Write a set in the released benchmark's layout (depth maps, CameraInfo, candidates
     with the simulator's +15 mm offset, labels, URDFs, split lists), for the authors' code."""
-    from l2g.dataset import DatasetError
-    from l2g.released import ReleasedError, export_released
+    from l2g.data.dataset import DatasetError
+    from l2g.data.released import ReleasedError, export_released
 
     if not SET_NAME.fullmatch(set_name):
         fail(f"SET {set_name!r}: a set's folder name under --data-root")

@@ -48,7 +48,7 @@ def train_cmd(
     """Train a model (the DVC stage train@MODEL-SEED); resumes an interrupted run."""
     import os
 
-    from l2g.dataset import DataSet
+    from l2g.data.dataset import DataSet
     from l2g.distributed import launch, process_group
     from l2g.pipeline import pretrained_path, train_stage
 
@@ -59,8 +59,8 @@ def train_cmd(
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
     DataSet(data_root / "synthetic").read_manifest()  # before the run's folder is made
     if MODELS[model][2] == "pretrained":
-        from l2g.build import deco_config
-        from l2g.pretrain import load_pretrained
+        from l2g.training.build import deco_config
+        from l2g.training.pretrain import load_pretrained
 
         try:
             load_pretrained(pretrained_path(data_root), deco_config(cfg.model))
@@ -99,15 +99,15 @@ def budget_cmd(
     reports_root: Path | None = ReportsOpt,
     workers: int | None = WorkersOpt,
 ) -> None:
-    """The budget study on the validation objects (l2g/budget.py): each model under each
+    """The budget study on the validation objects (l2g/studies/budget.py): each model under each
     setting trained for a fixed time, validation curves against training seconds, then
     <reports>/budget.md and one PNG per model. Finished runs are kept and reused."""
     import dataclasses
 
-    from l2g.budget import budget_run, runs, write_report
-    from l2g.dataset import DataSet
+    from l2g.data.dataset import DataSet
     from l2g.pipeline import project_root
-    from l2g.tracking import Tracker, git_commit
+    from l2g.studies.budget import budget_run, runs, write_report
+    from l2g.tracking.tracker import Tracker, git_commit
 
     cfg = read_config(params, profile)
     if seconds is not None:
@@ -152,7 +152,7 @@ def evaluate_cmd(
 ) -> None:
     """Evaluate a trained model on both test sets (the DVC stage evaluate@MODEL-SEED)."""
     from l2g.bench import run_checkpoint
-    from l2g.dataset import DataSet
+    from l2g.data.dataset import DataSet
     from l2g.pipeline import TEST_SETS, evaluate_stage
 
     model = check_model(model)
@@ -189,7 +189,7 @@ def score_cmd(
     reports_root: Path | None = ReportsOpt,
     workers: int | None = WorkersOpt,
 ) -> None:
-    """Score any method's grasps with the evaluate stage's metrics (l2g/score.py): every
+    """Score any method's grasps with the evaluate stage's metrics (l2g/evaluation/score.py): every
     grasp simulated and matched to the annotations of the set's `split` views (the profile's
     evaluate settings: its views per object, k levels, match tests). Writes
     <reports>/metrics/scored.NAME-SET.json (a row of the tables at the next report) and an
@@ -197,11 +197,11 @@ def score_cmd(
     from dataclasses import asdict
 
     from l2g.config import MODELS
-    from l2g.dataset import DatasetError
+    from l2g.data.dataset import DatasetError
+    from l2g.evaluation.score import ScoreError, score_set
     from l2g.io import write_json
     from l2g.pipeline import _flat_metrics, project_root
-    from l2g.score import ScoreError, score_set
-    from l2g.tracking import Tracker, ended, git_commit
+    from l2g.tracking.tracker import Tracker, ended, git_commit
 
     if not SET_NAME.fullmatch(name) or name.split("-")[0].split(".")[0] in MODELS:
         fail(
@@ -265,9 +265,9 @@ def validate_cmd(
     """Evaluate a checkpoint on the synthetic set's validation objects, as the evaluate stage
     does the test objects (the profile's evaluate settings): for comparing budgets and
     settings without touching a test object. Writes nothing."""
-    from l2g.dataset import DatasetError
+    from l2g.data.dataset import DatasetError
     from l2g.device import denormals_flushed
-    from l2g.evaluate import evaluate_set, load_predictor
+    from l2g.evaluation.evaluate import evaluate_set, load_predictor
 
     cfg = read_config(params, profile)
     data_root, _ = roots_of(cfg, data_root)

@@ -46,9 +46,8 @@ def predict_cmd(
     data_root: Path = DataRootOpt,
 ) -> None:
     """Propose 6-DOF grasps for your own point cloud (metres)."""
-    from l2g.checkpoints import CheckpointError
-    from l2g.cloud_io import CloudError
-    from l2g.planner import (
+    from l2g.data.cloud_io import CloudError
+    from l2g.evaluation.planner import (
         check_output,
         check_settings,
         load_predictor,
@@ -57,8 +56,9 @@ def predict_cmd(
         plan,
         write_plan,
     )
-    from l2g.recording import RecordingError
-    from l2g.viewer import record_plan_json
+    from l2g.tracking.recording import RecordingError
+    from l2g.tracking.viewer import record_plan_json
+    from l2g.training.checkpoints import CheckpointError
 
     try:
         check_settings(score_min, pregrasp_distance, seed)
@@ -133,7 +133,7 @@ def ui_cmd(
 ) -> None:
     """Start the MLflow dashboard over the project's store (mlflow.db, mlartifacts/); prints
     the URL once the server answers; Ctrl-C (or SIGTERM) stops the server and its children."""
-    from l2g.dashboard import DashboardError, serve
+    from l2g.tracking.dashboard import DashboardError, serve
 
     try:
         code = serve(host, port, echo=typer.echo)
@@ -164,8 +164,8 @@ def view_cmd(
     ),
 ) -> None:
     """Open a Rerun recording, or predict's grasps, in the Rerun viewer (native or --web)."""
-    from l2g.recording import RecordingError
-    from l2g.viewer import GRPC_PORT, WEB_HOST, WEB_PORT, open_native, serve_web
+    from l2g.tracking.recording import RecordingError
+    from l2g.tracking.viewer import GRPC_PORT, WEB_HOST, WEB_PORT, open_native, serve_web
 
     if not web and (port is not None or grpc_port is not None):
         typer.echo("error: --port and --grpc-port are options of --web", err=True)

@@ -14,8 +14,8 @@ import warnings
 import numpy as np
 import trimesh
 
+from l2g.data.render import RayMeshIntersector, ray_intersector
 from l2g.grasp import MAX_WIDTH, canonical_contacts, contacts_to_pose
-from l2g.render import RayMeshIntersector, ray_intersector
 
 INSIDE_OFFSET = 1e-5  # m, rays start this far inside the surface, clear of the start face
 ANGLE_TOLERANCE = 1e-6  # rad, slack on the friction-cone test so mu = 0 admits exact pairs

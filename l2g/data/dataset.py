@@ -10,7 +10,7 @@
                                   K (3, 3), image_size (2,) as (width, height)
     data/<set>/grasps/<id>.npz    contacts (G, 2, 3), cos (G,), centres (G, 3),
                                   quats_wxyz (G, 4), widths (G,), success (G,) bool,
-                                  outcome (G,) int8 (codes of l2g.sim)
+                                  outcome (G,) int8 (codes of l2g.data.sim)
 
 Every per-object file carries `stage_hash`, the hash of the config and inputs that made
 it, so an interrupted stage resumes by skipping the files that are already up to date.
@@ -149,7 +149,7 @@ def resample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray
 def view_rng(seed: int, obj_id: str, view: int) -> np.random.Generator:
     """The generator that resamples view `view` of object `obj_id`: the same cloud every time
     for a seed, independent of which other views are read and in what order."""
-    from l2g.workers import object_rng
+    from l2g.workers.pool import object_rng
 
     return object_rng(seed, f"{obj_id}/view{view}")
 
@@ -173,7 +173,7 @@ def fraction_subset(objects: list[dict[str, Any]], fraction: float, data_seed: i
     by_category: dict[str, list[dict[str, Any]]] = {}
     for obj in objects:
         by_category.setdefault(obj["category"], []).append(obj)
-    from l2g.workers import object_rng
+    from l2g.workers.pool import object_rng
 
     keep: set[str] = set()
     for category, members in sorted(by_category.items()):

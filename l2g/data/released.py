@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from l2g.dataset import DataSet, read_npz, view_points
+from l2g.data.dataset import DataSet, read_npz, view_points
 from l2g.grasp import contacts_to_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from l2g.io import atomic_path, write_npz
 

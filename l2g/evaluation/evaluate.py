@@ -34,7 +34,9 @@ import numpy as np
 import torch
 
 from l2g.config import EvaluateConfig, ModelConfig
-from l2g.dataset import DataSet, clean_cloud, model_cloud, read_npz, view_points, view_rng
+from l2g.data.dataset import DataSet, clean_cloud, model_cloud, read_npz, view_points, view_rng
+from l2g.data.render import visible_contacts
+from l2g.data.sim import SUCCESS
 from l2g.grasp import (
     centre_distance,
     contacts_to_pose,
@@ -44,8 +46,6 @@ from l2g.grasp import (
 )
 from l2g.models.geometry import NORMALISE
 from l2g.models.gpnet import GPNet
-from l2g.render import visible_contacts
-from l2g.sim import SUCCESS
 
 _SCALE = np.asarray(NORMALISE, dtype=np.float64)
 METRICS = ("sim_success", "rule_success", "rule_success_strict", "coverage", "coverage_strict")
@@ -169,7 +169,7 @@ def load_predictor(
     """A checkpoint's network as the evaluate stage predicts with it (`Predictor.of` the
     evaluate section `cfg`), and the checkpoint's payload; model: the name it must hold
     (None: any). Raises CheckpointError (a ValueError) naming the file."""
-    from l2g.checkpoints import model_from_checkpoint
+    from l2g.training.checkpoints import model_from_checkpoint
 
     net, model_cfg, payload = model_from_checkpoint(checkpoint, model, device)
     return Predictor.of(net, model_cfg, cfg, device, proposal_cap), payload
@@ -428,8 +428,8 @@ def simulate_views(
     """Per view of `predictions` ((object, view, prediction, cleaned view)): the simulator's
     outcome of each ranked grasp (-1 where cfg.sim_per_view's rank-stratified subsample left
     it out), the object's annotations and the view's random-candidate rate."""
-    from l2g.sim.parallel import simulate_objects
-    from l2g.workers import simulation_pool
+    from l2g.data.sim.parallel import simulate_objects
+    from l2g.workers.pool import simulation_pool
 
     jobs, picks = [], []
     for obj, v, pred, _ in predictions:

@@ -2,7 +2,7 @@
 
 A cloud in the table frame (metres, table at z = 0, z up, the object near x, y = 0, as the
 training data) goes straight to the model; a cloud in a camera frame is first brought into a
-table frame found by RANSAC (`l2g.cloud_io.table_frame_from_camera`), and the grasps are
+table frame found by RANSAC (`l2g.data.cloud_io.table_frame_from_camera`), and the grasps are
 returned in both frames. Each grasp is written with its pose as a 4 x 4 matrix of the gripper
 frame (X closing, Z toward the palm: the gripper approaches along -Z), as position and
 quaternion in both orders (w, x, y, z as this project, x, y, z, w as ROS and pybullet), in both
@@ -25,10 +25,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from l2g.checkpoints import CheckpointError, model_from_checkpoint
-from l2g.cloud_io import check_surface, read_cloud, table_frame_from_camera
+from l2g.data.cloud_io import check_surface, read_cloud, table_frame_from_camera
 from l2g.device import resolve_device
-from l2g.evaluate import Prediction, Predictor
+from l2g.evaluation.evaluate import Prediction, Predictor
 from l2g.grasp import (
     SIM_OFFSET,
     finger_swap,
@@ -37,6 +36,7 @@ from l2g.grasp import (
     quat_wxyz_to_xyzw,
 )
 from l2g.io import atomic_path
+from l2g.training.checkpoints import CheckpointError, model_from_checkpoint
 
 MIN_POINTS = 32  # fewer points than this cannot describe an object
 PREGRASP_DISTANCE = 0.10  # m back along the gripper's +Z: clear of a ~10 cm object's top

@@ -5,7 +5,7 @@ A main run is evaluated at two of its checkpoints: the last one at or before thr
 of its steps, and its end. Each point is the simulation success@10 of its grasps on the
 first `evaluate.views_per_object` views of every validation object of the synthetic set,
 views without a grasp counted as zero, at the authors' score threshold (the budget study's
-headline figure, `l2g.budget`). The run is on its plateau when the last quarter changed that
+headline figure, `l2g.studies.budget`). The run is on its plateau when the last quarter changed that
 figure by at most FLAT points. The points are kept beside the checkpoint
 (data/runs/<run>/plateau.json) as they are made, so an interrupted run that resumes past
 its three-quarter point keeps it.
@@ -39,7 +39,7 @@ def validation_point(
     """The network at `step` (after `seconds` of training) on the validation objects:
     success@k, views without a grasp counted as zero too, coverage, grasps per view and the
     evaluation's own time."""
-    from l2g.evaluate import Predictor, evaluate_set
+    from l2g.evaluation.evaluate import Predictor, evaluate_set
 
     tick = time.perf_counter()
     predictor = Predictor.of(net, model, ecfg, device)

@@ -8,7 +8,7 @@ of antoalli/L2G; its centres are in the frame of the annotations its loader corr
 suite's frame). The evaluate stage's own prediction files
 (data/eval/<run>/<set>/predictions/) have this shape, so `score` on them gives back that
 stage's metrics. Each view's grasps are ranked by score, simulated in the data stage's
-simulator and matched to the object's positive annotations exactly as `l2g.evaluate`
+simulator and matched to the object's positive annotations exactly as `l2g.evaluation.evaluate`
 does (rule-based success and coverage, simulation success, the random-candidate baseline,
 views without a grasp left out and counted as zero). A view with no file counts as a view
 without a grasp, and the summary says how many there were; a file that names no test view,
@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from l2g.config import EvaluateConfig
-from l2g.dataset import DataSet, clean_cloud, read_npz, view_points
-from l2g.evaluate import Prediction, _view_row, aggregate, simulate_views
+from l2g.data.dataset import DataSet, clean_cloud, read_npz, view_points
+from l2g.evaluation.evaluate import Prediction, _view_row, aggregate, simulate_views
 
 FILE = re.compile(r"(?P<object>.+)_v(?P<view>\d+)\.npz")
 AUTHORS_VIEW = re.compile(r"view\d+")  # test_l2g.py writes <out>/view<v>/<shape>.npz

@@ -4,7 +4,7 @@ The network of the paper's method section with the sizes of REFERENCE.md ("L2G d
 (code)"): a PointNet++ MSG encoder, a contact sampler on the global feature, SampleNet's soft
 projection onto the cloud, a grasp regressor and a grasp classifier on the features of each
 contact's nn nearest cloud points. Everything takes and returns points in the normalised frame
-(`l2g.models.geometry.normalise_points`); the losses are in `l2g.losses`.
+(`l2g.models.geometry.normalise_points`); the losses are in `l2g.training.losses`.
 
 Shapes: B clouds of N points, M sampled contacts, G classifier grasps, C = encoder point_dim.
 """

@@ -10,15 +10,15 @@ from pathlib import Path
 from l2g.config import (
     stage_hash,
 )
-from l2g.dataset import DataSet
+from l2g.data.dataset import DataSet
 from l2g.io import source_hash, write_json
 
 # The library code each stage's outputs depend on (as dvc.yaml's deps): part of the hash
 # that per-object files carry, so a change of code redoes them rather than resuming.
 STAGE_CODE = {
-    "objects": ("objects", "io.py"),
-    "render": ("render.py",),
-    "annotate": ("annotate.py", "grasp.py", "sim"),
+    "objects": ("data/objects", "io.py"),
+    "render": ("data/render.py",),
+    "annotate": ("data/annotate.py", "grasp.py", "data/sim"),
 }
 
 
@@ -116,7 +116,7 @@ def project_root(reports_root: Path) -> Path:
     """The repository a reports folder belongs to (the MLflow store and git live there): the
     nearest folder above it with dvc.yaml or .git (a profile's reports/profiles/<name> too),
     else the folder above it."""
-    from l2g.tracking import repo_root
+    from l2g.tracking.tracker import repo_root
 
     start = Path(reports_root).resolve()
     for folder in (start, *start.parents):
@@ -144,7 +144,7 @@ def pretrained_path(data_root: Path = Path("data")) -> Path:
 
 
 def cache_folder(data_root: Path = Path("data")) -> Path:
-    """The per-view precomputation cache of the training runs (`l2g.train.cached`)."""
+    """The per-view precomputation cache of the training runs (`l2g.training.train.cached`)."""
     return Path(data_root) / "cache"
 
 

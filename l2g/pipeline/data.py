@@ -14,7 +14,8 @@ from l2g.config import (
     Config,
     RenderConfig,
 )
-from l2g.dataset import DataSet, is_up_to_date, read_npz, view_points
+from l2g.data.dataset import DataSet, is_up_to_date, read_npz, view_points
+from l2g.data.sim import OUTCOME_NAMES
 from l2g.io import write_json, write_npz, write_text
 from l2g.pipeline.common import (
     DATA_SETS,
@@ -28,9 +29,8 @@ from l2g.pipeline.common import (
     write_timing,
 )
 from l2g.pipeline.objects import build_external, build_synthetic, skipped_line
-from l2g.sim import OUTCOME_NAMES
-from l2g.tracking import git_commit
-from l2g.workers import object_rng, run_all
+from l2g.tracking.tracker import git_commit
+from l2g.workers.pool import object_rng, run_all
 
 
 def _mean(values: list[float | None], digits: int) -> float | None:
@@ -42,7 +42,7 @@ def _mean(values: list[float | None], digits: int) -> float | None:
 def _render_object(task: tuple[str, dict, RenderConfig, str]) -> dict:
     import trimesh
 
-    from l2g.render import Intrinsics, render_views
+    from l2g.data.render import Intrinsics, render_views
 
     root, obj, cfg, key = task
     ds = DataSet(Path(root))
@@ -109,8 +109,8 @@ def render_set(cfg: RenderConfig, root: Path, workers: int, progress: bool = Tru
 def _annotate_object(task: tuple[str, dict, AnnotateConfig, str]) -> dict:
     import trimesh
 
-    from l2g.annotate import annotate_candidates
-    from l2g.sim.trial import GraspSimulator
+    from l2g.data.annotate import annotate_candidates
+    from l2g.data.sim.trial import GraspSimulator
 
     root, obj, cfg, key = task
     ds = DataSet(Path(root))
@@ -149,7 +149,7 @@ def _annotate_object(task: tuple[str, dict, AnnotateConfig, str]) -> dict:
 
 def _annotation_summary(ds: DataSet, obj: dict) -> dict:
     """Outcome histogram, and the positive contacts visible in each view (within 3.5 mm)."""
-    from l2g.render import visible_contacts
+    from l2g.data.render import visible_contacts
 
     grasps = read_npz(ds.grasps(obj["id"]), ("outcome", "contacts", "success"))
     summary = {
@@ -304,9 +304,9 @@ def run_import_stage(
     repo_root: Path = Path("."),
 ) -> dict:
     """The import stage: the released folder of `data.released.<set>` read into data/<set>
-    (l2g.released.import_released), its report in reports/data/objects-<set>.json, as the
+    (l2g.data.released.import_released), its report in reports/data/objects-<set>.json, as the
     objects stage's. A folder that cannot be read at all is a one-line error."""
-    from l2g.released import ReleasedError, import_released
+    from l2g.data.released import ReleasedError, import_released
 
     cfg = config.data.released.get(set_name)
     if cfg is None:
@@ -329,7 +329,7 @@ def stage_main(stage: str, argv: list[str]) -> None:
     reading ./params.yaml (DVC tracks the keys each stage lists); `import` is the import
     stage (run_import_stage)."""
     from l2g.params import load_config
-    from l2g.workers import default_workers, use_backend
+    from l2g.workers.pool import default_workers, use_backend
 
     if len(argv) != 1:
         raise SystemExit(f"usage: python stages/{stage}.py SET")

@@ -11,7 +11,7 @@ def model_stage_main(stage: str, argv: list[str]) -> None:
     """Entry point of the DVC model stages: `python stages/<stage>.py MODEL SEED` (train,
     evaluate) or `python stages/report.py`, in the repo root, reading ./params.yaml."""
     from l2g.params import load_config
-    from l2g.workers import default_workers, use_backend
+    from l2g.workers.pool import default_workers, use_backend
 
     config = load_config("params.yaml")
     use_backend(config.workers.backend)

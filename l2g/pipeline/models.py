@@ -21,7 +21,7 @@ from l2g.pipeline.common import (
     run_name,
     study_experiments,
 )
-from l2g.tracking import ended, git_commit
+from l2g.tracking.tracker import ended, git_commit
 
 
 def pretrain_stage(
@@ -32,10 +32,10 @@ def pretrain_stage(
 ) -> dict:
     """DeCo's self-supervised pretraining into data/pretrain/deco.pt, logged to MLflow, its
     metrics in reports/pretrain/deco.json and its curves in reports/recordings/pretrain-deco.rrd."""
-    from l2g.build import deco_config
-    from l2g.pretrain import pretrain
-    from l2g.recording import record_scalars
-    from l2g.tracking import Tracker
+    from l2g.tracking.recording import record_scalars
+    from l2g.tracking.tracker import Tracker
+    from l2g.training.build import deco_config
+    from l2g.training.pretrain import pretrain
 
     tracker = Tracker(root=project_root(reports_root))
     result = pretrain(
@@ -72,9 +72,9 @@ def train_stage(
     """Train one (model, seed) into data/runs/<run>/checkpoint.pt (resuming an interrupted
     run), log it to MLflow, write reports/train/<run>.json and the training curves as
     reports/recordings/train-<run>.rrd. The run is evaluated on the validation objects at
-    three quarters of its steps and at its end, the plateau check (`l2g.plateau`), with
+    three quarters of its steps and at its end, the plateau check (`l2g.evaluation.plateau`), with
     `workers` simulation processes."""
-    from l2g.studies import main_fields
+    from l2g.studies.runs import main_fields
 
     name = run_name(model, seed)
     return _train_run(
@@ -108,17 +108,17 @@ def _train_run(
     """One training run into data/runs/<name>/: MLflow (experiment fields["study"]), its
     report reports/train/<name>.json with the study fields and, with recording, the training
     curves as reports/recordings/train-<name>.rrd. With plateau_workers, the plateau check
-    (`l2g.plateau.PlateauCheck`, its points in data/runs/<name>/plateau.json) runs at the
+    (`l2g.evaluation.plateau.PlateauCheck`, its points in data/runs/<name>/plateau.json) runs at the
     checkpoints and its summary is the report's "plateau". Of a data-parallel run's
     processes, rank 0 alone tracks, checks and writes (l2g/distributed.py); the others
     return the report without the plateau."""
     from l2g.config import MODELS
     from l2g.device import resolve_device
     from l2g.distributed import current
-    from l2g.plateau import PlateauCheck
-    from l2g.recording import record_scalars
-    from l2g.tracking import Tracker
-    from l2g.train import train
+    from l2g.evaluation.plateau import PlateauCheck
+    from l2g.tracking.recording import record_scalars
+    from l2g.tracking.tracker import Tracker
+    from l2g.training.train import train
 
     main = current().main
     tracker = Tracker(root=project_root(reports_root)) if main else None
@@ -193,7 +193,7 @@ def evaluate_stage(
     progress: bool = True,
 ) -> dict[str, dict]:
     """Evaluate one trained main run on every test set (`evaluate_run`, with recordings)."""
-    from l2g.studies import main_fields
+    from l2g.studies.runs import main_fields
 
     name = run_name(model, seed)
     return evaluate_run(
@@ -256,10 +256,10 @@ def evaluate_run(
     study (`study_experiments`)."""
     from l2g.config import MODELS
     from l2g.device import denormals_flushed, resolve_device
-    from l2g.evaluate import calibrate, evaluate_set, load_predictor
+    from l2g.evaluation.evaluate import calibrate, evaluate_set, load_predictor
     from l2g.models.gpnet import GPNet
-    from l2g.recording import record_predictions
-    from l2g.tracking import Tracker
+    from l2g.tracking.recording import record_predictions
+    from l2g.tracking.tracker import Tracker
 
     ecfg = config.evaluate
     device = resolve_device(config.train.device)

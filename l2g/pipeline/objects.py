@@ -16,7 +16,7 @@ from l2g.config import (
     ExternalObjectsConfig,
     SyntheticObjectsConfig,
 )
-from l2g.dataset import DataSet
+from l2g.data.dataset import DataSet
 from l2g.pipeline.common import (
     _cached_meta,
     _files_sha,
@@ -26,13 +26,13 @@ from l2g.pipeline.common import (
     timing_folder,
     write_timing,
 )
-from l2g.workers import object_rng, run_all
+from l2g.workers.pool import object_rng, run_all
 
 
 def _synthetic_object(task: tuple[str, dict, SyntheticObjectsConfig, str]) -> dict:
-    from l2g.objects.build import write_object
-    from l2g.objects.checks import MeshError, graspable_width
-    from l2g.objects.procedural import generate
+    from l2g.data.objects.build import write_object
+    from l2g.data.objects.checks import MeshError, graspable_width
+    from l2g.data.objects.procedural import generate
 
     root, spec, cfg, key = task
     ds = DataSet(Path(root))
@@ -68,8 +68,8 @@ def build_synthetic(
     cfg: SyntheticObjectsConfig, root: Path, workers: int, progress: bool = True
 ) -> dict:
     """The procedural set: meshes, collision parts, URDFs and the manifest under `root`."""
-    from l2g.objects.build import nearest_training_distance
-    from l2g.objects.procedural import make_procedural_specs
+    from l2g.data.objects.build import nearest_training_distance
+    from l2g.data.objects.procedural import make_procedural_specs
 
     ds = DataSet(Path(root))
     counts = {"train": cfg.train, "val": cfg.val, "test": cfg.test}
@@ -115,14 +115,14 @@ def _rest_and_write(
     """Drop a mesh into its stable resting poses and write each pose as one object
     `<base>-p<k>` (split "test"); a MeshError or a Qhull failure (a degenerate hull) becomes
     one skipped entry with the reason. With require_graspable, a pose the gripper cannot
-    close on (l2g.objects.checks.graspable_width: too big, or too small to reach 10 mm above
+    close on (l2g.data.objects.checks.graspable_width: too big, or too small to reach 10 mm above
     the table) is a skipped entry of its own. `start` is when the work on this mesh began
     (perf_counter), for the timing report."""
     from scipy.spatial import QhullError
 
-    from l2g.objects.build import write_object
-    from l2g.objects.checks import GRIPPER_MAX_WIDTH, MeshError, graspable_width
-    from l2g.objects.resting import place_resting, resting_poses
+    from l2g.data.objects.build import write_object
+    from l2g.data.objects.checks import GRIPPER_MAX_WIDTH, MeshError, graspable_width
+    from l2g.data.objects.resting import place_resting, resting_poses
 
     head = {"category": category, "split": "test", "source": source, "stage_hash": key, **extra}
     metas = []
@@ -195,8 +195,8 @@ def _cached_group(ds: DataSet, base: str, max_poses: int, key: str) -> list[dict
 
 
 def _external_source(task: tuple[str, dict, ExternalObjectsConfig, str]) -> list[dict]:
-    from l2g.objects.checks import MeshError
-    from l2g.objects.external import load_external
+    from l2g.data.objects.checks import MeshError
+    from l2g.data.objects.external import load_external
 
     root, source, cfg, key = task
     ds = DataSet(Path(root))
@@ -230,7 +230,7 @@ def build_external(
     cfg: ExternalObjectsConfig, root: Path, workers: int, progress: bool = True
 ) -> dict:
     """The external unseen set: pybullet_data meshes in their stable resting poses."""
-    from l2g.objects.external import list_external_sources
+    from l2g.data.objects.external import list_external_sources
 
     ds = DataSet(Path(root))
     key = _key("objects", cfg)
@@ -248,9 +248,9 @@ def build_external(
 def _user_mesh(task: tuple[str, str, float | None, ExternalObjectsConfig, str]) -> list[dict]:
     from scipy.spatial import QhullError
 
-    from l2g.objects.checks import MeshError
-    from l2g.objects.collision import convex_decomposition
-    from l2g.objects.importer import load_user_mesh
+    from l2g.data.objects.checks import MeshError
+    from l2g.data.objects.collision import convex_decomposition
+    from l2g.data.objects.importer import load_user_mesh
 
     root, path, scale, cfg, key = task
     ds = DataSet(Path(root))

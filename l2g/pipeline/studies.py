@@ -11,18 +11,18 @@ import numpy as np
 from l2g.config import (
     Config,
 )
-from l2g.dataset import read_npz, view_points
+from l2g.data.dataset import read_npz, view_points
 from l2g.io import write_json
 from l2g.pipeline.common import project_root, run_name, torch_threads
 from l2g.pipeline.models import _train_run, evaluate_run
-from l2g.studies import study_runs
-from l2g.tracking import ended, git_commit
+from l2g.studies.runs import study_runs
+from l2g.tracking.tracker import ended, git_commit
 
 
 def study_dvc_stage(key: str, seed: int) -> str:
     """The DVC stage (as its matrix names it) of a study run: ablation@fps-0, robustness_m@
     l2g-50-0, robustness_nn@l2g_deco-40-0, fractions@gpnet-0.25-0, reference@l2g-0."""
-    from l2g.studies import parse_key
+    from l2g.studies.runs import parse_key
 
     run = parse_key(key)
     if run.study == "reference":
@@ -44,10 +44,10 @@ def study_stage(
     workers: int = 1,
     progress: bool = True,
 ) -> dict[str, dict]:
-    """One run of a study (`l2g.studies`, key e.g. l2g.fps): trained into data/runs/<key>-<seed>,
-    then evaluated like the main runs on the synthetic test split (`evaluate_run`); MLflow
-    experiment = the study."""
-    from l2g.studies import parse_key
+    """One run of a study (`l2g.studies.runs`, key e.g. l2g.fps): trained into
+    data/runs/<key>-<seed>, then evaluated like the main runs on the synthetic test split
+    (`evaluate_run`); MLflow experiment = the study."""
+    from l2g.studies.runs import parse_key
 
     run = parse_key(key)
     name = run.name(seed)
@@ -67,7 +67,7 @@ def study_stage(
 def timing_clouds(data_root: Path, count: int) -> list[tuple[str, int, np.ndarray]]:
     """The timing study's clouds: (object, view, raw points) of the synthetic test split,
     the first view of every object, then the second of each, ... at most `count`."""
-    from l2g.evaluate import test_objects
+    from l2g.evaluation.evaluate import test_objects
 
     ds, objects = test_objects(Path(data_root), "synthetic")
     views = {o["id"]: read_npz(ds.views(o["id"]), ("points", "offsets")) for o in objects}
@@ -87,14 +87,14 @@ def timing_stage(
     """The time-complexity study: every trained model of the profile (its first seed) and the
     ablation's L2G variants (keys l2g.<variant>) on the same test clouds, one after the other
     in this process, each after `timing.warmup` untimed runs; raw cloud to filtered grasps
-    (`l2g.evaluate.Predictor`), GPNet scoring every proposal its algorithm forms.
+    (`l2g.evaluation.evaluate.Predictor`), GPNet scoring every proposal its algorithm forms.
     reports/timing.json; one MLflow run per model in the experiment `timing`. (~90 lines:
     most of it the report's and the MLflow run's fields, written out where they are made.)"""
     from l2g.config import MODELS
-    from l2g.dataset import view_rng
+    from l2g.data.dataset import view_rng
     from l2g.device import denormals_flushed, resolve_device
-    from l2g.evaluate import load_predictor
-    from l2g.tracking import Tracker
+    from l2g.evaluation.evaluate import load_predictor
+    from l2g.tracking.tracker import Tracker
 
     ecfg, tcfg = config.evaluate, config.timing
     seed = config.train.seeds[0]
@@ -196,8 +196,8 @@ def report_stage(
     methods only), reports/train, reports/pretrain and reports/timing.json;
     reports/headline.json; reports/claims.md; reports/figures/ (with the qualitative scene's
     recording, from the predictions under data/eval)."""
-    from l2g.report import headline, read_results, write_claims, write_figures, write_tables
-    from l2g.report_common import set_titles
+    from l2g.report.common import set_titles
+    from l2g.report.tables import headline, read_results, write_claims, write_figures, write_tables
 
     reports_root = Path(reports_root)
     commit = git_commit(project_root(reports_root))

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from l2g.names import ORDER
+from l2g.report.names import ORDER
 
 TABLES = (
     ("Table I", "synthetic-test", "procedural test set (ShapeNetSem-8-like, held-out objects)"),

@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from l2g.claims import SWEPT, Runs, study_of, sweep_defaults
 from l2g.io import atomic_path
-from l2g.names import ORDER, VARIANT_NAMES, model_name
+from l2g.report.claims import SWEPT, Runs, study_of, sweep_defaults
+from l2g.report.names import ORDER, VARIANT_NAMES, model_name
 
 Metrics = Sequence[Mapping[str, Any]]
 
@@ -280,8 +280,8 @@ def success_coverage_figure(
 def _grasp_colours(outcome: np.ndarray | None, n: int) -> np.ndarray:
     """(n, 3) RGB in [0, 1]: green for a simulated success, red for a failure, grey when
     not simulated."""
-    from l2g.recording import NOT_SIMULATED
-    from l2g.sim import SUCCESS
+    from l2g.data.sim import SUCCESS
+    from l2g.tracking.recording import NOT_SIMULATED
 
     colours = np.tile([0.55, 0.55, 0.55], (n, 1))
     if outcome is not None:
@@ -306,7 +306,7 @@ def qualitative_figure(
     "widths", "sim_outcome"} sorted by score}} (a model without predictions leaves its
     panels empty)."""
     from l2g.grasp import top_count
-    from l2g.recording import STRIPS_PER_GRASP, gripper_lines
+    from l2g.tracking.recording import STRIPS_PER_GRASP, gripper_lines
 
     fig = _pyplot().figure(figsize=(1.6 * len(models) * len(ks), 1.7 * len(rows)))
     for r, row in enumerate(rows):
@@ -350,7 +350,7 @@ def qualitative_rows(
     and each model's predictions on it (runs: model -> run name, read from
     data/eval/<run>/<test_set>/predictions/<object>_v<view>.npz; a missing file leaves the
     model out of that row)."""
-    from l2g.dataset import DataSet, clean_cloud, read_npz, view_points
+    from l2g.data.dataset import DataSet, clean_cloud, read_npz, view_points
 
     ds = DataSet(Path(data_root) / test_set)
     rows = []
@@ -372,7 +372,7 @@ def qualitative_objects(data_root: Path, test_set: str, count: int = 5) -> list[
     the first object (by id) of each of the first `count` categories (by name) of the test
     set's test objects; with fewer categories (a released set has none), the next objects
     by id after them."""
-    from l2g.evaluate import test_objects
+    from l2g.evaluation.evaluate import test_objects
 
     _, objects = test_objects(Path(data_root), test_set)
     ids = sorted(o["id"] for o in objects)

@@ -1,4 +1,4 @@
-"""The paper's claims, each with the runs it compares and its rule (l2g.claims: the
+"""The paper's claims, each with the runs it compares and its rule (l2g.report.claims: the
 statistics and the verdict rule, fixed in advance): Tables I and II, the Fig. 4 studies, the
 time complexity; the claims this suite cannot reproduce, with the reason; and claims.md."""
 
@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from l2g.claims import (
+from l2g.report.claims import (
     INCONCLUSIVE,
     MARGIN,
     POWER,

@@ -9,11 +9,10 @@ from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from l2g import paper_figures
-from l2g.claims import STUDIES, SWEPT, study_of, sweep_defaults
 from l2g.config import MODELS
-from l2g.names import MODEL_NAMES, ORDER, VARIANT_NAMES, model_name
-from l2g.report_common import (
+from l2g.report import paper_figures
+from l2g.report.claims import STUDIES, SWEPT, study_of, sweep_defaults
+from l2g.report.common import (
     BLOCKS,
     count_text,
     mean_std,
@@ -21,6 +20,7 @@ from l2g.report_common import (
     tables,
     view_counts,
 )
+from l2g.report.names import MODEL_NAMES, ORDER, VARIANT_NAMES, model_name
 
 STUDY_FIELDS = ("study", "test_set", "model", "variant", "m", "nn", "fraction", "steps")
 
@@ -269,7 +269,8 @@ def training_lines(training: Sequence[dict[str, Any]]) -> list[str]:
     """The Training table: every run (main and study), its budget and final losses; seconds
     are the optimiser steps', precomputed the once-per-view encoder features and GPNet
     labels (0 when the per-view cache already held them); the plateau check of the main runs
-    (`l2g.plateau`): validation success@10 at three quarters of the steps and at the end."""
+    (`l2g.evaluation.plateau`): validation success@10 at three quarters of the steps and at the
+    end."""
     if not training:
         return []
     checked = [t["plateau"] for t in training if t.get("plateau")]

@@ -4,7 +4,7 @@ reports/tables.csv holds one row per (table, test_set, model, metric, k) with th
 standard deviation over seeds and the number of seeds; reports/tables.md renders the same
 numbers as percentages, shaped like the paper's Table I (procedural test set) and Table II
 (external unseen set): simulation success@k, rule-based success@k and coverage@k, each
-followed by the paper's own figures for reference (l2g.paper_figures, measured by the authors
+followed by the paper's own figures for reference (l2g.report.paper_figures, measured by the authors
 on their data); the time-complexity table; DeCo's pretraining (reports/pretrain/deco.json);
 the training runs. Those tables read the main runs only (study "main"); the runs of the
 paper's studies (Fig. 4: the reference runs at the study budget, the sampling ablation, the M /
@@ -23,12 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from l2g import paper_figures
-from l2g.claims import study_of
 from l2g.io import write_text
-from l2g.names import MODEL_NAMES
-from l2g.paper_claims import all_claims, claims_markdown
-from l2g.report_common import (
+from l2g.report import paper_figures
+from l2g.report.claims import study_of
+from l2g.report.common import (
     BLOCKS,
     TABLES,
     VARIANT_SOURCES,
@@ -41,7 +39,9 @@ from l2g.report_common import (
     variant_block,
     view_counts,
 )
-from l2g.report_sections import (
+from l2g.report.names import MODEL_NAMES
+from l2g.report.paper_claims import all_claims, claims_markdown
+from l2g.report.sections import (
     paper_lines,
     pretrain_lines,
     study_lines,
@@ -360,7 +360,7 @@ def write_claims(
     commit: str,
     titles: Mapping[str, str] | None = None,
 ) -> list[dict[str, Any]]:
-    """reports/claims.md: the paper's claims against these metrics (l2g.claims); titles:
+    """reports/claims.md: the paper's claims against these metrics (l2g.report.claims); titles:
     the imported sets' (report_common.set_titles)."""
     rows = all_claims(metrics, timing)
     imported = "external" in (titles or {})
@@ -381,16 +381,16 @@ def write_figures(
     figure (the paper's Fig. 5: GPNet and L2G on five objects of the external set, first
     view, at every k) with the same scene as reports/recordings/qualitative-external.rrd,
     both from the main runs; the paper's Fig. 4 from the study runs, each plot whose runs
-    exist (l2g.figures.study_figures: ablation.png, sweep-m.png, sweep-nn.png,
+    exist (l2g.report.figures.study_figures: ablation.png, sweep-m.png, sweep-nn.png,
     fractions.png)."""
-    from l2g.figures import (
+    from l2g.report.figures import (
         qualitative_figure,
         qualitative_objects,
         qualitative_rows,
         study_figures,
         success_coverage_figure,
     )
-    from l2g.recording import record_predictions
+    from l2g.tracking.recording import record_predictions
 
     folder = Path(out_dir) / "figures"
     written = []

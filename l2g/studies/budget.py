@@ -10,7 +10,7 @@ halvings, the temperature's lr and floor), a run:
    itself to `budget.seconds` of training: steps = seconds / seconds per step, rounded down
    to a multiple of `budget.evals`;
 2. trains that many steps on the profile's schedule annealed within them
-   (`l2g.studies.annealed`, as the study runs), logged to the MLflow experiment `budget`;
+   (`l2g.studies.runs.annealed`, as the study runs), logged to the MLflow experiment `budget`;
 3. at `budget.evals` evenly spaced checkpoints evaluates the network on the synthetic set's
    validation objects (the first `budget.views_per_object` views of each) exactly as the
    evaluate stage does the test objects: simulation success@k (views without a grasp left
@@ -37,9 +37,9 @@ from typing import Any
 import numpy as np
 
 from l2g.config import MODELS, BudgetSetting, Config, ConfigError
+from l2g.evaluation.plateau import FLAT, K, last_quarter_change, validation_point
 from l2g.io import write_json, write_text
-from l2g.plateau import FLAT, K, last_quarter_change, validation_point
-from l2g.tracking import params_hash
+from l2g.tracking.tracker import params_hash
 
 MAX_STEPS_FACTOR = 50  # a budget run takes at most this many times the main runs' steps
 
@@ -136,7 +136,7 @@ def _probe(
     (allocations, the mapped cache's first reads) that made an 8-step mean up to 2.7x a
     run's real step (L2G+DeCo at 1024 points: 0.51 s against 0.19), and single steps
     vary, so neither the warm-up nor a slow step sizes the run."""
-    from l2g.train import train
+    from l2g.training.train import train
 
     steps = 2 * cfg.budget.probe_steps
     probe = dataclasses.replace(
@@ -168,7 +168,7 @@ def _validator(
     run_cfg: Config, ecfg: Any, device: Any, data_root: Path, workers: int, curve: list
 ) -> Callable[[int, float, Any], None]:
     """The training loop's on_checkpoint: the network evaluated on the validation objects at
-    that step (`l2g.plateau.validation_point`), appended to `curve`."""
+    that step (`l2g.evaluation.plateau.validation_point`), appended to `curve`."""
 
     def evaluate(step: int, seconds: float, net: Any) -> None:
         radius = run_cfg.train.visible_radius
@@ -230,9 +230,9 @@ def budget_run(
     the order they run; each part is a helper already.)"""
     from l2g.device import denormals_flushed, resolve_device
     from l2g.pipeline import cache_folder, pretrained_path, project_root
-    from l2g.studies import annealed
-    from l2g.tracking import git_commit
-    from l2g.train import train
+    from l2g.studies.runs import annealed
+    from l2g.tracking.tracker import git_commit
+    from l2g.training.train import train
 
     key = run_key(model, name)
     path = Path(reports_root) / "budget" / f"{key}.json"

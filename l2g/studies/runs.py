@@ -9,7 +9,7 @@ add `-<seed>`):
 - `l2g.ref`: the reference of the ablation and the sweeps (study "reference"): the main
   run's model and settings trained for studies.steps like them;
 - `gpnet.f0.25`: sample complexity (study "fractions"), trained on that share of each
-  category's training objects (`l2g.dataset.fraction_subset`, drawn from studies.data_seed)
+  category's training objects (`l2g.data.dataset.fraction_subset`, drawn from studies.data_seed)
   for fraction x train.steps steps but at least studies.steps (`StudyRun.steps`).
 Every study run keeps the main runs' schedule in proportion to its own length (`annealed`):
 the lr halved as many times, the temperature at its floor after the same share of the run,

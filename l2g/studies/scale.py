@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from l2g.config import MODELS, Config
-from l2g.studies import study_runs
+from l2g.studies.runs import study_runs
 
 SETS = ("synthetic", "external")
 GRASPS_PER_VIEW = 100.0  # assumed: simulated grasps per evaluated view

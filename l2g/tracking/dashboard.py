@@ -76,7 +76,7 @@ def browser_url(host: str, port: int) -> str:
 def server_command(root: Path, host: str, port: int) -> list[str]:
     """`mlflow server` over the store under `root` (or the SQLite file $MLFLOW_TRACKING_URI
     names), one worker; DashboardError when $MLFLOW_TRACKING_URI is a server already."""
-    from l2g.tracking import artifact_root, tracking_uri
+    from l2g.tracking.tracker import artifact_root, tracking_uri
 
     uri = tracking_uri(root)
     artifacts = artifact_root(root, uri)
@@ -239,7 +239,7 @@ def serve(
     """Run the dashboard until SIGINT or SIGTERM (then 0) or until the server exits by
     itself (then its exit code). Raises DashboardError when it cannot start. Call it from
     the main thread: it installs the two signal handlers for its duration."""
-    from l2g.tracking import repo_root, tracking_uri
+    from l2g.tracking.tracker import repo_root, tracking_uri
 
     root = repo_root(root)
     command = server_command(root, host, port)

@@ -28,9 +28,9 @@ import numpy as np
 import rerun as rr
 from rerun.chunk import RrdReader
 
+from l2g.data.sim import OUTCOME_NAMES
 from l2g.grasp import MAX_WIDTH, quat_wxyz_to_matrix, top_count
 from l2g.io import atomic_path
-from l2g.sim import OUTCOME_NAMES
 
 MIN_WIDTH = 0.002  # m, narrowest opening drawn, so a closed gripper stays visible
 FINGERTIP_Z = -0.009  # m, fingertips in the grasp frame (GPNet's Robotiq 2F-85 model)

@@ -6,10 +6,10 @@ The web viewer is the one bundled in rerun-sdk: the `rerun` binary hosts the vie
 second one, both bound to 127.0.0.1 only (Rerun's own default is 0.0.0.0, every interface).
 The page reads the recording from the `url` query of `viewer_url`.
 
-A plan recording (`record_grasps`) holds one cloud and its grasps in the table frame (metres,
-table at z = 0, z up): gripper wireframes (`l2g.recording.gripper_lines`) coloured by score on
-a fixed scale, so colours compare across files, and arrows from the pre-grasp position to the
-grasp, along the approach direction (the gripper frame's -Z, REFERENCE.md).
+A plan recording (`record_grasps`) holds one cloud and its grasps in the table frame (metres, table
+at z = 0, z up): gripper wireframes (`l2g.tracking.recording.gripper_lines`) coloured by score on a
+fixed scale, so colours compare across files, and arrows from the pre-grasp position to the grasp,
+along the approach direction (the gripper frame's -Z, REFERENCE.md).
 """
 
 from __future__ import annotations
@@ -35,9 +35,9 @@ from urllib.parse import quote
 import numpy as np
 import rerun as rr
 
-from l2g.cloud_io import CloudError, read_cloud, transform_points
+from l2g.data.cloud_io import CloudError, read_cloud, transform_points
 from l2g.grasp import matrix_to_quat_wxyz, top_count
-from l2g.recording import (
+from l2g.tracking.recording import (
     CLOUD_COLOUR,
     CLOUD_RADIUS,
     TOP_K,
@@ -278,8 +278,8 @@ def recording_to_view(path: str | Path, folder: str | Path) -> Path:
 
 def open_native(path: str | Path) -> Path:
     """Open a .rrd, or predict's .json (built into a recording in a new temporary folder, left
-    for the viewer to read), in the native viewer (`l2g.recording.open_viewer`); returns the
-    .rrd shown. A recording built for a viewer that could not start is removed."""
+    for the viewer to read), in the native viewer (`l2g.tracking.recording.open_viewer`);
+    returns the .rrd shown. A recording built for a viewer that could not start is removed."""
     path = Path(path)
     if path.suffix.lower() != ".json" or not path.is_file():
         rrd = recording_to_view(path, path.parent)  # a .rrd, else the reason it is refused
@@ -356,7 +356,7 @@ def rerun_binary() -> str:
     binary = Path(rerun_cli.__file__).parent / ("rerun.exe" if os.name == "nt" else "rerun")
     if binary.is_file():
         return str(binary)
-    from l2g.recording import _rerun_executable
+    from l2g.tracking.recording import _rerun_executable
 
     return _rerun_executable()
 

@@ -57,7 +57,7 @@ def frozen_encoder(name: str, model: ModelConfig) -> bool:
 
 def load_pretrained_encoder(net: L2GNet, path: Path, model: ModelConfig) -> dict[str, Any]:
     """Load the pretrain_deco stage's encoder weights into net.encoder; their metadata."""
-    from l2g.pretrain import load_pretrained
+    from l2g.training.pretrain import load_pretrained
 
     payload = load_pretrained(path, deco_config(model))
     net.encoder.load_state_dict(payload["state_dict"])

@@ -11,7 +11,6 @@ from typing import Any
 
 import torch
 
-from l2g.build import build_model
 from l2g.config import MODELS, Config, ModelConfig
 from l2g.device import flush_denormals_
 from l2g.io import save_torch
@@ -20,6 +19,7 @@ from l2g.models.gpnet import (
 )
 from l2g.models.l2g_net import L2GNet
 from l2g.params import config_from_dict, deep_merge
+from l2g.training.build import build_model
 
 CHECKPOINT_FORMAT = "l2g-exp-checkpoint"
 

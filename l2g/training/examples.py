@@ -1,6 +1,6 @@
 """Training examples and batches: a rendered view of a training object as the network's input
 and ground truth (`view_example`), the schedule of views (`batch_schedule`), and the batches
-of L2G (`collate`) and GPNet (`gpnet_collate`) with their per-step draws. l2g/train.py's
+of L2G (`collate`) and GPNet (`gpnet_collate`) with their per-step draws. l2g/training/train.py's
 docstring says what an example holds and how the draws are seeded."""
 
 from __future__ import annotations
@@ -16,14 +16,14 @@ from scipy.spatial import cKDTree
 from torch import Tensor
 
 from l2g.config import TrainConfig
-from l2g.dataset import DataSet, fraction_subset, model_cloud, read_npz, view_points, view_rng
+from l2g.data.dataset import DataSet, fraction_subset, model_cloud, read_npz, view_points, view_rng
+from l2g.data.render import visible_contacts
 from l2g.grasp import ordered_to_canonical_cos
 from l2g.models.geometry import NORMALISE
 from l2g.models.gpnet import GPNet
 from l2g.models.gpnet_proposals import GPNetConfig
 from l2g.models.gpnet_targets import ViewCandidates, collate_targets, sample_targets
 from l2g.models.pointnet2 import PointNet2Indices, farthest_point_sample_np
-from l2g.render import visible_contacts
 
 _SCALE = np.asarray(NORMALISE, dtype=np.float32)
 
@@ -117,7 +117,7 @@ def load_examples(
     """Per object of `split` of the set at root, the examples of its views (objects without
     any usable view are left out); and the number of views left out. boxes: also read each
     object's mesh bounding box (GPNet's training cells). fraction < 1: only the objects of
-    `l2g.dataset.fraction_subset(objects, fraction, data_seed)`."""
+    `l2g.data.dataset.fraction_subset(objects, fraction, data_seed)`."""
     ds = DataSet(Path(root))
     objects = ds.objects(split)
     if fraction < 1.0:

@@ -14,13 +14,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from l2g.dataset import view_rng
-from l2g.examples import _SCALE, ViewExample
+from l2g.data.dataset import view_rng
 from l2g.io import atomic_path
 from l2g.models.gpnet_proposals import GPNetConfig, Proposals, ProposalTargets
 from l2g.models.gpnet_targets import ViewCandidates, view_candidates
 from l2g.models.l2g_net import L2GNet
 from l2g.models.pointnet2 import PointNet2Indices
+from l2g.training.examples import _SCALE, ViewExample
 
 
 def precompute_gpnet(examples: Sequence[ViewExample], cfg: GPNetConfig, seed: int) -> None:
@@ -112,7 +112,7 @@ def cached(
     """Set `attribute` of every example from the cache file of (attribute, settings) under
     folder, computing (and adding) the views it lacks; folder None: compute them all.
     Returns how many were computed. An unreadable cache file is recomputed, not an error."""
-    from l2g.tracking import params_hash
+    from l2g.tracking.tracker import params_hash
 
     if folder is None:
         compute(list(examples))

@@ -42,7 +42,7 @@ from torch import Tensor, nn
 
 from l2g.models.deco import DeCoConfig, DeCoEncoder
 from l2g.models.geometry import NORMALISE
-from l2g.tracking import MetricWindow, ended
+from l2g.tracking.tracker import MetricWindow, ended
 
 PRETRAINED_FORMAT = "l2g-exp-deco-pretrained"
 PRETRAINED_VERSION = 1
@@ -84,7 +84,7 @@ def corpus_clouds(
     origin (centred in x, y, lowest point at z = 0); shape i depends only on (seed, i)."""
     import trimesh
 
-    from l2g.objects.procedural import CATEGORIES, generate
+    from l2g.data.objects.procedural import CATEGORIES, generate
 
     clouds, kinds = np.zeros((n_shapes, points, 3), np.float32), []
     for i in range(n_shapes):

@@ -1,11 +1,11 @@
-"""One training loop for the models (L2G and GPNet, on PointNet++ or DeCo): its schedule,
-resume and MLflow; the examples and batches it draws are l2g/examples.py's, what it computes
-once per view l2g/precompute.py's, the networks l2g/build.py's, the checkpoints
-l2g/checkpoints.py's.
+"""One training loop for the models (L2G and GPNet, on PointNet++ or DeCo): its schedule, resume and
+MLflow; the examples and batches it draws are l2g/training/examples.py's, what it computes once per
+view l2g/training/precompute.py's, the networks l2g/training/build.py's, the checkpoints
+l2g/training/checkpoints.py's.
 
 Examples. Each training example is one rendered view of a training object (REFERENCE.md,
 "L2G details (code)"): the view's points cleaned (table removed, cropped) and resampled to a
-fixed size N (`l2g.dataset.model_cloud`, the same cloud for a view every time), then the
+fixed size N (`l2g.data.dataset.model_cloud`, the same cloud for a view every time), then the
 ground truth from the object's annotated candidates:
 - a contact is visible when a cloud point lies within `train.visible_radius` (3.5 mm);
 - regression targets: the positive grasps in each contact order whose first contact is
@@ -59,30 +59,30 @@ import torch
 from torch import Tensor
 
 from l2g import distributed
-from l2g.build import build_model, frozen_encoder, load_pretrained_encoder, uses_deco
-from l2g.checkpoints import (
+from l2g.config import MODELS, Config, TrainConfig
+from l2g.device import flush_denormals_, flushing_denormals, resolve_device
+from l2g.distributed import Ranks
+from l2g.io import source_hash, write_json
+from l2g.models.gpnet import GPNet, gpnet_loss
+from l2g.models.l2g_net import L2GNet
+from l2g.tracking.tracker import MetricWindow, ended
+from l2g.training.build import build_model, frozen_encoder, load_pretrained_encoder, uses_deco
+from l2g.training.checkpoints import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
     CheckpointError,
     load_checkpoint,
     save_checkpoint,
 )
-from l2g.config import MODELS, Config, TrainConfig
-from l2g.device import flush_denormals_, flushing_denormals, resolve_device
-from l2g.distributed import Ranks
-from l2g.examples import ViewExample, batch_schedule, load_examples, make_batch
-from l2g.io import source_hash, write_json
-from l2g.losses import l2g_loss
-from l2g.models.gpnet import GPNet, gpnet_loss
-from l2g.models.l2g_net import L2GNet
-from l2g.precompute import (
+from l2g.training.examples import ViewExample, batch_schedule, load_examples, make_batch
+from l2g.training.losses import l2g_loss
+from l2g.training.precompute import (
     cached,
     precompute_features,
     precompute_gpnet,
     precompute_indices,
     state_digest,
 )
-from l2g.tracking import MetricWindow, ended
 
 # The source the trained runs depend on (run_hash; dvc.yaml's train deps list the same model
 # files): the models the loop trains, not every file in l2g/models.
@@ -96,19 +96,20 @@ MODEL_CODE = (
     "models/gpnet_proposals.py",
     "models/gpnet_targets.py",
 )
-DECO_CODE = ("models/deco.py", "pretrain.py")  # the +DeCo models' too (dvc.yaml: train_deco)
+# the +DeCo models' too (dvc.yaml: train_deco)
+DECO_CODE = ("models/deco.py", "training/pretrain.py")
 TRAIN_CODE = (
-    "train.py",
-    "examples.py",
-    "precompute.py",
-    "build.py",
-    "checkpoints.py",
+    "training/train.py",
+    "training/examples.py",
+    "training/precompute.py",
+    "training/build.py",
+    "training/checkpoints.py",
     "device.py",
     "distributed.py",
-    "losses.py",
-    "dataset.py",
+    "training/losses.py",
+    "data/dataset.py",
     *MODEL_CODE,
-    "render.py",
+    "data/render.py",
     "grasp.py",
 )
 
@@ -134,7 +135,7 @@ def run_hash(name: str, seed: int, cfg: Config, pretrained_hash: str | None = No
     """What shapes a training run: model, seed, model and train sections, the data, the
     training code and the pretrained weights' hash (a resumed run must be the run the current
     code would make)."""
-    from l2g.tracking import params_hash
+    from l2g.tracking.tracker import params_hash
 
     train = dataclasses.asdict(cfg.train)
     for key in ("models", "seeds", "device", "log_every", "checkpoint_every"):
@@ -498,7 +499,7 @@ def train(
     belongs to the same run. pretrained: the pretrain_deco stage's weights, needed by the
     models that start from them. experiment, label, tags: the MLflow experiment, run name
     (train-<label>) and extra tags; the run ends FINISHED, FAILED or KILLED
-    (`l2g.tracking.ended`). cache: the folder of the per-view precomputation cache (None:
+    (`l2g.tracking.tracker.ended`). cache: the folder of the per-view precomputation cache (None:
     none). on_checkpoint(step, training seconds, net): called after each checkpoint is written
     (the budget study evaluates the network there; it must leave the network's weights as they
     are, and training resumes in train mode). Under torchrun each rank trains on its part of

@@ -29,7 +29,7 @@ BACKENDS = ("local", "ray")
 class WorkersConfig:
     """Where the per-object work runs: "local", a pool of this machine's processes, or
     "ray", a Ray cluster ($RAY_ADDRESS, else a local Ray on the workers count of CPUs;
-    l2g.ray_backend). It lives beside the pool that reads it; l2g.config.Config holds it."""
+    l2g.workers.ray_backend). It lives beside the pool that reads it; l2g.config.Config holds it."""
 
     backend: Literal["local", "ray"] = "local"
 
@@ -80,7 +80,7 @@ def imap(
     bar = tqdm(total=len(items), desc=desc, disable=not progress or not items, leave=False)
     try:
         if _backend == "ray" and items:  # no items: no cluster to start or join
-            from l2g.ray_backend import imap as ray_imap
+            from l2g.workers.ray_backend import imap as ray_imap
 
             for result in ray_imap(fn, items, workers, bar.update):
                 yield result
@@ -105,13 +105,13 @@ def run_all(fn: Callable[[T], R], items: Iterable[T], workers: int, **kw: Any) -
 
 @contextlib.contextmanager
 def simulation_pool(workers: int) -> Iterator[Any]:
-    """The `pool` for l2g.sim.parallel.simulate_objects: None on the local backend (it starts
+    """The `pool` for l2g.data.sim.parallel.simulate_objects: None on the local backend (it starts
     its own process pool of `workers`), Ray actors that keep their worlds between chunks on
     the ray backend (stopped on exit)."""
     if _backend != "ray":
         yield None
         return
-    from l2g.ray_backend import SimulationPool
+    from l2g.workers.ray_backend import SimulationPool
 
     pool = SimulationPool(workers)
     try:

@@ -1,4 +1,4 @@
-"""The ray backend of l2g.workers (workers.backend: ray): the per-object tasks (objects,
+"""The ray backend of l2g.workers.pool (workers.backend: ray): the per-object tasks (objects,
 render, annotate) and the evaluation's simulation chunks on a Ray cluster.
 
 Ray is imported only here and only when the backend is ray (the optional extra `dist`). It
@@ -12,7 +12,7 @@ A task that raises, or whose worker dies, is retried (RETRIES times); the per-ob
 already written stay written (each task writes its object's files atomically). Results are
 the local pool's: the same function on the same items, gathered in input order.
 
-The simulation keeps l2g/sim as it is: simulate_objects takes a pool, and SimulationPool is
+The simulation keeps l2g/data/sim as it is: simulate_objects takes a pool, and SimulationPool is
 one (its `imap_unordered`), so the simulator's code, which the annotation files' hash
 covers (l2g.pipeline.common.STAGE_CODE), is the same on both backends.
 """
@@ -118,7 +118,7 @@ def imap(
 
 class _Runner:
     """A Ray actor: one process whose module state lives between its calls (the worlds
-    l2g.sim.parallel keeps per object)."""
+    l2g.data.sim.parallel keeps per object)."""
 
     def run(self, folder: str, fn: Callable[[Any], Any], task: Any) -> Any:
         return _call(folder, fn, task)

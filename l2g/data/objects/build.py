@@ -15,15 +15,15 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from l2g.io import atomic_path
-from l2g.objects.checks import graspable_width
-from l2g.objects.collision import (
+from l2g.data.objects.checks import graspable_width
+from l2g.data.objects.collision import (
     MAX_HAUSDORFF,
     hausdorff_distance,
     sample_surface,
     union_mesh,
 )
-from l2g.objects.urdf import GPNET_DENSITY, write_convex_parts_obj, write_object_urdf
+from l2g.data.objects.urdf import GPNET_DENSITY, write_convex_parts_obj, write_object_urdf
+from l2g.io import atomic_path
 
 CHAMFER_SAMPLES = 1024
 

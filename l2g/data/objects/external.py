@@ -22,14 +22,14 @@ import numpy as np
 import pybullet_data
 import trimesh
 
-from l2g.objects.checks import MeshError, validate_mesh
-from l2g.objects.collision import (
+from l2g.data.objects.checks import MeshError, validate_mesh
+from l2g.data.objects.collision import (
     convex_hull,
     convex_hull_parts,
     decompose_within,
     union_mesh,
 )
-from l2g.objects.urdf import read_convex_parts_obj
+from l2g.data.objects.urdf import read_convex_parts_obj
 
 EXTERNAL_SIZE = (0.060, 0.150)  # m, largest side, uniform per object
 N_RANDOM_URDFS = 1000

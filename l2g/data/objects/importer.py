@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from l2g.objects.checks import MeshError, validate_mesh
+from l2g.data.objects.checks import MeshError, validate_mesh
 
 FORMATS = (".obj", ".stl", ".ply")
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}

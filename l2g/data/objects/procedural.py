@@ -5,7 +5,7 @@ the test split.
 Every object is in metres, upright in its natural resting pose, centred at x, y = 0 by its
 bounding box, with the bottom at z = 0. Each comes with a watertight mesh (visual and ray
 casting) and a list of convex collision parts built with the shape (the pieces in
-l2g/objects/shapes.py), not by a decomposition: solids of revolution are cut into profile
+l2g/data/objects/shapes.py), not by a decomposition: solids of revolution are cut into profile
 bands (one convex hull per band whose 2D profile, hull-filled, stays within PROFILE_TOL),
 thin-walled rings (a bowl's or a mug's wall, a can's rim) into angular wedges of those bands
 (wedge count chosen so a chord sags by at most ANGULAR_TOL), boxes, wheels, cabins and
@@ -30,8 +30,8 @@ import numpy as np
 import trimesh
 
 from l2g.config import CATEGORIES
-from l2g.objects.collision import convex_hull, from_manifold, to_manifold
-from l2g.objects.shapes import (
+from l2g.data.objects.collision import convex_hull, from_manifold, to_manifold
+from l2g.data.objects.shapes import (
     PROFILE_POINTS,
     bevelled_box,
     box_corners,

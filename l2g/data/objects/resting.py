@@ -27,8 +27,8 @@ import pybullet_data
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from l2g.objects.collision import convex_hull, union_mesh
-from l2g.objects.urdf import write_convex_parts_obj
+from l2g.data.objects.collision import convex_hull, union_mesh
+from l2g.data.objects.urdf import write_convex_parts_obj
 
 REALISTIC_DENSITY = 500.0  # kg/m^3: between wood and plastic household objects
 N_DROPS = 16

@@ -11,7 +11,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
-from l2g.objects.collision import convex_hull
+from l2g.data.objects.collision import convex_hull
 
 PROFILE_POINTS = 24  # samples along each curved profile segment
 N_THETA = 32  # angular segments of every solid of revolution (a 74 mm radius sags 0.36 mm)

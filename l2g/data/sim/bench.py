@@ -2,7 +2,7 @@
 
 bench_sim times trials on one core (per outcome class) and the wall time of the parallel
 run; agreement labels a fixed stratified sample in both modes and compares. Both take the
-jobs of l2g.sim.parallel: (urdf_path, centres (G,3), quats_wxyz (G,4)) per object.
+jobs of l2g.data.sim.parallel: (urdf_path, centres (G,3), quats_wxyz (G,4)) per object.
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from l2g.sim import COLLISION_GROUND, COLLISION_OBJECT, FALLEN, OUTCOME_NAMES, SUCCESS
-from l2g.sim.parallel import Job, simulate_objects, worker_pool
-from l2g.sim.trial import FastConfig, GraspSimulator
+from l2g.data.sim import COLLISION_GROUND, COLLISION_OBJECT, FALLEN, OUTCOME_NAMES, SUCCESS
+from l2g.data.sim.parallel import Job, simulate_objects, worker_pool
+from l2g.data.sim.trial import FastConfig, GraspSimulator
 
 FULL = (SUCCESS, FALLEN)  # trials that closed on the object and lifted it
 START = (COLLISION_GROUND, COLLISION_OBJECT)

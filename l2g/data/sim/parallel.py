@@ -1,7 +1,7 @@
 """Grasp trials of many objects in worker processes.
 
 Each job (one object's URDF and its candidates) is cut into chunks of candidates; worker
-processes run chunks on one persistent world per object (l2g.sim.trial.GraspSimulator),
+processes run chunks on one persistent world per object (l2g.data.sim.trial.GraspSimulator),
 so a worker builds an object's world once however many of its chunks it runs. Trials are
 independent (the world is restored before each), so the outcomes do not depend on the
 number of workers nor on the chunking.
@@ -20,8 +20,8 @@ from multiprocessing.pool import Pool
 import numpy as np
 from tqdm import tqdm
 
-from l2g.sim.gripper import gripper_urdf_path
-from l2g.sim.trial import MODES, FastConfig, GraspSimulator
+from l2g.data.sim.gripper import gripper_urdf_path
+from l2g.data.sim.trial import MODES, FastConfig, GraspSimulator
 
 Job = tuple[str | os.PathLike, np.ndarray, np.ndarray]  # (urdf_path, centres, quats_wxyz)
 
@@ -78,7 +78,7 @@ def simulate_objects(
 
     jobs: (urdf_path, centres (G_j,3), quats_wxyz (G_j,4)) per object.
     workers: worker processes; 1 runs in this process (same chunks, same results).
-    mode: "fast" or "faithful" (l2g.sim.trial).
+    mode: "fast" or "faithful" (l2g.data.sim.trial).
     progress: a tqdm bar over candidates.
     chunk_size: candidates per task; smaller balances better, larger amortises more.
     fast: the fast mode's knobs (FastConfig defaults when None).

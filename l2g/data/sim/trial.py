@@ -29,8 +29,7 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 
-from l2g.grasp import sim_gripper_pose
-from l2g.sim import (
+from l2g.data.sim import (
     COLLISION_GROUND,
     COLLISION_OBJECT,
     FALLEN,
@@ -38,7 +37,7 @@ from l2g.sim import (
     TIMEOUT,
     UNTOUCHED,
 )
-from l2g.sim.gripper import (
+from l2g.data.sim.gripper import (
     FINGER_FORCE,
     FINGER_JOINTS,
     FINGER_VELOCITY,
@@ -52,6 +51,7 @@ from l2g.sim.gripper import (
     hand_joint_targets,
     length_to_joint,
 )
+from l2g.grasp import sim_gripper_pose
 
 MODES = ("fast", "faithful")
 
@@ -118,10 +118,10 @@ class FastConfig:
 class GraspSimulator:
     """One object's persistent world; `run` labels batches of grasp poses.
 
-    urdf_path: the object's URDF (l2g.objects.urdf), resting on z = 0 in the world frame.
+    urdf_path: the object's URDF (l2g.data.objects.urdf), resting on z = 0 in the world frame.
     mode: "fast" or "faithful" (module docstring).
     fast: the fast mode's knobs (FastConfig defaults when None).
-    gripper_urdf: the gripper model (l2g.sim.gripper.gripper_urdf_path() when None).
+    gripper_urdf: the gripper model (l2g.data.sim.gripper.gripper_urdf_path() when None).
 
     After `run`, `trial_seconds` (G,) and `trial_steps` (G,) hold each trial's wall time and
     simulation steps (bench.py reads them).
@@ -198,7 +198,7 @@ class GraspSimulator:
     def run(self, centres: np.ndarray, quats_wxyz: np.ndarray) -> np.ndarray:
         """Label grasps: (G,3) centres [m] and (G,4) quaternions (w,x,y,z) -> (G,) int8.
 
-        Outcome codes are l2g.sim's. The grasp width is not an input: as the authors', the
+        Outcome codes are l2g.data.sim's. The grasp width is not an input: as the authors', the
         gripper always starts fully open; the 15 mm offset is l2g.grasp.sim_gripper_pose's.
         """
         positions, quats_xyzw = sim_gripper_pose(
