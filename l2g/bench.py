@@ -244,7 +244,7 @@ def timed_as(result: dict) -> str:
 
 def run_checkpoint(data_root: Path, model: str, seed: int) -> Path:
     """Where the train stage writes a main run's checkpoint: data/runs/<model>-<seed>/."""
-    from l2g.pipeline import run_name
+    from l2g.pipeline.common import run_name
 
     return Path(data_root) / "runs" / run_name(model, seed) / "checkpoint.pt"
 
@@ -382,7 +382,7 @@ class _StepBench:
 
         from l2g.config import MODELS
         from l2g.device import resolve_device
-        from l2g.pipeline import pretrained_path
+        from l2g.paths import pretrained_path
         from l2g.training.build import build_model, frozen_encoder, load_pretrained_encoder
         from l2g.training.examples import batch_schedule, load_examples
         from l2g.training.precompute import (

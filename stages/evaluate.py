@@ -2,7 +2,7 @@
 
 import sys
 
-from l2g.pipeline import model_stage_main
+from l2g.pipeline.main import model_stage_main
 
 if __name__ == "__main__":
     model_stage_main("evaluate", sys.argv[1:])

@@ -3,7 +3,7 @@ l2g.pipeline): the folder of data.released.SET in the released layout read into 
 
 import sys
 
-from l2g.pipeline import stage_main
+from l2g.pipeline.data import stage_main
 
 if __name__ == "__main__":
     stage_main("import", sys.argv[1:])

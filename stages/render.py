@@ -2,7 +2,7 @@
 
 import sys
 
-from l2g.pipeline import stage_main
+from l2g.pipeline.data import stage_main
 
 if __name__ == "__main__":
     stage_main("render", sys.argv[1:])

@@ -3,7 +3,7 @@ python stages/study.py KEY SEED, KEY a study run of l2g.studies.runs (e.g. l2g.f
 
 import sys
 
-from l2g.pipeline import model_stage_main
+from l2g.pipeline.main import model_stage_main
 
 if __name__ == "__main__":
     model_stage_main("study", sys.argv[1:])

@@ -13,7 +13,8 @@ import trimesh
 
 from l2g.data.dataset import DataSet, read_npz
 from l2g.params import load_config
-from l2g.pipeline import data_stats, import_meshes, render_set, run_data_stage
+from l2g.pipeline.data import data_stats, render_set, run_data_stage
+from l2g.pipeline.objects import import_meshes
 from tests.conftest import SMOKE_DATA, SMOKE_PARAMS, SMOKE_REPORTS, SmokeRun, run
 
 SETS = ("synthetic", "external")

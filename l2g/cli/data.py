@@ -38,7 +38,7 @@ def _data_stage(
     workers: int | None,
 ) -> None:
     from l2g.data.dataset import DatasetError
-    from l2g.pipeline import run_data_stage
+    from l2g.pipeline.data import run_data_stage
 
     if not SET_NAME.fullmatch(set_name):
         fail(f"SET {set_name!r}: a set's folder name under --data-root (letters, digits, - and _)")
@@ -93,7 +93,7 @@ _register_data_stage(
 def check_new_set_name(name: str) -> None:
     """A new set's --name: a plain folder name under --data-root, not a built-in set or one
     of data/'s own folders (one exit-2 line otherwise)."""
-    from l2g.pipeline import DATA_SETS
+    from l2g.pipeline.common import DATA_SETS
 
     if not SET_NAME.fullmatch(name):
         fail(
@@ -223,7 +223,7 @@ def data_export_released(
 @data_app.command("stats")
 def data_stats(data_root: Path = DataRootOpt, as_json: bool = JsonOpt) -> None:
     """Objects, views, candidates, outcome histogram and positive rate per category."""
-    from l2g.pipeline import data_stats as compute
+    from l2g.pipeline.data import data_stats as compute
 
     if not data_root.is_dir():
         fail(

@@ -50,7 +50,8 @@ def train_cmd(
 
     from l2g.data.dataset import DataSet
     from l2g.distributed import launch, process_group
-    from l2g.pipeline import pretrained_path, train_stage
+    from l2g.paths import pretrained_path
+    from l2g.pipeline.models import train_stage
 
     model = check_model(model)
     cfg = read_config(params, profile)
@@ -105,7 +106,7 @@ def budget_cmd(
     import dataclasses
 
     from l2g.data.dataset import DataSet
-    from l2g.pipeline import project_root
+    from l2g.paths import project_root
     from l2g.studies.budget import budget_run, runs, write_report
     from l2g.tracking.tracker import Tracker, git_commit
 
@@ -153,7 +154,8 @@ def evaluate_cmd(
     """Evaluate a trained model on both test sets (the DVC stage evaluate@MODEL-SEED)."""
     from l2g.bench import run_checkpoint
     from l2g.data.dataset import DataSet
-    from l2g.pipeline import TEST_SETS, evaluate_stage
+    from l2g.pipeline.common import TEST_SETS
+    from l2g.pipeline.models import evaluate_stage
 
     model = check_model(model)
     cfg = read_config(params, profile)
@@ -200,7 +202,8 @@ def score_cmd(
     from l2g.data.dataset import DatasetError
     from l2g.evaluation.score import ScoreError, score_set
     from l2g.io import write_json
-    from l2g.pipeline import _flat_metrics, project_root
+    from l2g.paths import project_root
+    from l2g.pipeline.models import _flat_metrics
     from l2g.tracking.tracker import Tracker, ended, git_commit
 
     if not SET_NAME.fullmatch(name) or name.split("-")[0].split(".")[0] in MODELS:
@@ -311,7 +314,7 @@ def validate_cmd(
 def report_cmd(params: Path = ParamsOpt, profile: str | None = ProfileOpt) -> None:
     """Write the profile's tables, claims and figures from its metrics (the DVC stage report;
     the default profile's reports/tables.md, tables.csv, claims.md, figures/)."""
-    from l2g.pipeline import report_stage
+    from l2g.pipeline.studies import report_stage
 
     cfg = read_config(params, profile)
     reports = cfg.paths.reports_root

@@ -3,8 +3,11 @@ the per-object metadata, the set and run names, and the folders of a profile's o
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import json
+import os
+import sys
 from pathlib import Path
 
 from l2g.config import (
@@ -25,6 +28,27 @@ STAGE_CODE = {
 # The layout of each stage's per-object files: bump when what a file holds changes, so
 # files of the old layout are redone rather than resumed.
 FILE_FORMAT = {"objects": 2, "render": 3, "annotate": 2}  # 2, 3, 2: no times inside
+
+
+# Where a folder is named here (the tests set it for the smoke chain), each DVC stage process
+# writes the l2g modules it imported, at its exit, to <folder>/<stage>.json: the code the stage
+# ran, which tests/test_stage_deps.py checks against the stage's deps in dvc.yaml.
+STAGE_MODULES_ENV = "L2G_STAGE_MODULES"
+
+
+def record_stage_modules() -> None:
+    """Called by each stage's entry point: with $L2G_STAGE_MODULES set and inside a DVC stage
+    ($DVC_STAGE, e.g. train@l2g-0), write the stage's imported l2g modules when it exits."""
+    folder, stage = os.environ.get(STAGE_MODULES_ENV), os.environ.get("DVC_STAGE")
+    if not folder or not stage:
+        return
+
+    def write() -> None:
+        names = sorted(m for m in sys.modules if m == "l2g" or m.startswith("l2g."))
+        name = stage.replace("/", "_").replace(":", "_")
+        write_json(Path(folder) / f"{name}.json", {"stage": stage, "modules": names})
+
+    atexit.register(write)
 
 
 def code_hash(stage: str) -> str:
@@ -112,19 +136,6 @@ def _pct(x: float | None) -> str:
 TEST_SETS = ("synthetic", "external")  # the synthetic set's test split; every external object
 
 
-def project_root(reports_root: Path) -> Path:
-    """The repository a reports folder belongs to (the MLflow store and git live there): the
-    nearest folder above it with dvc.yaml or .git (a profile's reports/profiles/<name> too),
-    else the folder above it."""
-    from l2g.tracking.tracker import repo_root
-
-    start = Path(reports_root).resolve()
-    for folder in (start, *start.parents):
-        if (folder / "dvc.yaml").exists() or (folder / ".git").exists():
-            return repo_root(folder)
-    return start.parent
-
-
 def run_name(model: str, seed: int) -> str:
     """The name of a training run, as DVC's matrix names it: train@l2g-0 -> l2g-0."""
     return f"{model}-{seed}"
@@ -136,16 +147,6 @@ def dvc_stage_family(stage: str, model: str) -> str:
     from l2g.config import MODELS
 
     return f"{stage}_deco" if MODELS[model][1] == "deco" else stage
-
-
-def pretrained_path(data_root: Path = Path("data")) -> Path:
-    """Where the pretrain_deco stage writes DeCo's weights."""
-    return Path(data_root) / "pretrain" / "deco.pt"
-
-
-def cache_folder(data_root: Path = Path("data")) -> Path:
-    """The per-view precomputation cache of the training runs (`l2g.training.train.cached`)."""
-    return Path(data_root) / "cache"
 
 
 def torch_threads() -> int:

@@ -17,14 +17,15 @@ from l2g.config import (
 from l2g.data.dataset import DataSet, is_up_to_date, read_npz, view_points
 from l2g.data.sim import OUTCOME_NAMES
 from l2g.io import write_json, write_npz, write_text
+from l2g.paths import project_root
 from l2g.pipeline.common import (
     DATA_SETS,
     _key,
     _pct,
     _prune_folder,
     _read_report,
-    project_root,
     read_timing,
+    record_stage_modules,
     timing_folder,
     write_timing,
 )
@@ -331,6 +332,7 @@ def stage_main(stage: str, argv: list[str]) -> None:
     from l2g.params import load_config
     from l2g.workers.pool import default_workers, use_backend
 
+    record_stage_modules()
     if len(argv) != 1:
         raise SystemExit(f"usage: python stages/{stage}.py SET")
     config = load_config("params.yaml")

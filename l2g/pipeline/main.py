@@ -3,32 +3,41 @@ pretrain_deco.py, timing.py, report.py): `python stages/<stage>.py [MODEL SEED]`
 
 from __future__ import annotations
 
-from l2g.pipeline.models import evaluate_stage, pretrain_stage, train_stage
-from l2g.pipeline.studies import report_stage, study_stage, timing_stage
-
 
 def model_stage_main(stage: str, argv: list[str]) -> None:
     """Entry point of the DVC model stages: `python stages/<stage>.py MODEL SEED` (train,
     evaluate) or `python stages/report.py`, in the repo root, reading ./params.yaml."""
     from l2g.params import load_config
+    from l2g.pipeline.common import record_stage_modules
     from l2g.workers.pool import default_workers, use_backend
 
+    record_stage_modules()
     config = load_config("params.yaml")
     use_backend(config.workers.backend)
     data, reports = config.paths.data_root, config.paths.reports_root
+    # Each family's module imported where it runs: a stage process holds only the code it runs
+    # (tests/test_stage_deps.py checks that against the stage's deps in dvc.yaml).
     if stage == "report":
+        from l2g.pipeline.studies import report_stage
+
         report_stage(config, reports, data)
         return
-    if stage == "pretrain_deco":
-        pretrain_stage(config, data, reports)
-        return
     if stage == "timing":
+        from l2g.pipeline.studies import timing_stage
+
         timing_stage(config, data, reports)
         return
     if stage == "study":
+        from l2g.pipeline.studies import study_stage
+
         if len(argv) != 2 or not argv[1].isdigit():
             raise SystemExit("usage: python stages/study.py KEY SEED (e.g. l2g.fps 0)")
         study_stage(config, argv[0], int(argv[1]), data, reports, workers=default_workers())
+        return
+    from l2g.pipeline.models import evaluate_stage, pretrain_stage, train_stage
+
+    if stage == "pretrain_deco":
+        pretrain_stage(config, data, reports)
         return
     if len(argv) != 2 or not argv[1].isdigit():
         raise SystemExit(f"usage: python stages/{stage}.py MODEL SEED")

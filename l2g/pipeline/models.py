@@ -11,13 +11,11 @@ from l2g.config import (
     Config,
 )
 from l2g.io import write_json, write_npz
+from l2g.paths import cache_folder, pretrained_path, project_root
 from l2g.pipeline.common import (
     TEST_SETS,
     _prune_folder,
-    cache_folder,
     dvc_stage_family,
-    pretrained_path,
-    project_root,
     run_name,
     study_experiments,
 )

@@ -13,7 +13,8 @@ from l2g.config import (
 )
 from l2g.data.dataset import read_npz, view_points
 from l2g.io import write_json
-from l2g.pipeline.common import project_root, run_name, torch_threads
+from l2g.paths import project_root
+from l2g.pipeline.common import run_name, torch_threads
 from l2g.pipeline.models import _train_run, evaluate_run
 from l2g.studies.runs import study_runs
 from l2g.tracking.tracker import ended, git_commit

@@ -229,7 +229,7 @@ def budget_run(
     ~90 lines: identity, probe, step sizing, training with validation and the report read in
     the order they run; each part is a helper already.)"""
     from l2g.device import denormals_flushed, resolve_device
-    from l2g.pipeline import cache_folder, pretrained_path, project_root
+    from l2g.paths import cache_folder, pretrained_path, project_root
     from l2g.studies.runs import annealed
     from l2g.tracking.tracker import git_commit
     from l2g.training.train import train

@@ -33,12 +33,13 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from l2g.paths import repo_root
+
 EXPERIMENTS = ("main", "ablation", "robustness", "fractions", "timing", "budget")  # one per study
 # MLflow 3 marks an experiment's kind with this tag (its UI's kind selector writes it); without
 # it, a UI that goes by the tag infers one and may open the GenAI pages (traces, evaluations).
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 EXPERIMENT_KIND = "custom_model_development"  # the UI's "Machine learning" / model training
-_EXPS_MARKER = os.sep + os.path.join(".dvc", "tmp", "exps") + os.sep
 
 
 class MetricWindow:
@@ -68,20 +69,6 @@ class MetricWindow:
         window = cls()
         window._values = {k: [float(x) for x in v] for k, v in state.items()}
         return window
-
-
-def repo_root(start: str | Path | None = None) -> Path:
-    """The repository root: the nearest folder above `start` (default: the cwd) holding
-    dvc.yaml or .git; inside a DVC temporary experiment copy, the repository it was copied
-    from."""
-    here = Path(start or Path.cwd()).resolve()
-    text = str(here)
-    if _EXPS_MARKER in text + os.sep:
-        return Path((text + os.sep).split(_EXPS_MARKER)[0])
-    for folder in (here, *here.parents):
-        if (folder / "dvc.yaml").exists() or (folder / ".git").exists():
-            return folder
-    return here
 
 
 def tracking_uri(root: str | Path | None = None) -> str:
