@@ -1,6 +1,9 @@
-"""Learned models: the PointNet++ MSG encoder shared by L2G and GPNet, the L2G network and its
-differentiable grasp geometry; the DeCo encoder (`l2g.models.deco`) and GPNet's proposal
-geometry (`l2g.models.gpnet`), not yet trained by the pipeline."""
+"""The networks in torch: the PointNet++ MSG encoder (pointnet2) and DeCo's (deco) behind one
+interface (encoders), L2G (l2g_net) and GPNet (gpnet, with its grid proposals and training
+targets in gpnet_proposals and gpnet_targets), and the differentiable grasp geometry they share
+(geometry). It may import only the shared core at the top of l2g/ (grasp, distributed): never
+data, sim, training or anything above, so a model is a function of tensors alone.
+"""
 
 from l2g.models.geometry import (
     NORMALISE,
