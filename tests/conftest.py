@@ -27,10 +27,14 @@ def tool_env() -> dict[str, str]:
     return env
 
 
-def run(cmd: list[str], cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
+def run(
+    cmd: list[str], cwd: Path, timeout: float = 600, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess:
+    """Run a command with tool_env() (and `env` on top of it); fail with its output."""
     proc = subprocess.run(
-        cmd, cwd=cwd, env=tool_env(), capture_output=True, text=True, timeout=timeout
-    )
+        cmd, cwd=cwd, env={**tool_env(), **(env or {})}, capture_output=True, text=True,
+        timeout=timeout,
+    )  # fmt: skip
     if proc.returncode != 0:
         raise AssertionError(
             f"{' '.join(cmd)} failed ({proc.returncode}):\n"
@@ -69,6 +73,8 @@ class SmokeRun:
     status: str  # `git status --porcelain` right after the run
     seconds: float
     output: str
+    stage_modules: Path  # what each stage process imported (tests/test_stage_deps.py)
+    reused: bool  # L2G_SMOKE_REPO: an earlier clone, whose finished stages did not run again
 
 
 @pytest.fixture(scope="session")
@@ -78,11 +84,15 @@ def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> SmokeRun:
     done, for iterating on the tests that read it)."""
     reuse = os.environ.get("L2G_SMOKE_REPO")
     repo = Path(reuse) if reuse else user_clone(tmp_path_factory.mktemp("smoke") / "repo")
+    modules = repo.parent / "stage-modules"
     start = time.perf_counter()
-    proc = run(["l2g-exp", "repro", "--profile", "smoke"], repo, timeout=1200)
+    proc = run(
+        ["l2g-exp", "repro", "--profile", "smoke"], repo, timeout=1200,
+        env={"L2G_STAGE_MODULES": str(modules)},
+    )  # fmt: skip
     seconds = time.perf_counter() - start
     status = run(["git", "status", "--porcelain", "--untracked-files=normal"], repo).stdout
-    return SmokeRun(repo, status, seconds, proc.stdout)
+    return SmokeRun(repo, status, seconds, proc.stdout, modules, bool(reuse))
 
 
 @pytest.fixture(scope="session")

@@ -325,12 +325,12 @@ def test_dvc_train_and_evaluate_deps_list_the_model_code():
 
 
 def test_deco_models_train_frozen_from_the_pretrained_weights(tiny_data: Path, tmp_path: Path):
-    from l2g.training.pretrain import pretrain
+    from l2g.training.pretrain import deco_config, pretrain
 
     cfg = Config(model=TINY_DECO, train=TINY_TRAIN)
     weights = tmp_path / "deco.pt"
     pre = PretrainConfig(shapes=4, val_shapes=4, points=64, steps=2, batch_size=2, device="cpu")
-    pretrain(pre, BU.deco_config(cfg.model), weights, progress=False)
+    pretrain(pre, deco_config(cfg.model), weights, progress=False)
     with pytest.raises(ValueError, match="pretrained"):
         T.train(cfg, "l2g_deco", 0, tiny_data, tmp_path / "x", progress=False)
     a = T.train(cfg, "l2g_deco", 0, tiny_data, tmp_path / "a", progress=False, pretrained=weights)

@@ -120,7 +120,8 @@ def data_import(
     """Import your meshes as a set (resting poses as for the external set); then run
     `l2g-exp data render NAME` and `l2g-exp data annotate NAME`."""
     from l2g.io import write_json
-    from l2g.pipeline.objects import import_meshes, skipped_line
+    from l2g.pipeline.common import skipped_line
+    from l2g.pipeline.objects import import_meshes
 
     check_new_set_name(name)
     if scale is not None and not scale > 0:

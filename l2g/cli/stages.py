@@ -60,8 +60,7 @@ def train_cmd(
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
     DataSet(data_root / "synthetic").read_manifest()  # before the run's folder is made
     if MODELS[model][2] == "pretrained":
-        from l2g.training.build import deco_config
-        from l2g.training.pretrain import load_pretrained
+        from l2g.training.pretrain import deco_config, load_pretrained
 
         try:
             load_pretrained(pretrained_path(data_root), deco_config(cfg.model))

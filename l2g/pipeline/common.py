@@ -161,3 +161,10 @@ def study_experiments(study: str) -> tuple[str, ...]:
     with) both of those, so that each experiment's compare view holds the whole study. A
     reference's training run is logged once, to the first (tagged study=reference)."""
     return ("ablation", "robustness") if study == "reference" else (study,)
+
+
+def skipped_line(skip: dict) -> str:
+    """A skipped mesh as one line, "SOURCE: REASON" (a reason that names its file already
+    is not prefixed again)."""
+    source, reason = skip.get("source"), str(skip["reason"])
+    return reason if source and reason.startswith(f"{source}: ") else f"{source}: {reason}"

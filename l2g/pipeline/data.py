@@ -15,7 +15,6 @@ from l2g.config import (
     RenderConfig,
 )
 from l2g.data.dataset import DataSet, is_up_to_date, read_npz, view_points
-from l2g.data.sim import OUTCOME_NAMES
 from l2g.io import write_json, write_npz, write_text
 from l2g.paths import project_root
 from l2g.pipeline.common import (
@@ -26,10 +25,10 @@ from l2g.pipeline.common import (
     _read_report,
     read_timing,
     record_stage_modules,
+    skipped_line,
     timing_folder,
     write_timing,
 )
-from l2g.pipeline.objects import build_external, build_synthetic, skipped_line
 from l2g.tracking.tracker import git_commit
 from l2g.workers.pool import object_rng, run_all
 
@@ -187,6 +186,8 @@ def annotate_set(cfg: AnnotateConfig, root: Path, workers: int, progress: bool =
 
 
 def annotation_report(name: str, results: list[dict]) -> dict:
+    from l2g.data.sim import OUTCOME_NAMES
+
     def block(rows: list[dict]) -> dict:
         hist = np.sum([r["outcomes"] for r in rows], axis=0)
         total = int(hist.sum())
@@ -280,6 +281,8 @@ def run_data_stage(
     start = time.perf_counter()
     if stage == "objects":
         if set_name == "synthetic":
+            from l2g.pipeline.objects import build_external, build_synthetic
+
             report = build_synthetic(config.objects.synthetic, root, workers, progress)
         elif set_name == "external":
             report = build_external(config.objects.external, root, workers, progress)

@@ -32,8 +32,7 @@ def pretrain_stage(
     metrics in reports/pretrain/deco.json and its curves in reports/recordings/pretrain-deco.rrd."""
     from l2g.tracking.recording import record_scalars
     from l2g.tracking.tracker import Tracker
-    from l2g.training.build import deco_config
-    from l2g.training.pretrain import pretrain
+    from l2g.training.pretrain import deco_config, pretrain
 
     tracker = Tracker(root=project_root(reports_root))
     result = pretrain(

@@ -334,13 +334,6 @@ def _prune(ds: DataSet, keep: set[str]) -> None:
                     path.unlink()
 
 
-def skipped_line(skip: dict) -> str:
-    """A skipped mesh as one line, "SOURCE: REASON" (a reason that names its file already
-    is not prefixed again)."""
-    source, reason = skip.get("source"), str(skip["reason"])
-    return reason if source and reason.startswith(f"{source}: ") else f"{source}: {reason}"
-
-
 def _finish_objects(
     ds: DataSet, kind: str, metas: list[dict], objects: list[dict], cfg: dict
 ) -> dict:

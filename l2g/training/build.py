@@ -1,31 +1,28 @@
-"""The networks from a profile's model section: the encoder and head configs of each model
-family (`l2g_config`, `gpnet_config`), `build_model`, and the pretrained DeCo encoder's
-weights loaded into a +DeCo model."""
+"""The networks from a profile's model section: the encoder and head configs of each model family
+(`l2g_config`, `gpnet_config`; DeCo's is `l2g.training.pretrain.deco_config`), `build_model`, and
+the pretrained DeCo encoder's weights loaded into a +DeCo model."""
 
 from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from l2g.config import MODELS, ModelConfig
-from l2g.models.deco import DeCoConfig
 from l2g.models.gpnet import GPNet
 from l2g.models.gpnet_proposals import GPNetConfig
 from l2g.models.l2g_net import L2GConfig, L2GNet
 from l2g.models.pointnet2 import PointNet2Config
 
-
-def deco_config(model: ModelConfig) -> DeCoConfig:
-    d = model.deco
-    return DeCoConfig(
-        width_factor=d.width_factor, k_local=d.k_local, k_global=d.k_global, rank=d.rank
-    )
+if TYPE_CHECKING:
+    from l2g.models.deco import DeCoConfig
 
 
 def encoder_config(model: ModelConfig, encoder: str = "pointnet2") -> PointNet2Config | DeCoConfig:
     """The encoder of a profile's model section: PointNet++ ("pointnet2") or DeCo ("deco")."""
     if encoder == "deco":
+        from l2g.training.pretrain import deco_config  # DeCo's code only for a DeCo model
+
         return deco_config(model)
     return PointNet2Config().scaled(model.encoder.npoint_factor, model.encoder.width_factor)
 
@@ -57,7 +54,7 @@ def frozen_encoder(name: str, model: ModelConfig) -> bool:
 
 def load_pretrained_encoder(net: L2GNet, path: Path, model: ModelConfig) -> dict[str, Any]:
     """Load the pretrain_deco stage's encoder weights into net.encoder; their metadata."""
-    from l2g.training.pretrain import load_pretrained
+    from l2g.training.pretrain import deco_config, load_pretrained
 
     payload = load_pretrained(path, deco_config(model))
     net.encoder.load_state_dict(payload["state_dict"])

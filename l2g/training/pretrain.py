@@ -40,6 +40,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from l2g.config import ModelConfig
 from l2g.models.deco import DeCoConfig, DeCoEncoder
 from l2g.models.geometry import NORMALISE
 from l2g.tracking.tracker import MetricWindow, ended
@@ -377,6 +378,14 @@ def pretrain(
         if tracker is not None:
             tracker.log_artifact(run_id, out_path, "weights")
     return PretrainResult(Path(out_path), report, history, run_id)
+
+
+def deco_config(model: ModelConfig) -> DeCoConfig:
+    """The DeCo encoder of a profile's model section (the pretrained one and the +DeCo models')."""
+    d = model.deco
+    return DeCoConfig(
+        width_factor=d.width_factor, k_local=d.k_local, k_global=d.k_global, rank=d.rank
+    )
 
 
 def load_pretrained(path: str | Path, deco: DeCoConfig | None = None) -> dict[str, Any]:
