@@ -148,7 +148,8 @@ stages:
       - l2g/training/losses.py
       - l2g/models/__init__.py   # the modules the trained models run on (not every file in
       - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
-      - l2g/models/pointnet2.py  # finished runs stale; l2g/training/train.py TRAIN_CODE is the same list)
+      - l2g/models/pointnet2.py  # finished runs stale; TRAIN_CODE of l2g/training/train.py
+                                 # is the same list)
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
       - l2g/models/gpnet.py
@@ -214,7 +215,8 @@ stages:
       - l2g/training/losses.py
       - l2g/models/__init__.py   # the modules the trained models run on (not every file in
       - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
-      - l2g/models/pointnet2.py  # finished runs stale; l2g/training/train.py TRAIN_CODE is the same list)
+      - l2g/models/pointnet2.py  # finished runs stale; TRAIN_CODE of l2g/training/train.py
+                                 # is the same list)
       - l2g/models/l2g_net.py
       - l2g/models/encoders.py
       - l2g/models/gpnet.py

@@ -16,6 +16,7 @@ from tests.conftest import ROOT, SmokeRun
 
 # module -> why a change of its code cannot change what a stage writes under DVC's outputs
 EXEMPT = {
+    "l2g": "the package's docstring and version string",
     "l2g.config": "parses and range-checks params.yaml: the keys a stage reads are its params",
     "l2g.params": "reads params.yaml and a profile into l2g.config (as above)",
     "l2g.sets": "the data section of the config (as above)",
@@ -25,6 +26,11 @@ EXEMPT = {
     "l2g.workers.ray_backend": "the same work on Ray, byte for byte the pool's",
     "l2g.tracking.tracker": "MLflow runs and the commit tag, outside DVC's outputs",
 }
+# The trainings' plateau check evaluates checkpoints on the validation objects as the run trains;
+# a finished run keeps its points, so the evaluation's code is not a training dep (dvc.yaml's
+# train stage says so): an evaluation change re-evaluates the runs, it does not retrain them.
+PLATEAU_CHECK = ("l2g.evaluation.evaluate", "l2g.data.sim")
+EXEMPT_IN = {"train": PLATEAU_CHECK, "train_deco": PLATEAU_CHECK}
 
 
 def _code_free(path: Path) -> bool:
@@ -50,11 +56,15 @@ def stage_deps(stage: str) -> list[str]:
 
 def uncovered(stage: str, modules: list[str]) -> list[str]:
     deps = stage_deps(stage)
+    family = stage.rpartition(":")[2].split("@")[0]
+    extra = EXEMPT_IN.get(family, ())
     missing = []
     for module in modules:
         path = module_file(module)
         rel = path.relative_to(ROOT).as_posix()
         if module in EXEMPT or (path.name == "__init__.py" and _code_free(path)):
+            continue
+        if any(module == e or module.startswith(e + ".") for e in extra):
             continue
         if not any(rel == d or rel.startswith(d.rstrip("/") + "/") for d in deps):
             missing.append(module)
@@ -66,6 +76,8 @@ def test_a_module_outside_the_deps_is_found() -> None:
     assert uncovered("render@synthetic", ["l2g.data.render", "l2g.config"]) == []
     assert uncovered("render@synthetic", ["l2g.models.gpnet"]) == ["l2g.models.gpnet"]
     assert uncovered("train@l2g-0", ["l2g.data"]) == []  # a docstring-only package
+    assert uncovered("train@l2g-0", ["l2g.data.sim.trial"]) == []  # the plateau check
+    assert uncovered("evaluate@l2g-0", ["l2g.report.tables"]) == ["l2g.report.tables"]
 
 
 def test_every_stage_depends_on_the_code_it_ran(smoke_run: SmokeRun) -> None:

@@ -280,9 +280,9 @@ def run_data_stage(
     root = Path(data_root) / set_name
     start = time.perf_counter()
     if stage == "objects":
-        if set_name == "synthetic":
-            from l2g.pipeline.objects import build_external, build_synthetic
+        from l2g.pipeline.objects import build_external, build_synthetic
 
+        if set_name == "synthetic":
             report = build_synthetic(config.objects.synthetic, root, workers, progress)
         elif set_name == "external":
             report = build_external(config.objects.external, root, workers, progress)
