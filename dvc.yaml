@@ -13,6 +13,7 @@ stages:
         - l2g/pipeline/common.py
         - l2g/pipeline/objects.py
         - l2g/pipeline/data.py   # the data stages' entry point (stage_main)
+        - l2g/data/dataset.py
       params:
         - objects.${item}
       outs:
@@ -36,6 +37,8 @@ stages:
         - l2g/data/render.py
         - l2g/pipeline/common.py
         - l2g/pipeline/data.py
+        - l2g/data/dataset.py
+        - l2g/io.py
         - ${paths.data}/${item}/manifest.json
         - ${paths.data}/${item}/meshes
       params:
@@ -56,6 +59,8 @@ stages:
         - l2g/pipeline/data.py
         - l2g/grasp.py
         - l2g/data/sim
+        - l2g/data/dataset.py
+        - l2g/io.py
         - ${paths.data}/${item}/manifest.json
         - ${paths.data}/${item}/meshes
         - ${paths.data}/${item}/urdf
@@ -77,6 +82,9 @@ stages:
         - l2g/data/released.py
         - l2g/pipeline/common.py
         - l2g/pipeline/data.py
+        - l2g/data/dataset.py
+        - l2g/io.py
+        - l2g/grasp.py
         - ${item.path}
       params:
         - data.released.${key}
@@ -94,6 +102,10 @@ stages:
       - stages/data_report.py
       - l2g/pipeline/common.py
       - l2g/pipeline/data.py
+      - l2g/data/dataset.py
+      - l2g/io.py
+      - l2g/data/render.py
+      - l2g/data/sim/__init__.py
       - ${paths.data}/synthetic/grasps
       - ${paths.data}/external/grasps
       - ${paths.data}/synthetic/views
@@ -120,6 +132,13 @@ stages:
       - l2g/models/geometry.py
       - l2g/data/objects/procedural.py
       - l2g/data/objects/shapes.py
+      - l2g/pipeline/main.py
+      - l2g/data/dataset.py
+      - l2g/data/objects/collision.py
+      - l2g/data/sim/__init__.py
+      - l2g/grasp.py
+      - l2g/io.py
+      - l2g/tracking/recording.py
     params:
       - pretrain
       - model.deco
@@ -163,6 +182,9 @@ stages:
       - l2g/studies/runs.py
       - l2g/evaluation/plateau.py  # the plateau check, measured as the run trains (the evaluation's code
                         # and keys are not deps: a finished run keeps its points, l2g/evaluation/plateau.py)
+      - l2g/pipeline/main.py
+      - l2g/io.py
+      - l2g/models/deco.py
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
       - ${paths.data}/synthetic/grasps
@@ -232,6 +254,8 @@ stages:
       - l2g/tracking/recording.py
       - l2g/studies/runs.py
       - l2g/evaluation/plateau.py
+      - l2g/pipeline/main.py
+      - l2g/io.py
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
       - ${paths.data}/synthetic/grasps
@@ -295,6 +319,11 @@ stages:
       - l2g/device.py
       - l2g/distributed.py
       - l2g/data/sim
+      - l2g/pipeline/main.py
+      - l2g/io.py
+      - l2g/data/render.py
+      - l2g/studies/runs.py
+      - l2g/models/deco.py
       - ${paths.data}/runs/${item.model}-${item.seed}
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
@@ -346,6 +375,10 @@ stages:
       - l2g/device.py
       - l2g/distributed.py
       - l2g/data/sim
+      - l2g/pipeline/main.py
+      - l2g/io.py
+      - l2g/data/render.py
+      - l2g/studies/runs.py
       - ${paths.data}/runs/${item.model}-${item.seed}
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
@@ -374,7 +407,8 @@ stages:
       model: ${studies.models}
       seed: ${train.seeds}
     cmd: python stages/study.py ${item.model}.ref ${item.seed}
-    deps: &study_deps  # the study stages' code and data (robustness, fractions too)
+    deps: &study_deps
+                       # the study stages' code and data (robustness, fractions too)
       - stages/study.py
       - l2g/studies/runs.py
       - l2g/training/train.py
@@ -405,11 +439,16 @@ stages:
       - l2g/data/render.py
       - l2g/tracking/tracker.py
       - l2g/data/sim
+      - l2g/pipeline/main.py
+      - l2g/io.py
+      - l2g/evaluation/plateau.py
+      - l2g/tracking/recording.py
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
       - ${paths.data}/synthetic/grasps
       - ${paths.data}/synthetic/urdf
-    params: &study_params  # a training's settings, the evaluation's and the budget
+    params: &study_params
+                           # a training's settings, the evaluation's and the budget
       - model.points
       - model.encoder
       - model.l2g
@@ -577,6 +616,7 @@ stages:
       - l2g/report/paper_claims.py
       - l2g/report/figures.py
       - l2g/tracking/recording.py
+      - l2g/studies/runs.py
       - ${paths.data}/eval
       - ${paths.data}/external/views
       - ${paths.data}/external/manifest.json

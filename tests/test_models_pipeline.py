@@ -302,7 +302,8 @@ def test_timing_study_times_every_model_on_the_same_clouds(smoke_repo: Path):
 
 
 def test_views_per_object_takes_the_first_views(smoke_repo: Path):
-    from l2g.evaluation.evaluate import predict_set, test_objects
+    from l2g.data.dataset import test_objects
+    from l2g.evaluation.evaluate import predict_set
 
     ds, objects = test_objects(smoke_repo / SMOKE_DATA, "synthetic")
     calls = []

@@ -181,3 +181,11 @@ def fraction_subset(objects: list[dict[str, Any]], fraction: float, data_seed: i
         count = max(1, math.ceil(fraction * len(members) - 1e-9))
         keep.update(members[i]["id"] for i in order[:count])
     return [obj for obj in objects if obj["id"] in keep]
+
+
+def test_objects(data_root: Path, test_set: str, split: str = "test") -> tuple[DataSet, list[dict]]:
+    """The objects a test set evaluates: the synthetic set's test split, every object of the
+    external set (all in its test split); split="val" gives the validation objects, for
+    looking into a model without touching the test objects."""
+    ds = DataSet(Path(data_root) / test_set)
+    return ds, ds.objects(split)

@@ -34,7 +34,15 @@ import numpy as np
 import torch
 
 from l2g.config import EvaluateConfig, ModelConfig
-from l2g.data.dataset import DataSet, clean_cloud, model_cloud, read_npz, view_points, view_rng
+from l2g.data.dataset import (
+    DataSet,
+    clean_cloud,
+    model_cloud,
+    read_npz,
+    test_objects,
+    view_points,
+    view_rng,
+)
 from l2g.data.render import visible_contacts
 from l2g.data.sim import SUCCESS
 from l2g.grasp import (
@@ -293,14 +301,6 @@ def aggregate(rows: Sequence[Mapping[str, Any]], ks: Sequence[int]) -> dict[str,
 
 
 # ------------------------------------------------------------------------- test sets
-
-
-def test_objects(data_root: Path, test_set: str, split: str = "test") -> tuple[DataSet, list[dict]]:
-    """The objects a test set evaluates: the synthetic set's test split, every object of the
-    external set (all in its test split); split="val" gives the validation objects, for
-    looking into a model without touching the test objects."""
-    ds = DataSet(Path(data_root) / test_set)
-    return ds, ds.objects(split)
 
 
 def predict_set(

@@ -15,7 +15,6 @@ from l2g.data.dataset import read_npz, view_points
 from l2g.io import write_json
 from l2g.paths import project_root
 from l2g.pipeline.common import run_name, torch_threads
-from l2g.pipeline.models import _train_run, evaluate_run
 from l2g.studies.runs import study_runs
 from l2g.tracking.tracker import ended, git_commit
 
@@ -48,6 +47,7 @@ def study_stage(
     """One run of a study (`l2g.studies.runs`, key e.g. l2g.fps): trained into
     data/runs/<key>-<seed>, then evaluated like the main runs on the synthetic test split
     (`evaluate_run`); MLflow experiment = the study."""
+    from l2g.pipeline.models import _train_run, evaluate_run
     from l2g.studies.runs import parse_key
 
     run = parse_key(key)
@@ -68,7 +68,7 @@ def study_stage(
 def timing_clouds(data_root: Path, count: int) -> list[tuple[str, int, np.ndarray]]:
     """The timing study's clouds: (object, view, raw points) of the synthetic test split,
     the first view of every object, then the second of each, ... at most `count`."""
-    from l2g.evaluation.evaluate import test_objects
+    from l2g.data.dataset import test_objects
 
     ds, objects = test_objects(Path(data_root), "synthetic")
     views = {o["id"]: read_npz(ds.views(o["id"]), ("points", "offsets")) for o in objects}

@@ -372,7 +372,7 @@ def qualitative_objects(data_root: Path, test_set: str, count: int = 5) -> list[
     the first object (by id) of each of the first `count` categories (by name) of the test
     set's test objects; with fewer categories (a released set has none), the next objects
     by id after them."""
-    from l2g.evaluation.evaluate import test_objects
+    from l2g.data.dataset import test_objects
 
     _, objects = test_objects(Path(data_root), test_set)
     ids = sorted(o["id"] for o in objects)

@@ -85,9 +85,8 @@ from l2g.training.precompute import (
 )
 
 # The source the trained runs depend on (run_hash; dvc.yaml's train deps list the same model
-# files): the models the loop trains, not every file in l2g/models.
+# files): the models the loop trains (encoders.py and GPNet's config check a DeCoConfig).
 MODEL_CODE = (
-    "models/__init__.py",
     "models/geometry.py",
     "models/pointnet2.py",
     "models/l2g_net.py",
@@ -95,9 +94,9 @@ MODEL_CODE = (
     "models/gpnet.py",
     "models/gpnet_proposals.py",
     "models/gpnet_targets.py",
+    "models/deco.py",
 )
-# the +DeCo models' too (dvc.yaml: train_deco)
-DECO_CODE = ("models/deco.py", "training/pretrain.py")
+DECO_CODE = ("training/pretrain.py",)  # the +DeCo models' too (dvc.yaml: train_deco)
 TRAIN_CODE = (
     "training/train.py",
     "training/examples.py",
@@ -251,11 +250,12 @@ def _precompute(
     is_l2g = isinstance(net, L2GNet)
     feature_tick = time.perf_counter()
     if frozen:
+        feature_code = source_hash("models/deco.py", *DECO_CODE, "models/encoders.py")
         cached(
             all_examples,
             "encoded",
             cache,
-            {"encoder": encoder_digest, "code": source_hash(*DECO_CODE, "models/encoders.py")},
+            {"encoder": encoder_digest, "code": feature_code},
             lambda todo: precompute_features(net, todo, device),
         )
     else:
