@@ -379,6 +379,7 @@ stages:
       - l2g/io.py
       - l2g/data/render.py
       - l2g/studies/runs.py
+      - l2g/training/pretrain.py
       - ${paths.data}/runs/${item.model}-${item.seed}
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
@@ -582,6 +583,16 @@ stages:
       - l2g/models
       - l2g/grasp.py
       - l2g/data/dataset.py
+      - l2g/pipeline/main.py
+      - l2g/data/render.py
+      - l2g/data/sim/__init__.py
+      - l2g/device.py
+      - l2g/distributed.py
+      - l2g/io.py
+      - l2g/studies/runs.py
+      - l2g/training/build.py
+      - l2g/training/checkpoints.py
+      - l2g/training/pretrain.py
       - ${paths.data}/runs
       - ${paths.data}/synthetic/manifest.json
       - ${paths.data}/synthetic/views
@@ -617,6 +628,11 @@ stages:
       - l2g/report/figures.py
       - l2g/tracking/recording.py
       - l2g/studies/runs.py
+      - l2g/pipeline/main.py
+      - l2g/data/dataset.py
+      - l2g/data/sim/__init__.py
+      - l2g/grasp.py
+      - l2g/io.py
       - ${paths.data}/eval
       - ${paths.data}/external/views
       - ${paths.data}/external/manifest.json

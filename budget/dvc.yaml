@@ -17,6 +17,15 @@ stages:
       - l2g/data/dataset.py
       - l2g/grasp.py
       - l2g/data/sim
+      - l2g/data/render.py
+      - l2g/training/examples.py
+      - l2g/training/precompute.py
+      - l2g/training/build.py
+      - l2g/training/checkpoints.py
+      - l2g/training/pretrain.py
+      - l2g/device.py
+      - l2g/distributed.py
+      - l2g/io.py
       - data/synthetic/manifest.json
       - data/synthetic/views
       - data/synthetic/grasps
