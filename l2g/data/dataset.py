@@ -96,7 +96,75 @@ def read_npz(path: Path, keys: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     missing = [k for k in keys if k not in arrays]
     if missing:
         raise DatasetError(f"{path}: missing arrays {missing}")
+    if path.parent.name in LAYOUTS:
+        check_layout(path, arrays, path.parent.name)
     return arrays
+
+
+# The arrays of a set's per-object files (README "The data on disk"), by folder: each array's
+# shape, its letters the counts the arrays share (G grasps, V views, P points), and its kind
+# (f: finite floats, b: booleans, i: integers).
+LAYOUTS: dict[str, dict[str, tuple[tuple[str | int, ...], str]]] = {
+    "grasps": {
+        "contacts": (("G", 2, 3), "f"),
+        "cos": (("G",), "f"),
+        "centres": (("G", 3), "f"),
+        "quats_wxyz": (("G", 4), "f"),
+        "widths": (("G",), "f"),
+        "success": (("G",), "b"),
+        "outcome": (("G",), "i"),
+    },
+    "views": {
+        "points": (("P", 3), "f"),
+        "offsets": (("V+1",), "i"),
+        "camera_poses": (("V", 4, 4), "f"),
+        "K": ((3, 3), "f"),
+        "image_size": ((2,), "i"),
+    },
+}
+
+
+_KINDS = {"f": np.floating, "b": np.bool_, "i": np.integer}
+_KIND_NAMES = {"f": "floats", "b": "booleans", "i": "integers"}
+
+
+def _shape(shape: tuple[str | int, ...]) -> str:
+    return "(" + ", ".join(map(str, shape)) + ")"
+
+
+def check_layout(path: Path, arrays: dict[str, np.ndarray], folder: str) -> None:
+    """A DatasetError naming the file unless its arrays have the layout of LAYOUTS[folder]:
+    the shapes, one count per letter across arrays, the kinds, finite floats, and for a views
+    file offsets rising from 0 to the number of points."""
+    counts: dict[str, int] = {}
+    for name, (shape, kind) in LAYOUTS[folder].items():
+        if name not in arrays:
+            continue
+        a = arrays[name]
+        if a.ndim != len(shape) or not np.issubdtype(a.dtype, _KINDS[kind]):
+            raise DatasetError(
+                f"{path}: {name} is {a.dtype} {list(a.shape)}, expected {_KIND_NAMES[kind]} "
+                f"{_shape(shape)}"
+            )
+        for want, got in zip(shape, a.shape, strict=True):
+            if isinstance(want, int):
+                if got != want:
+                    raise DatasetError(
+                        f"{path}: {name} is {list(a.shape)}, expected {_shape(shape)}"
+                    )
+                continue
+            letter, extra = (want[0], 1) if want.endswith("+1") else (want, 0)
+            if counts.setdefault(letter, got - extra) != got - extra:
+                raise DatasetError(
+                    f"{path}: {name} has {got} rows where the file's other arrays give "
+                    f"{counts[letter] + extra}"
+                )
+        if kind == "f" and not np.isfinite(a).all():
+            raise DatasetError(f"{path}: {name} holds NaN or infinite values")
+    offsets = arrays.get("offsets")
+    if folder == "views" and offsets is not None and "points" in arrays:
+        if offsets[0] != 0 or offsets[-1] != len(arrays["points"]) or (np.diff(offsets) < 0).any():
+            raise DatasetError(f"{path}: offsets do not cut its {len(arrays['points'])} points")
 
 
 def is_up_to_date(path: Path, stage_hash: str) -> bool:

@@ -1,0 +1,101 @@
+"""A set's per-object files are checked as they are read (l2g.data.dataset.check_layout): a
+grasps or views file whose arrays disagree in length, kind or finiteness is a one-line
+DatasetError naming the file, never an IndexError deep in a stage."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from l2g.data.dataset import DatasetError, read_npz
+
+
+def grasps(n: int = 5) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(0)
+    return {
+        "contacts": rng.normal(size=(n, 2, 3)),
+        "cos": rng.uniform(-1, 1, n),
+        "centres": rng.normal(size=(n, 3)),
+        "quats_wxyz": rng.normal(size=(n, 4)),
+        "widths": rng.uniform(0, 0.08, n),
+        "success": rng.uniform(size=n) > 0.5,
+        "outcome": rng.integers(0, 6, n).astype(np.int8),
+    }
+
+
+def views() -> dict[str, np.ndarray]:
+    return {
+        "points": np.zeros((7, 3), np.float32),
+        "offsets": np.array([0, 3, 7]),
+        "camera_poses": np.tile(np.eye(4), (2, 1, 1)),
+        "K": np.eye(3),
+        "image_size": np.array([160, 120]),
+    }
+
+
+def write(tmp_path: Path, folder: str, arrays: dict[str, np.ndarray]) -> Path:
+    path = tmp_path / folder / "obj.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **arrays)
+    return path
+
+
+@pytest.mark.parametrize("folder, arrays", [("grasps", grasps()), ("views", views())])
+def test_a_well_formed_file_reads(tmp_path: Path, folder: str, arrays: dict) -> None:
+    out = read_npz(write(tmp_path, folder, arrays))
+    assert all(np.array_equal(out[k], v) for k, v in arrays.items())
+
+
+def test_an_empty_grasps_file_reads(tmp_path: Path) -> None:
+    assert len(read_npz(write(tmp_path, "grasps", grasps(0)))["success"]) == 0
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda a: a.update(success=a["success"][:-2]), "success has 3 rows"),
+        (lambda a: a.update(cos=np.full(5, np.nan)), "cos holds NaN"),
+        (
+            lambda a: a.update(success=a["success"].astype(float)),
+            "success is float64 [5], expected booleans (G)",
+        ),
+        (
+            lambda a: a.update(contacts=a["contacts"][:, :1]),
+            "contacts is [5, 1, 3], expected (G, 2, 3)",
+        ),
+        (lambda a: a.update(outcome=a["outcome"].astype(np.float32)), "outcome is float32 [5]"),
+    ],
+)
+def test_a_malformed_grasps_file_is_named(tmp_path: Path, change, message: str) -> None:
+    arrays = grasps()
+    change(arrays)
+    path = write(tmp_path, "grasps", arrays)
+    with pytest.raises(DatasetError, match=r"obj\.npz: ") as err:
+        read_npz(path)
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda a: a.update(offsets=np.array([0, 3, 9])), "offsets do not cut its 7 points"),
+        (lambda a: a.update(offsets=np.array([0, 2, 5, 7])), "camera_poses has 2 rows"),
+        (lambda a: a.update(offsets=np.array([0, 5, 3])), "offsets do not cut"),
+        (lambda a: a.update(points=np.full((7, 3), np.inf, np.float32)), "points holds NaN"),
+        (lambda a: a.update(K=np.eye(4)), r"K is \[4, 4\]"),
+    ],
+)
+def test_a_malformed_views_file_is_named(tmp_path: Path, change, message: str) -> None:
+    arrays = views()
+    change(arrays)
+    with pytest.raises(DatasetError, match=message):
+        read_npz(write(tmp_path, "views", arrays))
+
+
+def test_files_outside_a_set_folder_are_not_checked(tmp_path: Path) -> None:
+    """A cache or an evaluation's npz holds other arrays; only grasps/ and views/ are sets'."""
+    arrays = grasps()
+    arrays["success"] = arrays["success"][:-1]
+    assert len(read_npz(write(tmp_path, "eval", arrays))["success"]) == 4
