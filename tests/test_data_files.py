@@ -99,3 +99,17 @@ def test_files_outside_a_set_folder_are_not_checked(tmp_path: Path) -> None:
     arrays = grasps()
     arrays["success"] = arrays["success"][:-1]
     assert len(read_npz(write(tmp_path, "eval", arrays))["success"]) == 4
+
+
+def test_a_truncated_stage_report_is_named(tmp_path: Path) -> None:
+    """The data report reads each data stage's report; a truncated one names its file."""
+    from l2g.pipeline.common import _read_report
+
+    path = tmp_path / "objects-synthetic.json"
+    assert _read_report(path) == {}
+    path.write_text('{"objects": 3, "categ')
+    with pytest.raises(DatasetError, match=r"objects-synthetic\.json: not valid JSON"):
+        _read_report(path)
+    path.write_text("[1, 2]")
+    with pytest.raises(DatasetError, match="not a stage report"):
+        _read_report(path)

@@ -13,7 +13,7 @@ from pathlib import Path
 from l2g.config import (
     stage_hash,
 )
-from l2g.data.dataset import DataSet
+from l2g.data.dataset import DataSet, DatasetError
 from l2g.io import source_hash, write_json
 
 # The library code each stage's outputs depend on (as dvc.yaml's deps): part of the hash
@@ -126,7 +126,19 @@ DATA_SETS = ("synthetic", "external")
 
 
 def _read_report(path: Path) -> dict:
-    return json.loads(path.read_text()) if path.exists() else {}
+    """A stage's report (reports/data/<stage>-<set>.json), {} where the stage has not run; one
+    that is not a JSON object is a DatasetError naming it (rerun the stage that writes it)."""
+    if not path.exists():
+        return {}
+    try:
+        report = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise DatasetError(
+            f"{path}: not valid JSON ({err}); rerun the stage that writes it"
+        ) from None
+    if not isinstance(report, dict):
+        raise DatasetError(f"{path}: not a stage report (a JSON object); rerun its stage")
+    return report
 
 
 def _pct(x: float | None) -> str:
