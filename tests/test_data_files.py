@@ -113,3 +113,21 @@ def test_a_truncated_stage_report_is_named(tmp_path: Path) -> None:
     path.write_text("[1, 2]")
     with pytest.raises(DatasetError, match="not a stage report"):
         _read_report(path)
+
+
+@pytest.mark.parametrize("stage", ["render", "annotate"])
+def test_render_and_annotate_refuse_a_released_set(tmp_path: Path, stage: str) -> None:
+    """Their views and grasps are the authors' files: nothing is overwritten or pruned."""
+    from l2g.config import AnnotateConfig, RenderConfig
+    from l2g.data.dataset import DataSet
+    from l2g.pipeline.data import annotate_set, render_set
+
+    ds = DataSet(tmp_path / "ycb")
+    ds.write_manifest({"set": "ycb", "kind": "released", "config": {}, "objects": [{"id": "a"}]})
+    arrays = views()
+    path = write(tmp_path / "ycb", "views", arrays)
+    run = render_set if stage == "render" else annotate_set
+    cfg = RenderConfig() if stage == "render" else AnnotateConfig()
+    with pytest.raises(DatasetError, match="imported from the released layout"):
+        run(cfg, ds.root, workers=1, progress=False)
+    assert np.array_equal(read_npz(path)["points"], arrays["points"])

@@ -14,7 +14,7 @@ from l2g.config import (
     Config,
     RenderConfig,
 )
-from l2g.data.dataset import DataSet, is_up_to_date, read_npz, view_points
+from l2g.data.dataset import DataSet, DatasetError, is_up_to_date, read_npz, view_points
 from l2g.io import write_json, write_npz, write_text
 from l2g.paths import project_root
 from l2g.pipeline.common import (
@@ -78,10 +78,24 @@ def _render_object(task: tuple[str, dict, RenderConfig, str]) -> dict:
     }
 
 
+def _built_here(ds: DataSet, stage: str) -> dict:
+    """The manifest of a set the data stages made or `data import` read from meshes; a set
+    imported from the released layout is refused: its views and grasps are the authors' own
+    files, which `stage` would overwrite."""
+    manifest = ds.read_manifest()
+    if manifest.get("kind") == "released":
+        raise DatasetError(
+            f"{ds.manifest_path}: {ds.name} was imported from the released layout, its views "
+            f"and grasps are the authors' files; {stage} makes only sets built here "
+            "(`l2g-exp data objects`, `l2g-exp data import`)"
+        )
+    return manifest
+
+
 def render_set(cfg: RenderConfig, root: Path, workers: int, progress: bool = True) -> dict:
     """V partial views per object by ray casting; data/<set>/views/<id>.npz."""
     ds = DataSet(Path(root))
-    manifest = ds.read_manifest()
+    manifest = _built_here(ds, "render")
     tasks = [
         (str(ds.root), o, cfg, _key("render", cfg, o["mesh_sha"])) for o in manifest["objects"]
     ]
@@ -173,7 +187,7 @@ def annotate_set(cfg: AnnotateConfig, root: Path, workers: int, progress: bool =
     """Antipodal candidates per object, each labelled by the simulator;
     data/<set>/grasps/<id>.npz and a report of outcomes per category."""
     ds = DataSet(Path(root))
-    manifest = ds.read_manifest()
+    manifest = _built_here(ds, "annotate")
     tasks = [
         (str(ds.root), o, cfg, _key("annotate", cfg, o["mesh_sha"])) for o in manifest["objects"]
     ]
