@@ -136,6 +136,9 @@ def test_the_report_has_every_setting_the_choice_and_a_png_per_model(tmp_path: P
     (folder / "broken.json").write_text("{")
     with pytest.raises(ValueError, match="broken.json: not a budget run"):
         B.read_runs(tmp_path / "reports")
+    (folder / "broken.json").write_text('{"profile": "p", "curve": []}')  # no point yet
+    with pytest.raises(ValueError, match="broken.json: a budget run without validation points"):
+        B.read_runs(tmp_path / "reports")
 
 
 def test_the_budget_study_on_the_smoke_profile(smoke_repo: Path, tmp_path: Path):

@@ -320,8 +320,12 @@ def read_runs(reports_root: Path, profile: str | None = None) -> list[dict[str, 
             run = json.loads(path.read_text())
         except ValueError as err:
             raise ValueError(f"{path}: not a budget run's JSON ({err})") from None
-        if not isinstance(run, dict) or "curve" not in run:
+        if not isinstance(run, dict) or not isinstance(run.get("curve"), list):
             raise ValueError(f"{path}: not a budget run's JSON (no curve)")
+        if not run["curve"] or not all(
+            isinstance(point, dict) and K in point.get("success_zero", {}) for point in run["curve"]
+        ):
+            raise ValueError(f"{path}: a budget run without validation points; rerun it (--force)")
         if profile is None or run.get("profile") == profile:
             out.append(run)
     return out
