@@ -157,6 +157,25 @@ def test_per_object_means():
     assert objects["b"]["counted_as_zero"]["coverage"]["10"] == 0.0
 
 
+def test_per_object_fields_for_the_claims() -> None:
+    """Each object's category, source mesh and per-view values counted as zero: their mean
+    is the object's counted-as-zero figure; an unannotated view has no coverage (None)."""
+    rows = [_row(4, 1.0, "a-p0"), _row(0, float("nan"), "a-p0"), _row(2, 0.5, "a-p1")]
+    for i, r in enumerate(rows):
+        r.update(category="blob", mesh="pybullet_data/a.obj", view=i % 2)
+    rows[2]["coverage"] = {"10": float("nan")}
+    rows[2]["annotated"] = False
+    objects = aggregate(rows, (10,))["objects"]
+    a0, a1 = objects["a-p0"], objects["a-p1"]
+    assert a0["category"] == "blob" and a0["mesh"] == a1["mesh"] == "pybullet_data/a.obj"
+    assert a0["view_ids"] == [0, 1] and a0["per_view"]["sim_success"]["10"] == [1.0, 0.0]
+    assert (
+        np.mean(a0["per_view"]["sim_success"]["10"]) == a0["counted_as_zero"]["sim_success"]["10"]
+    )
+    assert a1["per_view"]["coverage"]["10"] == [None]
+    assert aggregate([_row(1, 0.5, "x")], (10,))["objects"]["x"]["mesh"] == "x"
+
+
 class FixedNet(torch.nn.Module):
     """Returns fixed grasps (normalised frame) whatever the cloud."""
 

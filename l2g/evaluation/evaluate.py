@@ -261,15 +261,45 @@ def _view_means(rows: Sequence[Mapping[str, Any]], ks: Sequence[int]) -> dict[st
     return out
 
 
+VIEW_METRICS = ("sim_success", "coverage")  # per view in "objects": the claims' metrics
+
+
+def _object_fields(rows: Sequence[Mapping[str, Any]], ks: Sequence[int]) -> dict[str, Any]:
+    """What the claims' resampling and variance components read per test object: its
+    category, the mesh it was made from (`mesh`: an external pose's source mesh, else the
+    object itself), its views and, per view, VIEW_METRICS with a view without a grasp
+    counted as zero (None where a view is not scored: no annotations for coverage)."""
+    first = rows[0]
+    per_view: dict[str, Any] = {}
+    for name in VIEW_METRICS:
+        per_view[name] = {}
+        for k in ks:
+            values = []
+            for r in rows:
+                value = r[name][str(k)] if r["grasps"] > 0 else 0.0
+                scored = name == "sim_success" or r.get("annotated", True)
+                values.append((float(value) if np.isfinite(value) else 0.0) if scored else None)
+            per_view[name][str(k)] = values
+    return {
+        "category": first.get("category"),
+        "mesh": first.get("mesh", first["object"]),
+        "view_ids": [int(r.get("view", i)) for i, r in enumerate(rows)],
+        "per_view": per_view,
+    }
+
+
 def aggregate(rows: Sequence[Mapping[str, Any]], ks: Sequence[int]) -> dict[str, Any]:
     """Means over views of the per-view metrics: left out where a view has no prediction
     (the authors' way) and with such views counted as zero; the same per test object under
-    "objects" (for confidence intervals over objects)."""
+    "objects" (for confidence intervals over objects), with `_object_fields`."""
     out = _view_means(rows, ks)
     by_object: dict[str, list[Mapping[str, Any]]] = {}
     for r in rows:
         by_object.setdefault(r["object"], []).append(r)
-    out["objects"] = {obj: _view_means(views, ks) for obj, views in sorted(by_object.items())}
+    out["objects"] = {
+        obj: {**_view_means(views, ks), **_object_fields(views, ks)}
+        for obj, views in sorted(by_object.items())
+    }
     ms = np.array([r["inference_ms"] for r in rows], dtype=float)
     out["inference_ms"] = (
         {"min": float(ms.min()), "median": float(np.median(ms)), "max": float(ms.max())}
@@ -389,6 +419,7 @@ def _view_row(
     row: dict[str, Any] = {
         "object": obj["id"],
         "category": obj["category"],
+        "mesh": obj["source"] if "resting_pose" in obj else obj["id"],  # a pose's own mesh
         "view": v,
         "grasps": int(n),
         "simulated": int((outcome[:n] >= 0).sum()),
