@@ -358,6 +358,9 @@ class TrainConfig:
             raise ConfigError("train.fraction must be in (0, 1]")
 
 
+AUTHORS_SCORE_MIN = 0.5  # the authors' score threshold (REFERENCE.md); figures at it beside
+
+
 @dataclass(frozen=True)
 class EvaluateConfig:
     """Predictions on the test sets and their metrics (l2g/evaluation/evaluate.py, REFERENCE.md).
@@ -370,7 +373,8 @@ class EvaluateConfig:
     score_min: the authors' score threshold. With calibrate, an L2G model's threshold is
     instead the largest multiple of calibrate_step up to score_min that leaves at most
     calibrate_max_empty of the validation views without a grasp (l2g.evaluation.evaluate.calibrate);
-    its metrics at score_min are computed from the same predictions and reported beside.
+    its metrics at AUTHORS_SCORE_MIN (0.5, whatever score_min is) are computed from the same
+    predictions wherever they were cut lower, and reported beside.
     GPNet thresholds inside its inference, before its NMS: it keeps score_min."""
 
     score_min: float = 0.5

@@ -452,6 +452,19 @@ def test_the_authors_threshold_is_the_prefix_of_the_calibrated_predictions(smoke
         (smoke_repo / SMOKE_REPORTS / "metrics" / "gpnet-0-synthetic.json").read_text()
     )
     assert gpnet["calibration"] is None and gpnet["score_min"] == config.evaluate.score_min
+    # the block beside is at the authors' 0.5 whatever the profile's evaluate.score_min (0)
+    assert (
+        metrics["authors_threshold"]["score_min"] == gpnet["authors_threshold"]["score_min"] == 0.5
+    )
+    # per object: its category, its mesh, its views counted as zero (the claims' units)
+    entry = next(iter(metrics["objects"].values()))
+    assert entry["category"] in config.objects.synthetic.categories
+    assert len(entry["per_view"]["sim_success"]["10"]) == len(entry["view_ids"]) == entry["views"]
+    external = json.loads(
+        (smoke_repo / SMOKE_REPORTS / "metrics" / f"{RUN}-external.json").read_text()
+    )
+    meshes = [e["mesh"] for e in external["objects"].values()]
+    assert all(m.startswith("pybullet_data/") for m in meshes)
 
 
 def test_main_runs_are_checked_for_their_plateau_on_the_validation_objects(smoke_repo: Path):

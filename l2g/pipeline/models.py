@@ -254,7 +254,7 @@ def evaluate_run(
     (with the study `fields`) as reports/metrics/<name>-<set>.json and, with record, a Rerun
     recording reports/recordings/<name>-<set>.rrd; one MLflow run in each experiment of the
     study (`study_experiments`)."""
-    from l2g.config import MODELS
+    from l2g.config import AUTHORS_SCORE_MIN, MODELS
     from l2g.device import denormals_flushed, resolve_device
     from l2g.evaluation.evaluate import calibrate, evaluate_set, load_predictor
     from l2g.models.gpnet import GPNet
@@ -269,7 +269,9 @@ def evaluate_run(
         if ecfg.calibrate and not isinstance(predictor.net, GPNet):
             calibration = calibrate(predictor, Path(data_root), "synthetic", ecfg)
             predictor.score_min = calibration["threshold"]
-        also_at = ecfg.score_min if predictor.score_min < ecfg.score_min else None
+        # the authors' 0.5 from the same predictions wherever they were cut lower (a
+        # profile's evaluate.score_min may be lower: its block is still at 0.5)
+        also_at = AUTHORS_SCORE_MIN if predictor.score_min < AUTHORS_SCORE_MIN else None
         tracker = Tracker(root=project_root(reports_root))
         described = {"model": model, "encoder": MODELS[model][1],
                      "encoder_init": MODELS[model][2], "seed": seed, **fields}  # fmt: skip
