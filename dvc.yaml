@@ -573,6 +573,9 @@ stages:
       - ${paths.reports}/timing.json
       - l2g/report/claims.py
       - l2g/report/paper_claims.py
+      - l2g/report/claims_md.py
+      - l2g/report/resampling.py
+      - l2g/report/evidence.py
       - l2g/report/figures.py
       - l2g/tracking/recording.py
       - ${paths.data}/eval

@@ -238,7 +238,81 @@ def test_headline_holds_the_main_runs_figures_only() -> None:
     assert row["empty_views"] == 0 and row["grasps_per_view"] == 3.0 and row["ms"] == 20.0
     assert set(row) == {*(f"{b}@{k}" for b in ("success", "coverage") for k in KS),
                         "empty_views", "grasps_per_view", "ms", "score_min", "success@10_authors",
-                        "empty_views_authors"}  # fmt: skip
+                        "empty_views_authors", "success@10_left_out"}  # fmt: skip
+
+
+def _calibrated(score_min: float, block_at: float | None) -> dict:
+    """An L2G run evaluated at `score_min` (0.6 everywhere) with a second block at
+    `block_at` (0.9 everywhere, 5 views without a grasp), or none."""
+    run = metrics("l2g", 0.6)
+    run["score_min"] = score_min
+    if block_at is not None:
+        second = metrics("l2g", 0.9)
+        second["views_without_grasps"], second["grasps_per_view"] = 5, {"mean": 1.0, "median": 0}
+        run["authors_threshold"] = {"score_min": block_at, **second}
+    return run
+
+
+def test_the_authors_threshold_block_at_a_profile_whose_score_min_is_025() -> None:
+    """A profile with evaluate.score_min 0.25: L2G calibrated at 0.25, GPNet at 0.25 too.
+    Metrics made before the fix carry no block, or one at 0.25: nothing of theirs is shown
+    as the authors' 0.5, and the report says why; a block made at 0.5 is shown."""
+    gpnet = metrics("gpnet", 0.5)
+    gpnet["score_min"] = 0.25
+    for l2g in (_calibrated(0.25, None), _calibrated(0.25, 0.25)):
+        runs = [l2g, gpnet]
+        rows = report.table_rows(runs)
+        assert not any(r["metric"].endswith("_authors") and r["mean"] is not None for r in rows)
+        text = report.render_markdown(rows, runs, [], "p", "c")
+        assert "At the authors' score threshold, 0.5" not in text
+        assert "Left out at the authors' score threshold, 0.5: L2G (evaluated at 0.25" in text
+        assert "GPNet (evaluated at 0.25, with no figures at 0.5 in its metrics)" in text
+        head = report.headline(runs)["synthetic"]
+        assert "success@10_authors" not in head["l2g"] and head["l2g"]["score_min"] == 0.25
+    fixed = _calibrated(0.25, 0.5)
+    gpnet_fixed = {**gpnet, "authors_threshold": {"score_min": 0.5, **metrics("gpnet", 0.5)}}
+    runs = [fixed, gpnet_fixed]
+    text = report.render_markdown(report.table_rows(runs), runs, [], "p", "c")
+    block = text[text.index("At the authors' score threshold, 0.5") :]
+    assert "| L2G | 90.0 | 90.0 | 90.0 | 90.0 |" in block and "| 5 | 1.0 |" in block
+    assert "Left out at the authors'" not in text
+    assert report.headline(runs)["synthetic"]["l2g"]["success@10_authors"] == 0.9
+    above = _calibrated(0.75, None)
+    text = report.render_markdown(report.table_rows([above, gpnet_fixed]), [above, gpnet_fixed],
+                                  [], "p", "c")  # fmt: skip
+    assert "No figures at the authors' score threshold, 0.5, for L2G (its predictions were cut " \
+           "at 0.75, above 0.5)" in text  # fmt: skip
+
+
+def test_tables_and_claims_count_a_view_without_a_grasp_as_zero() -> None:
+    """One definition: the first block of Table I is the mean over objects of each object's
+    views counted as zero, the claims' estimate; with objects of unequal views the pooled
+    per-view mean differs, and the table follows the claims."""
+    from claims_data import entry
+
+    from l2g.report.claims import PaperClaim, Runs, Term, check_paper_claim
+
+    def run(model: str, per_object: dict) -> dict:
+        out = metrics(model, 0.0)
+        out["objects"] = {o: entry(v) for o, v in per_object.items()}
+        for o, e in out["objects"].items():
+            e["category"], e["mesh"] = "c", o
+        return out
+
+    l2g = run("l2g", {"a": [1.0, None, None], "b": [0.5], "c": [0.5, 0.5]})  # a: 2 empty views
+    gpnet = run("gpnet", {"a": [0.0, 0.0, 0.0], "b": [0.25], "c": [0.0, 0.5]})
+    rows = {(r["model"], r["metric"], r["k"]): r["mean"] for r in report.table_rows([l2g, gpnet])}
+    assert rows[("l2g", "sim_success_zero", 10)] == pytest.approx((1 / 3 + 0.5 + 0.5) / 3)
+    assert rows[("gpnet", "sim_success_zero", 10)] == pytest.approx((0 + 0.25 + 0.25) / 3)
+    claim = PaperClaim("x", "L2G beats GPNet", "t", ks=(10,), terms=lambda k: (
+        Term(1.0, Runs("l2g"), k=k), Term(-1.0, Runs("gpnet"), k=k)))  # fmt: skip
+    (r,) = check_paper_claim(claim, [l2g, gpnet], n_boot=100)["per_k"]
+    table = rows[("l2g", "sim_success_zero", 10)] - rows[("gpnet", "sim_success_zero", 10)]
+    assert r["estimate"] == pytest.approx(table)
+    head = report.headline([l2g, gpnet])["synthetic"]
+    assert head["l2g"]["success@10"] == pytest.approx(round((1 / 3 + 1.0) / 3, 4))
+    text = report.render_markdown(report.table_rows([l2g, gpnet]), [l2g, gpnet], [], "p", "c")
+    assert text.index("Views without a grasp counted as zero") < text.index("The authors' way")
 
 
 def test_the_deco_control_has_its_own_row_after_the_trained_deco_model() -> None:

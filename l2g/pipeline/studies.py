@@ -205,6 +205,14 @@ def report_stage(
     titles = set_titles(Path(data_root))
     rows = write_tables(results, reports_root, config.profile, commit, titles)
     write_json(reports_root / "headline.json", headline(results.metrics))
-    write_claims(results.metrics, results.timing, reports_root, config.profile, commit, titles)
+    write_claims(
+        results.metrics,
+        results.timing,
+        reports_root,
+        config.profile,
+        commit,
+        titles,
+        project_root(reports_root),
+    )
     write_figures(results.metrics, Path(data_root), reports_root, config.evaluate.ks)
     return rows

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from l2g.config import AUTHORS_SCORE_MIN
 from l2g.report.names import ORDER
 
 TABLES = (
@@ -63,27 +64,72 @@ def mean_std(values: Sequence[float | None]) -> tuple[float | None, float | None
     return float(np.mean(vals)), float(np.std(vals)) if len(vals) > 1 else 0.0, len(vals)
 
 
-def variant_block(run: dict[str, Any], source: str | None) -> dict[str, Any]:
-    """A run's figures for one variant. A run evaluated at the authors' threshold itself
-    (GPNet, or an L2G model whose calibrated threshold is 0.5) has no separate block."""
+def at_authors(run: dict[str, Any]) -> dict[str, Any] | None:
+    """A run's figures at the authors' score threshold, AUTHORS_SCORE_MIN: its
+    "authors_threshold" block where that was made at it, the run itself where it was
+    evaluated at it; None otherwise (a run cut higher, or metrics whose block was made at a
+    profile's lower evaluate.score_min, as before the block was fixed at 0.5)."""
+    block = run.get("authors_threshold")
+    if block and float(block.get("score_min", -1.0)) == AUTHORS_SCORE_MIN:
+        return block
+    if float(run.get("score_min", AUTHORS_SCORE_MIN)) == AUTHORS_SCORE_MIN:
+        return run
+    return None
+
+
+def authors_missing(run: dict[str, Any]) -> str:
+    """Why a run has no figures at the authors' threshold (at_authors is None)."""
+    cut = float(run.get("score_min", AUTHORS_SCORE_MIN))
+    if cut > AUTHORS_SCORE_MIN:
+        return f"its predictions were cut at {cut:g}, above {AUTHORS_SCORE_MIN:g}"
+    block = run.get("authors_threshold")
+    if block:
+        return (f"evaluated at {cut:g}; its second block is at {float(block['score_min']):g}, "
+                f"not {AUTHORS_SCORE_MIN:g}")  # fmt: skip
+    return f"evaluated at {cut:g}, with no figures at {AUTHORS_SCORE_MIN:g} in its metrics"
+
+
+def variant_block(run: dict[str, Any], source: str | None) -> dict[str, Any] | None:
+    """A run's figures for one variant (`at_authors` for "authors_threshold": None where the
+    run has none at 0.5)."""
     if source is None:
         return run
     if source == "authors_threshold":
-        return run.get(source) or run
+        return at_authors(run)
     return run[source]
 
 
-def view_counts(runs: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
+def zero_value(run: dict[str, Any], metric: str, k: str) -> float | None:
+    """`metric` @k of a run with a view without a grasp counted as zero, as the claims
+    define it: the mean over test objects of each object's mean over its views (objects not
+    scored, as coverage without annotations, left out); the pooled figure where a file has
+    no per-object entries (with equal views per object, the same number)."""
+    pooled = (run.get("counted_as_zero") or {}).get(metric, {}).get(k)
+    entries = [
+        e.get("counted_as_zero", {}).get(metric) for e in (run.get("objects") or {}).values()
+    ]
+    if not entries or any(e is None for e in entries):
+        return pooled
+    values = [e.get(k) for e in entries if e.get(k) is not None]
+    return float(np.mean(values)) if values else None
+
+
+def view_counts(runs: Sequence[dict[str, Any]]) -> dict[str, list[float | None]]:
     """Per run: its views without a grasp (after the score filter) and the grasps it keeps
     per view (mean over views), the two figures beside each row of the tables, the same at
-    the authors' threshold, and the score threshold the run was evaluated at."""
-    authors = [variant_block(r, "authors_threshold") for r in runs]
+    the authors' threshold (None where a run has none there), and the score threshold the
+    run was evaluated at."""
+    authors = [at_authors(r) for r in runs]
     return {
         "views_without_grasps": [float(r["views_without_grasps"]) for r in runs],
         "grasps_per_view": [float(r["grasps_per_view"]["mean"]) for r in runs],
-        "views_without_grasps_authors": [float(a["views_without_grasps"]) for a in authors],
-        "grasps_per_view_authors": [float(a["grasps_per_view"]["mean"]) for a in authors],
-        "score_min": [float(r.get("score_min", 0.5)) for r in runs],
+        "views_without_grasps_authors": [
+            None if a is None else float(a["views_without_grasps"]) for a in authors
+        ],
+        "grasps_per_view_authors": [
+            None if a is None else float(a["grasps_per_view"]["mean"]) for a in authors
+        ],
+        "score_min": [float(r.get("score_min", AUTHORS_SCORE_MIN)) for r in runs],
     }
 
 

@@ -84,3 +84,40 @@ TIMING = {
         "L2G+DeCo": ("l2g_deco", 0.016, 0.365),
     },
 }
+
+# Table II (right), YCB-76: simulation success only (76 objects, 259 poses, 10 views each).
+TABLE_II_YCB76 = {
+    "source": "paper Table II (right), YCB-76 (authors' data and simulator)",
+    "rows": {
+        "GPNet*": ("gpnet", [28.9, 29.2, 27.2, 20.8]),
+        "L2G": ("l2g", [45.0, 44.6, 43.8, 41.2]),
+        "GPNet*+DeCo": ("gpnet_deco", [40.3, 39.2, 38.0, 34.1]),
+        "L2G+DeCo": ("l2g_deco", [43.6, 44.0, 43.9, 42.2]),
+    },
+}
+
+# The sample-complexity figures the text gives (Fig. 4, fourth plot; simulation success
+# @10 on the extended test set, as its "GPNet at 1 (87.0)" is Table I's): "L2G at 0.25
+# (89.7)", "L2G+DeCo at 0.5 (91.7)".
+FRACTIONS = {("l2g", 0.25): 89.7, ("l2g_deco", 0.5): 91.7}
+
+BLOCK = {"sim_success": 0, "rule_success": 1, "coverage": 2}  # a row's figures, in order
+SETS = {"extended": TABLE_I, "YCB-8": TABLE_II, "YCB-76": TABLE_II_YCB76}
+
+
+def paper_value(runs, metric: str, k: int | None, paper_set: str) -> float | None:
+    """The paper's figure (percent) for what a claim's term reads: `runs` (model, study,
+    variant, fraction: l2g.report.claims.Runs) at `metric` and top-k% `k` on the paper's
+    test set `paper_set` (a key of SETS); None where the paper gives none (Fig. 4's studies
+    are plots, but for the sample-complexity figures of its text)."""
+    if k not in KS or metric not in BLOCK or runs.variant != "full":
+        return None
+    if runs.study == "fractions":
+        at = FRACTIONS.get((runs.model, runs.fraction))
+        return at if at is not None and paper_set == "extended" and k == 10 else None
+    if runs.study != "main" or runs.fraction != 1.0:
+        return None
+    for model, *blocks in SETS[paper_set]["rows"].values():
+        if model == runs.model and BLOCK[metric] < len(blocks):
+            return blocks[BLOCK[metric]][KS.index(k)]
+    return None

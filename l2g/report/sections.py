@@ -19,6 +19,7 @@ from l2g.report.common import (
     pct_text,
     tables,
     view_counts,
+    zero_value,
 )
 from l2g.report.names import MODEL_NAMES, ORDER, VARIANT_NAMES, model_name
 
@@ -91,7 +92,7 @@ def study_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         defaults = _defaults(metrics, fields["model"], fields["test_set"])
         label = study_label(fields, defaults)
         for k in _ks(runs):
-            mean, std, n = mean_std([r["sim_success"].get(k) for r in runs])
+            mean, std, n = mean_std([zero_value(r, "sim_success", k) for r in runs])
             rows.append({"table": "Studies", "test_set": fields["test_set"], "model": label,
                          "metric": "sim_success", "k": int(k), "mean": mean, "std": std,
                          "seeds": n})  # fmt: skip
@@ -108,7 +109,9 @@ def study_lines(
     lines = [
         "## Studies: the runs of the paper's Fig. 4",
         "",
-        "Simulation success@k of every study run. The reference runs are L2G and L2G+DeCo "
+        "Simulation success@k of every study run, a view without a grasp counted as zero (as "
+        "the first block of Tables I and II and the claims). The reference runs are L2G and "
+        "L2G+DeCo "
         "with the main runs' settings (default M and nn) trained for the study budget: the "
         "point the sampling ablation and the M / nn sweeps compare with, at the same budget. "
         "Every study run anneals its lr within its own steps, and each L2G run is evaluated "
@@ -135,7 +138,9 @@ def study_lines(
             cells += ["-" if f[key] is None else str(f[key]) for key in ("m", "nn")]
             cells += [f"{f['fraction']:g}", "-" if f["steps"] is None else str(f["steps"])]
             for k in ks:
-                cells.append(pct_text(*mean_std([r["sim_success"].get(str(k)) for r in runs])))
+                cells.append(
+                    pct_text(*mean_std([zero_value(r, "sim_success", str(k)) for r in runs]))
+                )
             counts = view_counts(runs)
             cells.append(count_text(*mean_std(counts["views_without_grasps"]), digits=0))
             cells.append(count_text(*mean_std(counts["grasps_per_view"])))

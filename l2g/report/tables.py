@@ -23,13 +23,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from l2g.config import AUTHORS_SCORE_MIN
 from l2g.io import write_text
 from l2g.report import paper_figures
 from l2g.report.claims import study_of
+from l2g.report.claims_md import claims_markdown, order_line, rules_commit
 from l2g.report.common import (
     BLOCKS,
     TABLES,
     VARIANT_SOURCES,
+    at_authors,
+    authors_missing,
     count_text,
     mean_std,
     model_order,
@@ -38,9 +42,10 @@ from l2g.report.common import (
     tables,
     variant_block,
     view_counts,
+    zero_value,
 )
 from l2g.report.names import MODEL_NAMES
-from l2g.report.paper_claims import all_claims, claims_markdown
+from l2g.report.paper_claims import all_claims
 from l2g.report.sections import (
     paper_lines,
     pretrain_lines,
@@ -136,10 +141,12 @@ HEADLINE = (("sim_success", "success"), ("coverage", "coverage"))  # block, name
 def headline(metrics: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """The figures DVC tracks as metrics (reports/headline.json, what `dvc metrics show` and
     `dvc exp show` print): per test set (synthetic, external) and main model, the mean over
-    seeds of simulation success@k and coverage@k at each k, views without a grasp
-    (`empty_views`), grasps kept per view, the median inference ms, the score threshold
-    (`score_min`: L2G's calibrated) and success@10 and empty views at the authors' 0.5
-    (`..._authors`). Per-object and per-view figures stay in reports/metrics/."""
+    seeds of simulation success@k and coverage@k at each k (DEFINITION: a view without a
+    grasp counted as zero) and success@10 the authors' way (`success@10_left_out`), views
+    without a grasp (`empty_views`), grasps kept per view, the median inference ms, the score
+    threshold (`score_min`: L2G's calibrated) and success@10 and empty views at the authors'
+    0.5 (`..._authors`, only where every seed has figures at 0.5: `at_authors`). Per-object
+    and per-view figures stay in reports/metrics/."""
     out: dict[str, Any] = {}
     main = main_runs(metrics)
     for test_set in sorted({m["test_set"] for m in main}, key=lambda t: t != "synthetic-test"):
@@ -148,12 +155,18 @@ def headline(metrics: Sequence[dict[str, Any]]) -> dict[str, Any]:
             row: dict[str, Any] = {}
             for block, name in HEADLINE:
                 for k in runs[0][block]:
-                    row[f"{name}@{k}"] = mean_std([r[block].get(k) for r in runs])[0]
+                    row[f"{name}@{k}"] = mean_std([zero_value(r, block, k) for r in runs])[0]
+            row["success@10_left_out"] = mean_std([r["sim_success"].get("10") for r in runs])[0]
             row["empty_views"] = mean_std([r["views_without_grasps"] for r in runs])[0]
-            row["score_min"] = mean_std([r.get("score_min", 0.5) for r in runs])[0]
-            authors = [variant_block(r, "authors_threshold") for r in runs]
-            row["success@10_authors"] = mean_std([a["sim_success"].get("10") for a in authors])[0]
-            row["empty_views_authors"] = mean_std([a["views_without_grasps"] for a in authors])[0]
+            row["score_min"] = mean_std([r.get("score_min", AUTHORS_SCORE_MIN) for r in runs])[0]
+            authors = [at_authors(r) for r in runs]
+            if all(a is not None for a in authors):
+                row["success@10_authors"] = mean_std([a["sim_success"].get("10") for a in authors])[
+                    0
+                ]
+                row["empty_views_authors"] = mean_std([a["views_without_grasps"] for a in authors])[
+                    0
+                ]
             row["grasps_per_view"] = mean_std([r["grasps_per_view"]["mean"] for r in runs])[0]
             row["ms"] = mean_std([(r["inference_ms"] or {}).get("median") for r in runs])[0]
             short = test_set.removesuffix("-test")
@@ -177,12 +190,18 @@ def table_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 continue
             ks = sorted({k for r in runs for k in r["sim_success"]}, key=int)
             for variant, source in VARIANT_SOURCES:
+                blocks = [variant_block(r, source) for r in runs]
                 for metric in ("sim_success", "rule_success", "coverage") + (
                     "rule_success_strict",
                     "coverage_strict",
                 ):
                     for k in ks:
-                        vals = [variant_block(r, source).get(metric, {}).get(k) for r in runs]
+                        if source == "counted_as_zero":  # the claims' definition, per object
+                            vals = [zero_value(r, metric, k) for r in runs]
+                        elif any(b is None for b in blocks):  # not every seed at 0.5: none
+                            vals = []
+                        else:
+                            vals = [b.get(metric, {}).get(k) for b in blocks]
                         mean, std, n = mean_std(vals)
                         rows.append(
                             {
@@ -197,7 +216,7 @@ def table_rows(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                             }
                         )
             for metric, values in view_counts(runs).items():
-                mean, std, n = mean_std(values)
+                mean, std, n = mean_std([] if None in values else values)
                 rows.append({"table": table, "test_set": test_set, "model": model,
                              "metric": metric, "k": "", "mean": mean, "std": std,
                              "seeds": n})  # fmt: skip
@@ -240,10 +259,12 @@ def render_markdown(
         f"Profile `{profile}`, commit `{commit}`. Written by the `report` stage from "
         "reports/metrics/*.json; the same numbers are in reports/tables.csv. Percentages; "
         "mean ± std over seeds where there are several. Top-k% of n ranked grasps is "
-        "max(1, int(k n)). Rule-based metrics take the two finger orders as one grasp; the "
-        "authors' strict variant and the averages with grasp-less views counted as zero "
-        "follow each table. The random-candidate row is the success rate of the annotated "
-        "candidates with both contacts visible in the view, at every k.",
+        "max(1, int(k n)). " + DEFINITION + " Each table shows that first; then the authors' "
+        "way (views without a grasp left out, so that a model that proposes nothing on a view "
+        "is not scored there), the authors' strict rule variant and the figures at the "
+        "authors' score threshold. Rule-based metrics take the two finger orders as one grasp. "
+        "The random-candidate row is the success rate of the annotated candidates with both "
+        "contacts visible in the view, at every k.",
         "",
     ]
     for table, test_set, title in tables(titles):
@@ -258,28 +279,42 @@ def render_markdown(
         per_object = runs[0].get("views_per_object", 0) if runs else 0
         which = f"the first {per_object} of each object" if per_object else "all views"
         lines += [f"## {table}: {title}", "", f"{views} test views, {which}."]
+        at_half = [m for m in models
+                   if (index.get((table, m, "sim_success_authors", "10")) or {}).get("mean")
+                   is not None]  # fmt: skip
         for suffix, caption in (
             (
-                "",
-                "At each model's score threshold (column \"score ≥\"): L2G's calibrated on "
-                "the validation views, GPNet's the authors' 0.5.",
+                "_zero",
+                "Views without a grasp counted as zero (the definition above), at each model's "
+                'score threshold (column "score ≥"): L2G\'s calibrated on the validation '
+                "views; GPNet also thresholds inside its inference (model.gpnet.score_min, the "
+                "authors' 0.5).",
             ),
-            ("_strict", "Authors' strict rule variant (finger orders distinct)."),
-            ("_zero", "Views without grasps counted as zero."),
+            ("", "The authors' way: views without a grasp left out."),
+            (
+                "_strict",
+                "Authors' strict rule variant (finger orders distinct), views without "
+                "a grasp left out.",
+            ),  # fmt: skip
             (
                 "_authors",
-                "At the authors' score threshold, 0.5, for every model: the same "
-                "predictions cut higher (views without a grasp left out).",
+                f"At the authors' score threshold, {AUTHORS_SCORE_MIN:g}: the same predictions "
+                "cut there (views without a grasp left out).",
             ),
         ):
+            shown = at_half if suffix == "_authors" else models
+            if suffix == "_authors":
+                lines += authors_note(runs, models, at_half)
+                if not shown:
+                    continue
             header = ["model"]
             for _, name in BLOCKS:
                 header += [f"{name.split('@')[0]} @{k}" for k in ks]
             header += ["views without a grasp", "grasps kept per view"]
-            header += ["score ≥"] if suffix == "" else []
+            header += ["score ≥"] if suffix == "_zero" else []
             lines += ["", caption]
             lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
-            for model in models:
+            for model in shown:
                 cells = [MODEL_NAMES.get(model, model)]
                 for metric, _ in BLOCKS:
                     name = metric
@@ -293,14 +328,14 @@ def render_markdown(
                 counts = (("views_without_grasps", 0), ("grasps_per_view", 1))
                 if suffix == "_authors":
                     counts = tuple((f"{m}_authors", d) for m, d in counts)
-                elif suffix == "":
+                elif suffix == "_zero":
                     counts += (("score_min", 2),)
                 for metric, digits in counts:
                     r = index.get((table, model, metric, ""))
                     cells.append(count_text(r["mean"], r["std"], r["seeds"], digits) if r else "-")
                 lines.append("| " + " | ".join(cells) + " |")
             base = index.get((table, RANDOM, "sim_success", ""))
-            if base and suffix == "":
+            if base and suffix == "_zero":
                 cells = [RANDOM] + [pct_text(base["mean"], 0.0, 1)] * len(ks)
                 cells += ["-"] * (2 * len(ks) + 3)
                 lines.append("| " + " | ".join(cells) + " |")
@@ -317,6 +352,34 @@ def render_markdown(
     lines += pretrain_lines(pretraining)
     lines += training_lines(training)
     return "\n".join(lines) + "\n"
+
+
+DEFINITION = (
+    "Success (and coverage) @k of a model on a test set, as the claims (reports/claims.md) "
+    "read it: the mean over the test objects of each object's mean over its views of the "
+    "share of its top-k% grasps that succeed, a view without a grasp counting as 0."
+)
+
+
+def authors_note(
+    runs: Sequence[dict[str, Any]], models: Sequence[str], shown: Sequence[str]
+) -> list[str]:
+    """The line before the authors'-threshold block: the models left out of it and why, or
+    why the block is left out."""
+    missing = [m for m in models if m not in shown]
+    if not missing:
+        return []
+    why = []
+    for model in missing:
+        reasons = sorted({authors_missing(r) for r in runs if r["model"] == model
+                          and at_authors(r) is None} or {"not every seed has them"})  # fmt: skip
+        why.append(f"{MODEL_NAMES.get(model, model)} ({'; '.join(reasons)})")
+    head = (
+        f"No figures at the authors' score threshold, {AUTHORS_SCORE_MIN:g}, for "
+        if shown
+        else f"Left out at the authors' score threshold, {AUTHORS_SCORE_MIN:g}: "
+    )
+    return ["", head + ", ".join(why) + "."]  # fmt: skip
 
 
 def write_tables(
@@ -359,12 +422,17 @@ def write_claims(
     profile: str,
     commit: str,
     titles: Mapping[str, str] | None = None,
+    root: Path | None = None,
 ) -> list[dict[str, Any]]:
     """reports/claims.md: the paper's claims against these metrics (l2g.report.claims); titles:
-    the imported sets' (report_common.set_titles)."""
+    the imported sets' (report_common.set_titles); root: the repository, whose history says
+    whether the rules' commit came before the metrics' (the work folder by default)."""
     rows = all_claims(metrics, timing)
     imported = "external" in (titles or {})
-    write_text(Path(out_dir) / "claims.md", claims_markdown(rows, profile, commit, imported))
+    root = Path(root) if root is not None else Path.cwd()
+    order = order_line(root, rules_commit(root), (str(m.get("commit", "")) for m in metrics))
+    text = claims_markdown(rows, profile, commit, imported, order)
+    write_text(Path(out_dir) / "claims.md", text)
     return rows
 
 
