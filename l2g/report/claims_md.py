@@ -151,7 +151,12 @@ def paper_decides(row: Mapping[str, Any]) -> str:
     against = sum(not p["inside"] for p in known)
     text = "yes" if decided == len(known) else "no" if decided == 0 else "partly"
     text += f" ({decided} of {len(known)} rows"
-    return text + (f"; its own figure against it in {against})" if against else ")")
+    text += f"; its own figure against it in {against}" if against else ""
+    if any(p["lower_bound"] for p in known):
+        text += "; powers are lower bounds"
+    test = known[0]["test"]
+    name = PAPER_TESTS[test].name if test in PAPER_TESTS else f"{TIMED_SHAPES} timed shapes"
+    return text + f"; {name})"
 
 
 def undecidable(row: Mapping[str, Any]) -> bool:
@@ -185,6 +190,8 @@ def summary(rows: Sequence[Mapping[str, Any]]) -> list[str]:
              and paper_decides(r).split(" ")[0] in ("no", "partly")
              and not paper_decides(r).startswith("no figure")]  # fmt: skip
     measured = [r for r in rows if r["verdict"] != NOT_MEASURED]
+    lower = any((r.get("paper") or {}).get("lower_bound") for row in rows for r in row["per_k"])
+    bound = "; lower bounds on the power, the metrics holding no per-view values" if lower else ""
     return [
         "## Summary",
         "",
@@ -198,7 +205,7 @@ def summary(rows: Sequence[Mapping[str, Any]]) -> list[str]:
         f"{names(r for r in rows if r['verdict'] == NOT_MEASURED)}.",
         f"- The paper's own test set could not decide either ({len(paper)}: at some row the "
         f"paper's own effect is decided with less than {100 * POWER:.0f}% power, at the "
-        f"variance measured here): {names(paper)}.",
+        f"variance measured here{bound}): {names(paper)}.",
         "",
     ]
 
@@ -234,7 +241,7 @@ def claims_markdown(
         "|---" * 14 + "|",
     ]
     for row in rows:
-        head = f"{row['claim']}. Paper: “{plain(row.get('quote', ''))}”"
+        head = f"{row['claim']} (`{row['id']}`). Paper: “{plain(row.get('quote', ''))}”"
         if not row["per_k"]:
             lines.append(f"| {head} | {row['section']} | | | | | | | | | | | {row['verdict']} "
                          f"({row.get('reason', '')}) | |")  # fmt: skip
