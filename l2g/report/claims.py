@@ -77,19 +77,16 @@ class Rule:
     hi: float
 
     @classmethod
-    def of(cls, kind: str, margin: float = MARGIN, bound: float = 0.0) -> Rule:
+    def of(cls, kind: str, margin: float = MARGIN) -> Rule:
+        """The bounds of a row of `kind` (KINDS)."""
         if kind not in KINDS:
             raise ValueError(f"a row's kind must be one of {KINDS}, not {kind!r}")
         return {
-            "greater": cls(bound, math.inf),
+            "greater": cls(0.0, math.inf),
             "same": cls(-margin, margin),
             "at_least": cls(-margin, math.inf),
             "at_most": cls(-math.inf, margin),
         }[kind]
-
-    @property
-    def ends(self) -> int:
-        return int(math.isfinite(self.lo)) + int(math.isfinite(self.hi))
 
 
 def _t_sf(x: Any, df: float) -> Any:
