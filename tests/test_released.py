@@ -163,7 +163,7 @@ def test_import_is_lossless_against_the_arrays_written(released, tmp_path: Path)
             expected, _, _ = back_project(depth, w["K"], w["poses"][v])
             assert np.abs(view_points(views, v) - expected).max() < 1e-6
             assert len(expected) > 50 and (view_points(views, v)[:, 2] > 0.002).all()
-        assert (ds.root / "urdf" / f"{shape}.obj").is_file()
+        assert (ds.root / "urdf" / shape / "mesh0.obj").is_file() and ds.mesh(shape).is_file()
     assert read_camera_info(root / "images" / "boxA" / "CameraInfo.npy")[1][0].shape == (4, 4)
 
 

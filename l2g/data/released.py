@@ -12,7 +12,8 @@ The layout, per shape id:
                                        with the simulator's +15 mm along the gripper's Z,
                                        _q.npy (N, 4) wxyz, _d.npy (N,) widths
   annotations/simulateResult/<id>.npy  (N,) bool
-  urdf/<id>.urdf                       with the meshes it names, relative to urdf/
+  urdf/<id>.urdf                       with the meshes it names, relative to urdf/ (GPNet:
+                                       ../processed/<id>.obj; an empty first line)
 
 Depth is back-projected as the authors' loader does (dataset/sample_grasp_dataset.py and
 depth2points.py of antoalli/L2G): the depth map resized to 224 x 224 by nearest neighbour
@@ -30,6 +31,7 @@ no validation split: `val_share` of each training list (every k-th id) becomes o
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import xml.etree.ElementTree as ET
@@ -195,30 +197,48 @@ def _split_lists(root: Path) -> dict[str, str]:
     return splits
 
 
-def _copy_urdf(src: Path, dest_root: Path, shape: str) -> Path:
-    """Copy urdf/<shape>.urdf and every mesh it names (relative paths kept, never outside
-    the set's urdf/ folder); returns the visual mesh's copy (or the first mesh)."""
+def read_urdf(path: Path) -> ET.ElementTree:
+    """A URDF parsed as pybullet reads it: whitespace before the XML declaration skipped
+    (every URDF GPNet and its simulator ship begins with an empty line)."""
     try:
-        tree = ET.parse(src)
-    except ET.ParseError as err:
-        raise ReleasedError(f"{src}: not a URDF ({err})") from None
-    meshes = []
-    for tag in ("visual", "collision"):
-        for node in tree.iter(tag):
-            for mesh in node.iter("mesh"):
-                meshes.append(mesh.get("filename", ""))
+        return ET.ElementTree(ET.fromstring(path.read_bytes().lstrip()))
+    except (ET.ParseError, OSError) as err:
+        raise ReleasedError(f"{path}: not a URDF ({err})") from None
+
+
+def urdf_meshes(tree: ET.ElementTree) -> list[ET.Element]:
+    """The URDF's <mesh> elements, visual ones first, then collision."""
+    return [m for tag in ("visual", "collision") for n in tree.iter(tag) for m in n.iter("mesh")]
+
+
+def _copy_urdf(src: Path, release: Path, dest_root: Path, shape: str) -> Path:
+    """urdf/<shape>.urdf of the release and every mesh it names into the set: each mesh
+    (relative to urdf/ as pybullet resolves it, e.g. GPNet's ../processed/<id>.obj) must stay
+    inside the released folder; its copy is urdf/<shape>/mesh<i><suffix>, the URDF rewritten
+    to it. Returns the first mesh's copy (visual before collision)."""
+    tree = read_urdf(src)
+    meshes = urdf_meshes(tree)
     if not meshes:
         raise ReleasedError(f"{src}: names no mesh")
+    root = Path(os.path.normpath(release.absolute()))
+    names = list(dict.fromkeys(m.get("filename", "") for m in meshes))
+    sources = [Path(os.path.normpath(src.parent.absolute() / name)) for name in names]
+    for name, source in zip(names, sources, strict=True):
+        if not source.is_relative_to(root):
+            raise ReleasedError(f"{src}: mesh {name!r} is outside the released folder {release}")
+        if not source.is_file():
+            raise ReleasedError(f"{src}: mesh {name!r} is not a file ({source})")
     folder = dest_root / "urdf"
-    for name in dict.fromkeys(meshes):
-        target = (folder / name).resolve()
-        if not target.is_relative_to(folder.resolve()) or not (src.parent / name).is_file():
-            raise ReleasedError(f"{src}: mesh {name!r} is not a file beside it in urdf/")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(src.parent / name, target)
-    folder.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(src, folder / f"{shape}.urdf")
-    return folder / meshes[0]
+    copies = {name: f"{shape}/mesh{i}{source.suffix}" for i, (name, source) in
+              enumerate(zip(names, sources, strict=True))}  # fmt: skip
+    (folder / shape).mkdir(parents=True, exist_ok=True)
+    for name, source in zip(names, sources, strict=True):
+        shutil.copyfile(source, folder / copies[name])
+    for mesh in meshes:
+        mesh.set("filename", copies[mesh.get("filename", "")])
+    with atomic_path(folder / f"{shape}.urdf", ".urdf") as tmp:
+        tree.write(tmp, xml_declaration=True, encoding="utf-8")
+    return folder / copies[names[0]]
 
 
 def _views(root: Path, shape: str, resolution: int) -> dict[str, np.ndarray]:
@@ -338,7 +358,7 @@ def import_released(
                 raise ReleasedError(f"{urdf}: missing")
             views = _views(path, shape, resolution)
             grasps, offset_error = _grasps(path, shape, optional=test_only)
-            mesh = _copy_urdf(urdf, ds.root, shape)
+            mesh = _copy_urdf(urdf, path, ds.root, shape)
         except ReleasedError as err:
             skipped.append({"id": shape, "source": shape, "reason": str(err)})
             continue
@@ -427,15 +447,19 @@ def _save(path: Path, array: np.ndarray) -> None:
 
 
 def _export_urdf(ds: DataSet, shape: str, folder: Path) -> None:
-    """The object's URDF into folder/<shape>.urdf, its meshes beside it in
-    folder/<shape>/ and the mesh paths rewritten to them."""
+    """The object's URDF into folder/<shape>.urdf, its meshes beside it as
+    folder/<shape>/mesh<i><suffix> (the import's names, so a round trip keeps them)."""
     src = ds.urdf(shape)
-    tree = ET.parse(src)
+    tree = read_urdf(src)
+    meshes = urdf_meshes(tree)
+    names = list(dict.fromkeys(m.get("filename", "") for m in meshes))
     (folder / shape).mkdir(parents=True, exist_ok=True)
-    for i, mesh in enumerate(tree.iter("mesh")):
-        source = (src.parent / mesh.get("filename", "")).resolve()
-        name = f"{shape}/{i}_{source.name}"
-        shutil.copyfile(source, folder / name)
-        mesh.set("filename", name)
+    copies = {}
+    for i, name in enumerate(names):
+        source = src.parent / name
+        copies[name] = f"{shape}/mesh{i}{source.suffix}"
+        shutil.copyfile(source, folder / copies[name])
+    for mesh in meshes:
+        mesh.set("filename", copies[mesh.get("filename", "")])
     with atomic_path(folder / f"{shape}.urdf", ".urdf") as tmp:
         tree.write(tmp, xml_declaration=True, encoding="utf-8")

@@ -1,0 +1,128 @@
+"""The released data as the authors' own code writes it (l2g/data/released.py): fixtures made
+the way GPNet's generator and get_contact_cos.py, GPNet-simulator's URDFs and L2G's YCB
+loaders make and read them, one per point of issue 31, each imported and compared with what
+the authors' loaders produce on the same files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+import pybullet as pb
+import trimesh
+
+from l2g.data.dataset import DataSet
+from l2g.data.released import CAMERA_DTYPE, FAR, import_released
+from l2g.data.render import Intrinsics, Renderer, look_at_poses
+from l2g.grasp import matrix_to_quat_wxyz
+
+AUTHORS_URDF = """
+<?xml version="1.0"?>
+<robot name="{shape}">
+\t<link name="base">
+\t\t<collision>
+\t\t\t<geometry>
+\t\t\t\t<mesh filename="{mesh}"/>
+\t\t\t</geometry>
+\t\t\t<origin xyz="0 0 0"/>
+\t\t</collision>
+\t\t<inertial>
+\t\t\t<mass value="0.00143109055385282"/>
+\t\t\t<inertia ixx = "0.001" ixy = "0" ixz = "0"  iyy = "0.001" iyz = "0" izz = "0.001" />
+\t\t\t<origin xyz="0 0 0.03"/>
+\t\t</inertial>
+\t</link>
+</robot>"""  # GPNet-simulator's gpnet_data/urdf/<id>.urdf: an empty first line, tabs
+
+
+def write_exr(path: Path, depth: np.ndarray, half: bool = False) -> None:
+    d = depth.astype(np.float16 if half else np.float32)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, {c: OpenEXR.Channel(d) for c in "RGB"}) as exr:
+        exr.write(str(path))
+
+
+def authors_urdf(root: Path, shape: str, mesh: trimesh.Trimesh, name: str = "") -> None:
+    """urdf/<shape>.urdf naming ../processed/<shape>.obj (or `name`), as GPNet ships them."""
+    (root / "processed").mkdir(parents=True, exist_ok=True)
+    (root / "urdf").mkdir(parents=True, exist_ok=True)
+    mesh.export(root / "processed" / f"{shape}.obj")
+    text = AUTHORS_URDF.format(shape=shape, mesh=name or f"../processed/{shape}.obj")
+    (root / "urdf" / f"{shape}.urdf").write_text(text)
+
+
+def authors_views(
+    root: Path, shape: str, mesh: trimesh.Trimesh, size=(96, 72), half=False
+) -> tuple[np.ndarray, np.ndarray]:
+    """images/<shape>/: CameraInfo.npy and render<v>Depth0001.exr (half or float) of two
+    views; returns the poses (V, 4, 4) and K."""
+    intr = Intrinsics.from_fov(size[0], size[1], 45.0)
+    poses = look_at_poses(np.array([0.3, 2.0]), np.radians([40.0, 60.0]), np.array([0.5, 0.55]),
+                          np.array([0.0, 0.0, 0.03]))  # fmt: skip
+    images = root / "images" / shape
+    images.mkdir(parents=True)
+    info = np.zeros(len(poses), dtype=CAMERA_DTYPE)
+    renderer = Renderer(mesh, table=True)
+    for v, pose in enumerate(poses):
+        depth = renderer.render(pose, intr)
+        write_exr(images / f"render{v}Depth0001.exr", np.where(depth > 0, depth, FAR), half)
+        info[v] = (f"view{v}".encode(), pose[:3, 3], matrix_to_quat_wxyz(pose[:3, :3]),
+                   intr.matrix.reshape(9))  # fmt: skip
+    np.save(images / "CameraInfo.npy", info)
+    return poses, intr.matrix
+
+
+def box(shape: tuple[float, float, float] = (0.05, 0.04, 0.06)) -> trimesh.Trimesh:
+    return trimesh.creation.box(shape).apply_translation((0, 0, shape[2] / 2))
+
+
+def _pybullet_aabb(urdf: Path) -> np.ndarray:
+    cid = pb.connect(pb.DIRECT)
+    try:
+        body = pb.loadURDF(str(urdf), physicsClientId=cid)
+        return np.array(pb.getAABB(body, -1, physicsClientId=cid))
+    finally:
+        pb.disconnect(cid)
+
+
+# ------------------------------------------------------------------------------- URDFs
+
+
+def test_the_authors_urdfs_import_as_pybullet_loads_them(tmp_path: Path):
+    """Point 1: an empty line before <?xml and the mesh in ../processed/, as all 226 URDFs of
+    GPNet and GPNet-simulator; a mesh path that leaves the released folder is refused."""
+    root = tmp_path / "ShapeNetSem-8"
+    for shape, size in (("box000", (0.05, 0.04, 0.06)), ("box001", (0.03, 0.06, 0.05))):
+        authors_urdf(root, shape, box(size))
+        authors_views(root, shape, box(size))
+        _annotations(root, shape, np.random.default_rng(0))
+    assert (root / "urdf" / "box000.urdf").read_text().startswith("\n<?xml")
+    authored = _pybullet_aabb(root / "urdf" / "box000.urdf")  # pybullet reads it as it is
+    (root / "test_set.csv").write_text("box000\nbox001\n")
+    report = import_released(root, tmp_path / "data" / "sn8")
+    assert report["objects"] == 2 and report["skipped"] == []
+    ds = DataSet(tmp_path / "data" / "sn8")
+    assert np.allclose(_pybullet_aabb(ds.urdf("box000")), authored, atol=1e-9)
+    assert np.allclose(authored[1] - authored[0], (0.05, 0.04, 0.06), atol=0.01)  # the box
+    assert (ds.root / "urdf" / "box000" / "mesh0.obj").is_file() and ds.mesh("box000").is_file()
+
+    outside = tmp_path / "elsewhere.obj"
+    box().export(outside)
+    text = AUTHORS_URDF.format(shape="box001", mesh="../../elsewhere.obj")
+    (root / "urdf" / "box001.urdf").write_text(text)
+    report = import_released(root, tmp_path / "data" / "out")
+    assert [s["id"] for s in report["skipped"]] == ["box001"]
+    reason = report["skipped"][0]["reason"]
+    assert "box001.urdf: mesh '../../elsewhere.obj' is outside the released folder" in reason
+
+
+def _annotations(root: Path, shape: str, rng: np.random.Generator, n: int = 30) -> None:
+    """Placeholder candidates (replaced by the generator's in the orientation fixture)."""
+    cand = root / "annotations" / "candidate"
+    cand.mkdir(parents=True, exist_ok=True)
+    contacts = rng.uniform(-0.03, 0.03, (n, 2, 3)) + [0, 0, 0.03]
+    np.save(cand / f"{shape}_contact.npy", contacts)
+    np.save(cand / f"{shape}_cos.npy", rng.uniform(0, 1, n))
+    (root / "annotations" / "simulateResult").mkdir(parents=True, exist_ok=True)
+    np.save(root / "annotations" / "simulateResult" / f"{shape}.npy", rng.uniform(size=n) < 0.5)
