@@ -76,7 +76,7 @@ def test_back_projection_matches_a_hand_built_camera():
             [(col - K_up[0, 2]) * 0.5 / K_up[0, 0], -(row - K_up[1, 2]) * 0.5 / K_up[1, 1], -0.5]
         )
         assert np.abs(rotation(QUAT) @ cam + position - p).max() < 1e-6
-    # OpenCV's INTER_NEAREST: source index floor(x * W / size)
+    # OpenCV's INTER_NEAREST: source index floor(x * (1 / (size / W)))
     grid = np.arange(12.0).reshape(3, 4)
     assert nearest_resize(grid, 2).tolist() == [[0.0, 2.0], [4.0, 6.0]]
 

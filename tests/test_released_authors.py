@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 import pybullet as pb
+import pytest
 import trimesh
 
 from l2g.data.dataset import DataSet
-from l2g.data.released import CAMERA_DTYPE, FAR, import_released
+from l2g.data.released import AUTHORS_SIZE, CAMERA_DTYPE, FAR, import_released, nearest_resize
 from l2g.data.render import Intrinsics, Renderer, look_at_poses
 from l2g.grasp import matrix_to_quat_wxyz
 
@@ -126,3 +127,27 @@ def _annotations(root: Path, shape: str, rng: np.random.Generator, n: int = 30) 
     np.save(cand / f"{shape}_cos.npy", rng.uniform(0, 1, n))
     (root / "annotations" / "simulateResult").mkdir(parents=True, exist_ok=True)
     np.save(root / "annotations" / "simulateResult" / f"{shape}.npy", rng.uniform(size=n) < 0.5)
+
+
+# ------------------------------------------------------------------------ depth resize
+
+
+def test_the_resize_is_opencv_nearest_for_every_side():
+    """Point 7: cv2.resize(..., INTER_NEAREST) picks source pixel floor(x * (1 / (224 / W))),
+    checked against OpenCV itself for every side 16..2048 (columns and rows)."""
+    cv2 = pytest.importorskip("cv2")
+    for side in range(16, 2049):
+        line = np.arange(side, dtype=np.float32)
+        nearest = cv2.INTER_NEAREST
+        want = cv2.resize(np.stack([line, line]), (AUTHORS_SIZE, 2), interpolation=nearest)
+        assert np.array_equal(nearest_resize(line[None], AUTHORS_SIZE)[0], want[0]), side
+        rows = cv2.resize(np.stack([line, line], axis=1), (2, AUTHORS_SIZE), interpolation=nearest)
+        assert np.array_equal(nearest_resize(line[:, None], AUTHORS_SIZE)[:, 0], rows[:, 0]), side
+
+
+def test_the_resize_picks_opencvs_pixel_where_x_w_over_224_does_not():
+    """The hand case: at W = 800, destination column 35 takes source column 124 in OpenCV
+    (35 * (1 / 0.28) = 124.99999999999999), not 125 (35 * (800 / 224) = 125.0)."""
+    line = np.arange(800, dtype=np.float32)[None]
+    assert nearest_resize(line, AUTHORS_SIZE)[0, 35] == 124.0
+    assert np.floor(35 * (800 / 224)) == 125.0

@@ -17,7 +17,7 @@ The layout, per shape id:
 
 Depth is back-projected as the authors' loader does (dataset/sample_grasp_dataset.py and
 depth2points.py of antoalli/L2G): the depth map resized to 224 x 224 by nearest neighbour
-(OpenCV's INTER_NEAREST: source pixel floor(x W / 224)), the intrinsics scaled with it,
+(OpenCV's INTER_NEAREST: source pixel floor(x (1 / (224 / W)))), the intrinsics scaled,
 pixel (x, y, d) -> ((x - cx) d / fx, -(y - cy) d / fy, -d), through the camera pose to the
 world; NaN coordinates and those beyond 100 m set to 0; points at or below 2 mm dropped
 (the table). `resolution=0` keeps the depth map's own size (the round trip of a set
@@ -92,11 +92,14 @@ def write_exr_depth(path: Path, depth: np.ndarray) -> None:
 
 
 def nearest_resize(depth: np.ndarray, size: int) -> np.ndarray:
-    """OpenCV's INTER_NEAREST to (size, size): destination pixel x takes source column
-    min(floor(x W / size), W - 1), and the same for rows."""
+    """OpenCV's INTER_NEAREST to (size, size), as cv2.resize computes it: destination pixel x
+    takes source column min(floor(x * (1 / (size / W))), W - 1) in double precision, and the
+    same for rows. floor(x * (W / size)) differs from it for 123 of the sides 16..2048, 800
+    among them (at 7 of its 224 columns)."""
     h, w = depth.shape
-    cols = np.minimum(np.floor(np.arange(size) * (w / size)).astype(int), w - 1)
-    rows = np.minimum(np.floor(np.arange(size) * (h / size)).astype(int), h - 1)
+    x = np.arange(size, dtype=np.float64)
+    cols = np.minimum(np.floor(x * (1.0 / (size / w))).astype(np.int64), w - 1)
+    rows = np.minimum(np.floor(x * (1.0 / (size / h))).astype(np.int64), h - 1)
     return depth[np.ix_(rows, cols)]
 
 
