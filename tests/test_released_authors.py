@@ -14,7 +14,14 @@ import pytest
 import trimesh
 
 from l2g.data.dataset import DataSet
-from l2g.data.released import AUTHORS_SIZE, CAMERA_DTYPE, FAR, import_released, nearest_resize
+from l2g.data.released import (
+    AUTHORS_SIZE,
+    CAMERA_DTYPE,
+    FAR,
+    export_released,
+    import_released,
+    nearest_resize,
+)
 from l2g.data.render import Intrinsics, Renderer, look_at_poses
 from l2g.grasp import matrix_to_quat_wxyz
 
@@ -151,3 +158,27 @@ def test_the_resize_picks_opencvs_pixel_where_x_w_over_224_does_not():
     line = np.arange(800, dtype=np.float32)[None]
     assert nearest_resize(line, AUTHORS_SIZE)[0, 35] == 124.0
     assert np.floor(35 * (800 / 224)) == 125.0
+
+
+# ---------------------------------------------------------------------------- split lists
+
+
+def test_split_lists_are_read_in_both_forms_and_written_with_bare_ids(tmp_path: Path):
+    """Point 5: GPNet's lists and the evaluator's test_set.csv hold bare ids (the evaluator
+    takes csv.reader's row[0], never splitting on '.'); others write "<id>.obj"."""
+    import csv
+
+    root = tmp_path / "rel"
+    for shape in ("box000", "box001", "box002"):
+        authors_urdf(root, shape, box())
+        authors_views(root, shape, box())
+        _annotations(root, shape, np.random.default_rng(1))
+    (root / "train_set.csv").write_text("box000.obj\nbox002\n")
+    (root / "test_set.csv").write_text("box001\n")
+    report = import_released(root, tmp_path / "data" / "sn8", val_share=0.5)
+    assert report["splits"] == {"train": 1, "val": 1, "test": 1}
+    export_released(tmp_path / "data" / "sn8", tmp_path / "out")
+    lists = {s: (tmp_path / "out" / f"{s}_set.csv").read_text() for s in ("train", "val", "test")}
+    assert lists == {"train": "box002\n", "val": "box000\n", "test": "box001\n"}
+    with open(tmp_path / "out" / "test_set.csv") as f:  # the evaluator's read_test_shapes
+        assert [row[0] for row in csv.reader(f, delimiter=",")] == ["box001"]

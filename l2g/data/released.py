@@ -3,7 +3,9 @@ the suite's data set format, and a set of the suite written in it (REFERENCE.md,
 layout").
 
 The layout, per shape id:
-  <split>_set.csv                      one "<id>.<ext>" per line (train, test, train_half, ...)
+  <split>_set.csv                      one id per line (train, test, train_half, ...): bare
+                                       in GPNet's lists, read whole by the evaluator;
+                                       "<id>.obj" in others, read to the first '.'
   images/<id>/CameraInfo.npy           structured: id b"view<v>", position (3,), orientation
                                        (4,) wxyz, calibration_matrix (9,), camera to world
   images/<id>/render<v>Depth0001.exr   depth in the R channel; no return: a huge depth
@@ -185,7 +187,8 @@ def depth_map(
 
 
 def _split_lists(root: Path) -> dict[str, str]:
-    """id -> split from the <split>_set.csv files (train and test; val if written here)."""
+    """id -> split from the <split>_set.csv files (train and test; val if written here):
+    bare ids or "<id>.<ext>", read to the first '.' as the authors' loaders do."""
     splits: dict[str, str] = {}
     for name in ("train", "val", "test"):
         path = root / f"{name}_set.csv"
@@ -434,7 +437,7 @@ def export_released(root: Path, path: Path) -> dict[str, Any]:
             _save(cand / f"{shape}_{suffix}.npy", array)  # fmt: skip
         _save(path / "annotations" / "simulateResult" / f"{shape}.npy", g["success"])
         _export_urdf(ds, shape, path / "urdf")
-        lists[obj["split"]].append(f"{shape}.obj")
+        lists[obj["split"]].append(shape)  # bare ids, as GPNet's lists and the evaluator
     for split, shapes in lists.items():
         if shapes:
             with atomic_path(path / f"{split}_set.csv", ".csv") as tmp:
