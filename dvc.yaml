@@ -75,6 +75,7 @@ stages:
       deps:
         - stages/import_released.py
         - l2g/data/released.py
+        - l2g/data/released_grasps.py
         - l2g/pipeline/common.py
         - l2g/pipeline/data.py
         - ${item.path}

@@ -22,13 +22,13 @@ from l2g.data.released import (
     CAMERA_DTYPE,
     FAR,
     ReleasedError,
-    _grasps,
     _views,
     back_project,
     import_released,
     nearest_resize,
     read_camera_info,
 )
+from l2g.data.released_grasps import read_grasps
 from l2g.data.render import Intrinsics, Renderer, look_at_poses
 from l2g.grasp import contacts_to_pose, quat_wxyz_to_matrix
 
@@ -229,7 +229,7 @@ def test_malformed_shapes_are_skipped_with_their_reason(released, tmp_path: Path
     for shape in ("boxA", "canB", "ghost"):
         try:
             _views(root, shape, 224)
-            _grasps(root, shape)
+            read_grasps(root, shape)
         except ReleasedError as err:
             reasons[shape] = str(err)
     assert "render1Depth0001.exr: not a readable OpenEXR depth map" in reasons["boxA"]

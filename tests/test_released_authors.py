@@ -13,7 +13,7 @@ import pybullet as pb
 import pytest
 import trimesh
 
-from l2g.data.dataset import DataSet
+from l2g.data.dataset import DataSet, read_npz
 from l2g.data.released import (
     AUTHORS_SIZE,
     CAMERA_DTYPE,
@@ -22,8 +22,16 @@ from l2g.data.released import (
     import_released,
     nearest_resize,
 )
+from l2g.data.released_grasps import authors_frame
 from l2g.data.render import Intrinsics, Renderer, look_at_poses
-from l2g.grasp import matrix_to_quat_wxyz
+from l2g.grasp import (
+    canonical_contacts,
+    contacts_to_pose,
+    grasp_frame,
+    matrix_to_quat_wxyz,
+    rotation_angle,
+)
+from l2g.io import write_npz
 
 AUTHORS_URDF = """
 <?xml version="1.0"?>
@@ -182,3 +190,133 @@ def test_split_lists_are_read_in_both_forms_and_written_with_bare_ids(tmp_path: 
     assert lists == {"train": "box002\n", "val": "box000\n", "test": "box001\n"}
     with open(tmp_path / "out" / "test_set.csv") as f:  # the evaluator's read_test_shapes
         assert [row[0] for row in csv.reader(f, delimiter=",")] == ["box001"]
+
+
+# ---------------------------------------------------------------------------- orientation
+
+
+def get_orientation2(contact1: np.ndarray, cos: np.ndarray) -> np.ndarray:
+    """L2G's getOrientation2 (l2g_core/utils/grasp_utils.py), step by step in torch float64:
+    X = c1 - centre, negated unless X_z > 0, normalised; + 0.001 where |X_x X_y| <= 1e-6."""
+    import torch
+    import torch.nn.functional as F
+
+    c1 = torch.from_numpy(contact1[:, 0])
+    centre = torch.from_numpy((contact1[:, 0] + contact1[:, 1]) / 2)
+    cos_t = torch.from_numpy(cos)
+    x = c1 - centre
+    x = x.where(x[:, 2].gt(0)[:, None].expand_as(x), torch.neg(x))
+    x = F.normalize(x, dim=1)
+    x = x.where(torch.abs(x[:, 0] * x[:, 1]).gt(1e-6)[:, None].expand_as(x), x + 0.001)
+    x = F.normalize(x, dim=1)
+    z_axis = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand_as(x)
+    t_y = F.normalize(torch.cross(z_axis, x, dim=1), dim=1)
+    t_z = torch.cross(x, t_y, dim=1)
+    sin = torch.sqrt(1 - cos_t * cos_t)
+    z = F.normalize(cos_t[:, None] * t_y + sin[:, None] * t_z, dim=1)
+    y = F.normalize(torch.cross(z, x, dim=1), dim=1)
+    return torch.stack([x, y, z], dim=1).transpose(-1, -2).numpy()
+
+
+def generator_grasps(rng: np.random.Generator, n: int = 48) -> dict[str, np.ndarray]:
+    """Grasps as GPNet's generator and get_contact_cos.py write them: a pose (centre, q,
+    width) with X running from c1 to c2 (getContactPoint: c1 = centre - w/2 X), the cosine
+    from q by getCosAngle (X flipped only where X_z < 0, GPNet's own guard on X_x), a third
+    of them with an exactly horizontal X (the box and cylinder faces), of either x sign."""
+    x = rng.normal(size=(n, 3))
+    a = rng.uniform(0.2, 1.3, n // 3) * rng.choice([-1, 1], n // 3) + rng.choice([0, np.pi], n // 3)
+    x[: n // 3] = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    up = np.where(x[:, 2:] < 0, -x, x)  # getCosAngle's X
+    t_y = np.cross([0.0, 0.0, 1.0], up)
+    t_y /= np.linalg.norm(t_y, axis=1, keepdims=True)
+    pitch = rng.uniform(0.05, np.pi - 0.05, n)
+    z = np.cos(pitch)[:, None] * t_y + np.sin(pitch)[:, None] * np.cross(up, t_y)
+    rot = np.stack([x, np.cross(z, x), z], axis=-1)
+    centres = rng.uniform(-0.02, 0.02, (n, 3)) + [0, 0, 0.03]
+    widths = rng.uniform(0.02, 0.08, n)
+    contacts = np.stack([centres - widths[:, None] / 2 * x, centres + widths[:, None] / 2 * x], 1)
+    guard = np.abs(up[:, 0] * up[:, 1]) < 1e-6
+    gx = np.where(guard[:, None], up + [0.001, 0, 0], up)
+    ty = -np.cross(gx / np.linalg.norm(gx, axis=1, keepdims=True), [0.0, 0.0, 1.0])
+    cos = np.clip(np.sum(z * ty / np.linalg.norm(ty, axis=1, keepdims=True), axis=1), -1, 1)
+    success = rng.uniform(size=n) < 0.5
+    return {"centres": centres, "q": matrix_to_quat_wxyz(rot), "widths": widths,
+            "contacts": contacts, "cos": cos, "z": z, "success": success}  # fmt: skip
+
+
+def write_candidates(root: Path, shape: str, g: dict, offset: bool, folder: str = "candidate"):
+    """annotations/<folder>/<shape>_{c,q,d,contact,cos}.npy and simulateResult/<shape>.npy;
+    _c with the simulator's +15 mm along Z (the generator's) or without (get_contact_cos)."""
+    cand = root / "annotations" / folder
+    cand.mkdir(parents=True, exist_ok=True)
+    centres = g["centres"] + (0.015 * g["z"] if offset else 0.0)
+    for suffix, array in (("c", centres), ("q", g["q"]), ("d", g["widths"]),
+                          ("contact", g["contacts"]), ("cos", g["cos"])):  # fmt: skip
+        np.save(cand / f"{shape}_{suffix}.npy", array)
+    (root / "annotations" / "simulateResult").mkdir(parents=True, exist_ok=True)
+    np.save(root / "annotations" / "simulateResult" / f"{shape}.npy", g["success"])
+
+
+def test_authors_frame_is_get_orientation2_horizontal_axes_and_guard_included():
+    rng = np.random.default_rng(3)
+    contacts = rng.normal(size=(64, 2, 3))
+    contacts[:16, 1, 2] = contacts[:16, 0, 2]  # exactly horizontal: X = c2 - c1
+    contacts[16:24, 1, :2] = contacts[16:24, 0, :2]  # vertical: the guard
+    contacts[24:28, 1, 1] = contacts[24:28, 0, 1]  # along x: the guard too
+    cos = rng.uniform(-1, 1, 64)
+    assert np.abs(authors_frame(contacts, cos) - get_orientation2(contacts, cos)).max() < 1e-12
+    x = authors_frame(contacts[:16], cos[:16])[:, :, 0]
+    towards_c2 = contacts[:16, 1] - contacts[:16, 0]
+    assert (np.sum(x * towards_c2, axis=1) > 0).all()
+
+
+def test_the_generators_grasps_import_as_their_released_poses(tmp_path: Path):
+    """Point 2: the imported quaternions are getOrientation2 of the files' (c1, c2, cos)
+    and equal the released _q up to the finger swap, the horizontal axes of either x sign
+    included; the suite's own frame of what it stored is the same grasp."""
+    root = tmp_path / "rel"
+    g = generator_grasps(np.random.default_rng(4))
+    authors_urdf(root, "box000", box())
+    authors_views(root, "box000", box())
+    write_candidates(root, "box000", g, offset=True)
+    (root / "test_set.csv").write_text("box000\n")
+    report = import_released(root, tmp_path / "data" / "sn8")
+    assert report["q_check"]["shapes"] == 1 and report["q_check"]["grasps_over_tol"] == 0
+    assert report["q_check"]["max_deg"] < 1e-6
+    got = read_npz(DataSet(tmp_path / "data" / "sn8").grasps("box000"))
+    want = matrix_to_quat_wxyz(get_orientation2(g["contacts"], g["cos"]))
+    assert np.abs(np.abs(np.sum(got["quats_wxyz"] * want, axis=1)) - 1).max() < 1e-12
+    assert np.degrees(rotation_angle(got["quats_wxyz"], g["q"])).max() < 1e-6
+    horizontal = slice(0, 16)
+    assert (g["contacts"][horizontal, 0, 2] == g["contacts"][horizontal, 1, 2]).all()
+    assert (g["contacts"][horizontal, 0, 0] > g["contacts"][horizontal, 1, 0]).any()
+    _, suite_q, _ = contacts_to_pose(got["contacts"], got["cos"])
+    assert np.degrees(rotation_angle(suite_q, g["q"])).max() < 1e-6
+    assert np.allclose(got["centres"], g["centres"], atol=1e-12)
+    assert np.allclose(got["widths"], g["widths"], atol=1e-12)
+
+
+def test_the_export_writes_what_get_orientation2_reads_as_the_sets_poses(tmp_path: Path):
+    """On export the contacts are ordered so that getOrientation2 of (c1, c2, cos) is the
+    set's own pose (no finger swap), and _q is that pose, horizontal axes included."""
+    root = tmp_path / "rel"
+    g = generator_grasps(np.random.default_rng(5))
+    authors_urdf(root, "box000", box())
+    authors_views(root, "box000", box())
+    write_candidates(root, "box000", g, offset=True)
+    (root / "test_set.csv").write_text("box000\n")
+    import_released(root, tmp_path / "data" / "sn8")
+    ds = DataSet(tmp_path / "data" / "sn8")
+    mine = read_npz(ds.grasps("box000"))
+    canon = canonical_contacts(mine["contacts"])  # a suite set: canonical order and cos
+    write_npz(ds.grasps("box000"), **{**mine, "contacts": canon,
+              "quats_wxyz": contacts_to_pose(canon, mine["cos"])[1]})  # fmt: skip
+    export_released(ds.root, tmp_path / "out")
+    cand = tmp_path / "out" / "annotations" / "candidate"
+    contacts, cos = np.load(cand / "box000_contact.npy"), np.load(cand / "box000_cos.npy")
+    frame = get_orientation2(contacts, cos)
+    suite = grasp_frame(canon, mine["cos"])
+    assert np.abs(frame - suite).max() < 1e-9
+    q = np.load(cand / "box000_q.npy")
+    assert np.abs(np.abs(np.sum(q * matrix_to_quat_wxyz(frame), axis=1)) - 1).max() < 1e-12

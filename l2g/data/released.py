@@ -25,9 +25,8 @@ world; NaN coordinates and those beyond 100 m set to 0; points at or below 2 mm 
 (the table). `resolution=0` keeps the depth map's own size (the round trip of a set
 exported here is then lossless to float32 precision).
 
-A grasp is (contacts, cos) in both formats; the suite's centres, quaternions and widths are
-computed from them (`l2g.grasp.contacts_to_pose`), and the released centres, less their
-15 mm offset, are compared with those as a check (reported, never used). The release has
+A grasp is (contacts, cos) in both formats, its orientation L2G's getOrientation2 of them,
+and the released _q compared with it (l2g/data/released_grasps.py). The release has
 no validation split: `val_share` of each training list (every k-th id) becomes one.
 """
 
@@ -44,11 +43,11 @@ from typing import Any
 import numpy as np
 
 from l2g.data.dataset import DataSet, read_npz, view_points
-from l2g.grasp import contacts_to_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from l2g.data.released_grasps import Q_TOL_DEG, ReleasedError, read_grasps, write_grasps
+from l2g.grasp import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from l2g.io import atomic_path, write_npz
 
 AUTHORS_SIZE = 224  # the authors' loader resizes every depth map to 224 x 224
-Z_OFFSET = 0.015  # m: the released centres sit this far along the gripper's +Z
 FAR = 1.0e10  # depth written where a ray hits nothing (> 100 m: the loader zeroes it)
 SHELF = 0.002  # m: the loader keeps points above this height
 CAMERA_DTYPE = np.dtype(
@@ -60,10 +59,6 @@ CAMERA_DTYPE = np.dtype(
     ]  # fmt: skip
 )
 VIEW = re.compile(rb"view(\d+)")
-
-
-class ReleasedError(ValueError):
-    """A released folder or file that cannot be read; the message names it."""
 
 
 # ------------------------------------------------------------------------ depth and views
@@ -285,56 +280,6 @@ def _views(root: Path, shape: str, resolution: int) -> dict[str, np.ndarray]:
     }
 
 
-def _grasps(root: Path, shape: str, optional: bool = False) -> tuple[dict[str, np.ndarray], float]:
-    """The grasps file of one shape and the largest distance (m) between a released centre,
-    less its 15 mm offset, and the centre computed here (NaN without released centres).
-    optional: a shape with no annotation file at all gets an empty grasps file (YCB-76 is
-    annotated only on its YCB-8 subset; the rest is scored in simulation alone)."""
-    cand = root / "annotations" / "candidate"
-    contact_path, cos_path = cand / f"{shape}_contact.npy", cand / f"{shape}_cos.npy"
-    label_path = root / "annotations" / "simulateResult" / f"{shape}.npy"
-    if optional and not any(p.exists() for p in (contact_path, cos_path, label_path)):
-        empty = {
-            "contacts": np.zeros((0, 2, 3)), "cos": np.zeros(0), "centres": np.zeros((0, 3)),
-            "quats_wxyz": np.zeros((0, 4)), "widths": np.zeros(0),
-            "success": np.zeros(0, dtype=bool), "outcome": np.zeros(0, dtype=np.int8),
-        }  # fmt: skip
-        return empty, float("nan")
-    try:
-        contacts = np.load(contact_path, allow_pickle=False).astype(np.float64)
-        cos = np.load(cos_path, allow_pickle=False).astype(np.float64).reshape(-1)
-        success = np.load(label_path, allow_pickle=False).astype(bool).reshape(-1)
-    except FileNotFoundError as err:
-        raise ReleasedError(f"{err.filename}: missing") from None
-    if (
-        contacts.ndim != 3
-        or contacts.shape[1:] != (2, 3)
-        or not (len(contacts) == len(cos) == len(success))
-    ):
-        raise ReleasedError(
-            f"{cand / shape}_contact.npy: {contacts.shape} contacts, {cos.shape} cos and "
-            f"{success.shape} labels do not describe one list of grasps"
-        )
-    centres, quats, widths = contacts_to_pose(contacts, cos)
-    offset_error = float("nan")
-    if (cand / f"{shape}_c.npy").is_file() and (cand / f"{shape}_q.npy").is_file():
-        c = np.load(cand / f"{shape}_c.npy", allow_pickle=False).astype(np.float64)
-        q = np.load(cand / f"{shape}_q.npy", allow_pickle=False).astype(np.float64)
-        if c.shape == centres.shape and q.shape == quats.shape and len(c):
-            z = quat_wxyz_to_matrix(q / np.linalg.norm(q, axis=1, keepdims=True))[:, :, 2]
-            offset_error = float(np.linalg.norm(c - Z_OFFSET * z - centres, axis=1).max())
-    arrays = {
-        "contacts": contacts,
-        "cos": cos,
-        "centres": centres,
-        "quats_wxyz": quats,
-        "widths": widths,
-        "success": success,
-        "outcome": np.where(success, 0, 2).astype(np.int8),  # failures: cause not released
-    }
-    return arrays, offset_error
-
-
 def import_released(
     path: Path,
     root: Path,
@@ -356,14 +301,14 @@ def import_released(
         step = max(2, round(1 / val_share))
         for shape in train[::step]:
             splits[shape] = "val"
-    objects, skipped, offset_errors = [], [], []
+    objects, skipped, offset_errors, q_checks = [], [], [], {}
     for shape in sorted(splits):
         try:
             urdf = path / "urdf" / f"{shape}.urdf"
             if not urdf.is_file():
                 raise ReleasedError(f"{urdf}: missing")
             views = _views(path, shape, resolution)
-            grasps, offset_error = _grasps(path, shape, optional=test_only)
+            grasps, checks = read_grasps(path, shape, optional=test_only)
             mesh = _copy_urdf(urdf, path, ds.root, shape)
         except ReleasedError as err:
             skipped.append({"id": shape, "source": shape, "reason": str(err)})
@@ -373,7 +318,9 @@ def import_released(
         if mesh.suffix == ".obj":
             ds.mesh(shape).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(mesh, ds.mesh(shape))
-        offset_errors.append(offset_error)
+        offset_errors.append(checks["centre_error"])
+        if checks["q_check"] is not None:
+            q_checks[shape] = checks["q_check"]
         objects.append({
             "id": shape, "category": "released", "split": splits[shape], "source": str(path),
             "files": {"mesh": f"meshes/{shape}.obj", "urdf": f"urdf/{shape}.urdf"},
@@ -398,6 +345,13 @@ def import_released(
         "splits": {s: sum(o["split"] == s for o in objects) for s in ("train", "val", "test")},
         "skipped": skipped,
         "centre_check_mm": 1000.0 * max(finite) if finite else None,
+        "q_check": {
+            "shapes": len(q_checks),
+            "max_deg": max((c[0] for c in q_checks.values()), default=None),
+            "grasps_over_tol": sum(c[1] for c in q_checks.values()),
+            "tol_deg": Q_TOL_DEG,
+            "per_shape_max_deg": {k: round(c[0], 6) for k, c in sorted(q_checks.items())},
+        },
     }
 
 
@@ -423,19 +377,8 @@ def export_released(root: Path, path: Path) -> dict[str, Any]:
             write_exr_depth(folder / f"render{v}Depth0001.exr", depth)
         with atomic_path(folder / "CameraInfo.npy", ".npy") as tmp:
             np.save(tmp, camera_info(views["camera_poses"], views["K"]))
-        g = read_npz(ds.grasps(shape), ("contacts", "cos", "centres", "quats_wxyz", "widths",
-                                         "success"))  # fmt: skip
-        z = quat_wxyz_to_matrix(g["quats_wxyz"])[:, :, 2] if len(g["success"]) else np.zeros((0, 3))
-        cand = path / "annotations" / "candidate"
-        for suffix, array in (
-            ("c", g["centres"] + Z_OFFSET * z),
-            ("q", g["quats_wxyz"]),
-            ("d", g["widths"]),
-            ("contact", g["contacts"]),
-            ("cos", g["cos"]),
-        ):
-            _save(cand / f"{shape}_{suffix}.npy", array)  # fmt: skip
-        _save(path / "annotations" / "simulateResult" / f"{shape}.npy", g["success"])
+        g = read_npz(ds.grasps(shape), ("contacts", "cos", "success"))
+        write_grasps(path, shape, g)
         _export_urdf(ds, shape, path / "urdf")
         lists[obj["split"]].append(shape)  # bare ids, as GPNet's lists and the evaluator
     for split, shapes in lists.items():
@@ -444,12 +387,6 @@ def export_released(root: Path, path: Path) -> dict[str, Any]:
                 tmp.write_text("".join(f"{s}\n" for s in shapes))
     return {"set": ds.name, "objects": len(objects), "path": str(path),
             "splits": {s: len(v) for s, v in lists.items()}}  # fmt: skip
-
-
-def _save(path: Path, array: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path, ".npy") as tmp:
-        np.save(tmp, array)
 
 
 def _export_urdf(ds: DataSet, shape: str, folder: Path) -> None:

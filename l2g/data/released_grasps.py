@@ -1,0 +1,186 @@
+"""The released annotations read and written as the authors' code has them (REFERENCE.md,
+"Released layout"; l2g/data/released.py is the rest of the layout).
+
+A released grasp is (c1, c2, cos). Its orientation is L2G's getOrientation2
+(l2g_core/utils/grasp_utils.py of antoalli/L2G): X = c1 - centre, centre = (c1 + c2) / 2,
+kept when its z component is > 0 and negated otherwise, so an exactly horizontal X points from
+c1 to c2 (GPNet's getCosAngle measured the cosine against that X: its generator's X axis runs
+from c1 to c2 and is flipped only when its z is < 0); then the 0.001 guard, tY, tZ and Z as
+l2g.grasp. The suite's canonical order breaks that tie on the sign of x instead
+(l2g.grasp), so on import the cosine is negated wherever the authors' X is opposite the
+suite's (`to_suite_cos`): the suite's frame of the stored (contacts, cos) is then the
+authors' or its finger swap, the same grasp; the stored quaternions are the authors' own
+frame. On export the contacts are written in the order whose authors' X is the suite's, and
+_q is the authors' frame of what is written, so export -> import -> export keeps every byte.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from l2g.grasp import (
+    canonical_contacts,
+    canonical_order_kept,
+    matrix_to_quat_wxyz,
+    quat_wxyz_to_matrix,
+    rotation_angle,
+)
+from l2g.io import atomic_path
+
+Z_OFFSET = 0.015  # m: the simulator's gripper base sits this far along the gripper's +Z
+Q_TOL_DEG = 1.0  # a released _q this far from the imported frame (finger swap aside) is counted
+_EPS = 1e-12  # torch.nn.functional.normalize's eps
+
+
+class ReleasedError(ValueError):
+    """A released folder or file that cannot be read; the message names it."""
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), _EPS)
+
+
+def authors_kept(contacts: np.ndarray) -> np.ndarray:
+    """(G, 2, 3) -> (G,) bool: getOrientation2 keeps X = c1 - centre (its z > 0)."""
+    c = np.asarray(contacts, dtype=np.float64)
+    centre = (c[:, 0] + c[:, 1]) / 2
+    return (c[:, 0] - centre)[:, 2] > 0
+
+
+def authors_frame(contacts: np.ndarray, cos: np.ndarray) -> np.ndarray:
+    """(G, 2, 3) contacts in the file's order and (G,) cosines -> (G, 3, 3) R = [X Y Z]
+    (columns), as getOrientation2 computes it (in float64; cos clipped to [-1, 1])."""
+    c = np.asarray(contacts, dtype=np.float64)
+    cos = np.clip(np.asarray(cos, dtype=np.float64), -1.0, 1.0)
+    x = c[:, 0] - (c[:, 0] + c[:, 1]) / 2
+    x = _unit(np.where(authors_kept(c)[:, None], x, -x))
+    guard = np.abs(x[:, 0] * x[:, 1]) <= 1e-6  # getUniqueGripperX2: not > 1e-6
+    x = _unit(np.where(guard[:, None], x + 0.001, x))
+    t_y = _unit(np.cross(np.array([0.0, 0.0, 1.0]), x))
+    t_z = np.cross(x, t_y)
+    z = _unit(cos[:, None] * t_y + np.sqrt(1.0 - cos * cos)[:, None] * t_z)
+    y = _unit(np.cross(z, x))
+    return np.stack([x, y, z], axis=-1)
+
+
+def to_suite_cos(contacts: np.ndarray, cos: np.ndarray) -> np.ndarray:
+    """The file's cosines (relative to the authors' X of `contacts` as ordered) -> the suite's
+    (relative to its canonical X), and back: negated where the two X are opposite."""
+    agree = authors_kept(contacts) == canonical_order_kept(contacts)
+    return np.where(agree, cos, -np.asarray(cos, dtype=np.float64))
+
+
+def authors_order(contacts: np.ndarray) -> np.ndarray:
+    """(G, 2, 3) any order -> the order to write: the canonical pair, swapped where the
+    authors' rule would negate its X (an exactly horizontal closing axis)."""
+    canon = canonical_contacts(contacts)
+    return np.where(authors_kept(canon)[:, None, None], canon, canon[:, ::-1])
+
+
+def quat_check(quats: np.ndarray, released: np.ndarray) -> tuple[float, int]:
+    """The largest angle (degrees) between the imported quaternions and the released _q,
+    the finger swap taken as the same grasp, and how many are over Q_TOL_DEG."""
+    if not len(quats):
+        return 0.0, 0
+    angle = np.degrees(rotation_angle(quats, released, symmetric=True))
+    return float(angle.max()), int((angle > Q_TOL_DEG).sum())
+
+
+def _load(path: Path) -> np.ndarray:
+    try:
+        return np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise ReleasedError(f"{path}: missing") from None
+    except Exception as err:
+        raise ReleasedError(f"{path}: not a numpy array ({err})") from None
+
+
+def _empty() -> dict[str, np.ndarray]:
+    return {
+        "contacts": np.zeros((0, 2, 3)), "cos": np.zeros(0), "centres": np.zeros((0, 3)),
+        "quats_wxyz": np.zeros((0, 4)), "widths": np.zeros(0),
+        "success": np.zeros(0, dtype=bool), "outcome": np.zeros(0, dtype=np.int8),
+    }  # fmt: skip
+
+
+def read_grasps(
+    root: Path, shape: str, optional: bool = False
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The suite's grasps file of one shape and what was checked: the largest distance (m)
+    between a released centre, less its 15 mm offset, and the centre of its contacts
+    (NaN without released centres), and the _q check (`quat_check`; None without _q).
+    optional: a shape with no annotation file at all gets an empty grasps file (YCB-76 is
+    annotated only on its YCB-8 subset; the rest is scored in simulation alone)."""
+    cand = root / "annotations" / "candidate"
+    contact_path, cos_path = cand / f"{shape}_contact.npy", cand / f"{shape}_cos.npy"
+    label_path = root / "annotations" / "simulateResult" / f"{shape}.npy"
+    if optional and not any(p.exists() for p in (contact_path, cos_path, label_path)):
+        return _empty(), {"centre_error": float("nan"), "q_check": None}
+    contacts = _load(contact_path).astype(np.float64)
+    cos = _load(cos_path).astype(np.float64).reshape(-1)
+    success = _load(label_path).astype(bool).reshape(-1)
+    if (
+        contacts.ndim != 3
+        or contacts.shape[1:] != (2, 3)
+        or not (len(contacts) == len(cos) == len(success))
+    ):
+        raise ReleasedError(
+            f"{contact_path}: {contacts.shape} contacts, {cos.shape} cos and "
+            f"{success.shape} labels do not describe one list of grasps"
+        )
+    rotations = authors_frame(contacts, cos)
+    quats = matrix_to_quat_wxyz(rotations)
+    centres = (contacts[:, 0] + contacts[:, 1]) / 2
+    checks: dict[str, Any] = {"centre_error": float("nan"), "q_check": None}
+    q_path, c_path = cand / f"{shape}_q.npy", cand / f"{shape}_c.npy"
+    if q_path.is_file():
+        q = _load(q_path).astype(np.float64)
+        if q.shape != quats.shape:
+            raise ReleasedError(f"{q_path}: shape {q.shape}, expected {quats.shape}")
+        checks["q_check"] = quat_check(quats, q)
+        if c_path.is_file():
+            c = _load(c_path).astype(np.float64)
+            if c.shape == centres.shape and len(c):
+                z = quat_wxyz_to_matrix(q)[:, :, 2]
+                error = np.linalg.norm(c - Z_OFFSET * z - centres, axis=1).max()
+                checks["centre_error"] = float(error)
+    arrays = {
+        "contacts": contacts,
+        "cos": to_suite_cos(contacts, cos),
+        "centres": centres,
+        "quats_wxyz": quats,
+        "widths": np.linalg.norm(contacts[:, 0] - contacts[:, 1], axis=1),
+        "success": success,
+        "outcome": np.where(success, 0, 2).astype(np.int8),  # failures: cause not released
+    }
+    return arrays, checks
+
+
+def write_grasps(path: Path, shape: str, grasps: dict[str, np.ndarray]) -> None:
+    """One shape's annotations under `path` (the released folder) as the authors' tools read
+    them: contacts in `authors_order`, cos relative to that order's authors' X, _q its
+    authors' frame, _c the contacts' centre with the +15 mm offset, _d the widths; the
+    labels in simulateResult/."""
+    contacts = authors_order(grasps["contacts"]).reshape(-1, 2, 3)
+    cos = to_suite_cos(contacts, np.asarray(grasps["cos"], dtype=np.float64).reshape(-1))
+    quats = matrix_to_quat_wxyz(authors_frame(contacts, cos)).reshape(-1, 4)
+    cand = path / "annotations" / "candidate"
+    z = quat_wxyz_to_matrix(quats)[:, :, 2]
+    for suffix, array in (
+        ("c", (contacts[:, 0] + contacts[:, 1]) / 2 + Z_OFFSET * z),
+        ("q", quats),
+        ("d", np.linalg.norm(contacts[:, 0] - contacts[:, 1], axis=1)),
+        ("contact", contacts),
+        ("cos", cos),
+    ):
+        _save(cand / f"{shape}_{suffix}.npy", array)
+    _save(path / "annotations" / "simulateResult" / f"{shape}.npy", grasps["success"])
+
+
+def _save(path: Path, array: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, ".npy") as tmp:
+        np.save(tmp, array)
