@@ -283,16 +283,16 @@ def test_the_generators_grasps_import_as_their_released_poses(tmp_path: Path):
     (root / "test_set.csv").write_text("box000\n")
     report = import_released(root, tmp_path / "data" / "sn8")
     assert report["q_check"]["shapes"] == 1 and report["q_check"]["grasps_over_tol"] == 0
-    assert report["q_check"]["max_deg"] < 1e-6
+    assert report["q_check"]["max_deg"] < 1e-4  # arccos near 1: ~1e-6 deg of noise
     got = read_npz(DataSet(tmp_path / "data" / "sn8").grasps("box000"))
     want = matrix_to_quat_wxyz(get_orientation2(g["contacts"], g["cos"]))
     assert np.abs(np.abs(np.sum(got["quats_wxyz"] * want, axis=1)) - 1).max() < 1e-12
-    assert np.degrees(rotation_angle(got["quats_wxyz"], g["q"])).max() < 1e-6
+    assert np.degrees(rotation_angle(got["quats_wxyz"], g["q"])).max() < 1e-4
     horizontal = slice(0, 16)
     assert (g["contacts"][horizontal, 0, 2] == g["contacts"][horizontal, 1, 2]).all()
     assert (g["contacts"][horizontal, 0, 0] > g["contacts"][horizontal, 1, 0]).any()
     _, suite_q, _ = contacts_to_pose(got["contacts"], got["cos"])
-    assert np.degrees(rotation_angle(suite_q, g["q"])).max() < 1e-6
+    assert np.degrees(rotation_angle(suite_q, g["q"])).max() < 1e-4
     assert np.allclose(got["centres"], g["centres"], atol=1e-12)
     assert np.allclose(got["widths"], g["widths"], atol=1e-12)
 
@@ -320,3 +320,40 @@ def test_the_export_writes_what_get_orientation2_reads_as_the_sets_poses(tmp_pat
     assert np.abs(frame - suite).max() < 1e-9
     q = np.load(cand / "box000_q.npy")
     assert np.abs(np.abs(np.sum(q * matrix_to_quat_wxyz(frame), axis=1)) - 1).max() < 1e-12
+
+
+# ------------------------------------------------------------------ corrected annotations
+
+
+def test_gpnets_corrected_annotations_are_preferred_and_reported(tmp_path: Path):
+    """Point 3: where annotations/candidate_contact_v2/ holds a shape's contacts and
+    cosines (GPNet's training loader reads _c, _contact and _cos there, _q and _d from
+    candidate/), they are read; candidate/ elsewhere. Each shape's choice is in the
+    manifest and the counts in the report. The export writes both folders."""
+    root = tmp_path / "rel"
+    rng = np.random.default_rng(6)
+    right, plain = generator_grasps(rng), generator_grasps(rng)
+    wrong = {**right, "contacts": right["contacts"] + 0.015 * right["z"][:, None]}
+    for shape, g in (("box000", wrong), ("box001", plain)):
+        authors_urdf(root, shape, box())
+        authors_views(root, shape, box())
+        write_candidates(root, shape, g, offset=True)
+    write_candidates(root, "box000", right, offset=False, folder="candidate_contact_v2")
+    for suffix in ("q", "d"):  # GPNet's corrected folder has no _q or _d
+        (root / "annotations" / "candidate_contact_v2" / f"box000_{suffix}.npy").unlink()
+    (root / "test_set.csv").write_text("box000\nbox001\n")
+    report = import_released(root, tmp_path / "data" / "sn8")
+    assert report["annotations"] == {"candidate": 1, "candidate_contact_v2": 1}
+    ds = DataSet(tmp_path / "data" / "sn8")
+    assert {o["id"]: o["annotations"] for o in ds.objects()} == {
+        "box000": "candidate_contact_v2", "box001": "candidate"
+    }  # fmt: skip
+    for shape, g in (("box000", right), ("box001", plain)):
+        got = read_npz(ds.grasps(shape))
+        assert np.array_equal(got["contacts"], g["contacts"]), shape
+        assert np.degrees(rotation_angle(got["quats_wxyz"], g["q"])).max() < 1e-4
+    export_released(ds.root, tmp_path / "out")
+    for suffix in ("c", "contact", "cos"):
+        a, b = (tmp_path / "out" / "annotations" / f / f"box000_{suffix}.npy"
+                for f in ("candidate", "candidate_contact_v2"))  # fmt: skip
+        assert a.read_bytes() == b.read_bytes()

@@ -13,6 +13,7 @@ The layout, per shape id:
   annotations/candidate/<id>_contact.npy (N, 2, 3), _cos.npy (N,), _c.npy (N, 3) centres
                                        with the simulator's +15 mm along the gripper's Z,
                                        _q.npy (N, 4) wxyz, _d.npy (N,) widths
+  annotations/candidate_contact_v2/    GPNet's corrected _contact, _cos and _c: preferred
   annotations/simulateResult/<id>.npy  (N,) bool
   urdf/<id>.urdf                       with the meshes it names, relative to urdf/ (GPNet:
                                        ../processed/<id>.obj; an empty first line)
@@ -43,7 +44,13 @@ from typing import Any
 import numpy as np
 
 from l2g.data.dataset import DataSet, read_npz, view_points
-from l2g.data.released_grasps import Q_TOL_DEG, ReleasedError, read_grasps, write_grasps
+from l2g.data.released_grasps import (
+    CORRECTED,
+    Q_TOL_DEG,
+    ReleasedError,
+    read_grasps,
+    write_grasps,
+)
 from l2g.grasp import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from l2g.io import atomic_path, write_npz
 
@@ -325,6 +332,7 @@ def import_released(
             "id": shape, "category": "released", "split": splits[shape], "source": str(path),
             "files": {"mesh": f"meshes/{shape}.obj", "urdf": f"urdf/{shape}.urdf"},
             "views": int(len(views["offsets"]) - 1), "candidates": int(len(grasps["success"])),
+            **({"annotations": checks["folder"]} if checks["folder"] else {}),
             **({} if len(grasps["success"]) else {"annotated": False}),  # rule metrics: none
         })  # fmt: skip
     if not objects:
@@ -345,6 +353,9 @@ def import_released(
         "splits": {s: sum(o["split"] == s for o in objects) for s in ("train", "val", "test")},
         "skipped": skipped,
         "centre_check_mm": 1000.0 * max(finite) if finite else None,
+        "annotations": {
+            f: sum(o.get("annotations") == f for o in objects) for f in ("candidate", CORRECTED)
+        },  # fmt: skip
         "q_check": {
             "shapes": len(q_checks),
             "max_deg": max((c[0] for c in q_checks.values()), default=None),

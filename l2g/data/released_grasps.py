@@ -31,6 +31,7 @@ from l2g.grasp import (
 from l2g.io import atomic_path
 
 Z_OFFSET = 0.015  # m: the simulator's gripper base sits this far along the gripper's +Z
+CORRECTED = "candidate_contact_v2"  # GPNet's corrected contacts, cosines and centres
 Q_TOL_DEG = 1.0  # a released _q this far from the imported frame (finger swap aside) is counted
 _EPS = 1e-12  # torch.nn.functional.normalize's eps
 
@@ -106,19 +107,33 @@ def _empty() -> dict[str, np.ndarray]:
     }  # fmt: skip
 
 
+def annotation_folder(root: Path, shape: str) -> Path:
+    """Where a shape's contacts, cosines and centres are read: GPNet's corrected
+    annotations/candidate_contact_v2/ where it holds the shape's contacts and cosines (its
+    training loader, dataset/grasp_dataset.py, reads them there; the release's README says
+    the contacts of candidate/ are wrong), else annotations/candidate/ (L2G's loader and
+    the evaluator read that). _q and _d are always read from candidate/, as GPNet's."""
+    v2 = root / "annotations" / CORRECTED
+    if all((v2 / f"{shape}_{s}.npy").is_file() for s in ("contact", "cos")):
+        return v2
+    return root / "annotations" / "candidate"
+
+
 def read_grasps(
     root: Path, shape: str, optional: bool = False
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """The suite's grasps file of one shape and what was checked: the largest distance (m)
-    between a released centre, less its 15 mm offset, and the centre of its contacts
-    (NaN without released centres), and the _q check (`quat_check`; None without _q).
-    optional: a shape with no annotation file at all gets an empty grasps file (YCB-76 is
-    annotated only on its YCB-8 subset; the rest is scored in simulation alone)."""
-    cand = root / "annotations" / "candidate"
-    contact_path, cos_path = cand / f"{shape}_contact.npy", cand / f"{shape}_cos.npy"
+    """The suite's grasps file of one shape and what was checked: the folder read
+    (`annotation_folder`), the largest distance (m) between a released centre, less its
+    15 mm offset, and the centre of its contacts (NaN without released centres), and the
+    _q check (`quat_check`; None without _q). optional: a shape with no annotation file at
+    all gets an empty grasps file (YCB-76 is annotated only on its YCB-8 subset; the rest
+    is scored in simulation alone)."""
+    cand, folder = root / "annotations" / "candidate", annotation_folder(root, shape)
+    contact_path, cos_path = folder / f"{shape}_contact.npy", folder / f"{shape}_cos.npy"
     label_path = root / "annotations" / "simulateResult" / f"{shape}.npy"
+    checks: dict[str, Any] = {"folder": folder.name, "centre_error": float("nan"), "q_check": None}
     if optional and not any(p.exists() for p in (contact_path, cos_path, label_path)):
-        return _empty(), {"centre_error": float("nan"), "q_check": None}
+        return _empty(), {**checks, "folder": None}
     contacts = _load(contact_path).astype(np.float64)
     cos = _load(cos_path).astype(np.float64).reshape(-1)
     success = _load(label_path).astype(bool).reshape(-1)
@@ -134,8 +149,7 @@ def read_grasps(
     rotations = authors_frame(contacts, cos)
     quats = matrix_to_quat_wxyz(rotations)
     centres = (contacts[:, 0] + contacts[:, 1]) / 2
-    checks: dict[str, Any] = {"centre_error": float("nan"), "q_check": None}
-    q_path, c_path = cand / f"{shape}_q.npy", cand / f"{shape}_c.npy"
+    q_path, c_path = cand / f"{shape}_q.npy", folder / f"{shape}_c.npy"
     if q_path.is_file():
         q = _load(q_path).astype(np.float64)
         if q.shape != quats.shape:
@@ -162,8 +176,9 @@ def read_grasps(
 def write_grasps(path: Path, shape: str, grasps: dict[str, np.ndarray]) -> None:
     """One shape's annotations under `path` (the released folder) as the authors' tools read
     them: contacts in `authors_order`, cos relative to that order's authors' X, _q its
-    authors' frame, _c the contacts' centre with the +15 mm offset, _d the widths; the
-    labels in simulateResult/."""
+    authors' frame, _c the contacts' centre with the +15 mm offset, _d the widths; _c,
+    _contact and _cos again in candidate_contact_v2/ (GPNet's training loader reads them
+    there); the labels in simulateResult/."""
     contacts = authors_order(grasps["contacts"]).reshape(-1, 2, 3)
     cos = to_suite_cos(contacts, np.asarray(grasps["cos"], dtype=np.float64).reshape(-1))
     quats = matrix_to_quat_wxyz(authors_frame(contacts, cos)).reshape(-1, 4)
@@ -177,6 +192,8 @@ def write_grasps(path: Path, shape: str, grasps: dict[str, np.ndarray]) -> None:
         ("cos", cos),
     ):
         _save(cand / f"{shape}_{suffix}.npy", array)
+        if suffix in ("c", "contact", "cos"):
+            _save(path / "annotations" / CORRECTED / f"{shape}_{suffix}.npy", array)
     _save(path / "annotations" / "simulateResult" / f"{shape}.npy", grasps["success"])
 
 
