@@ -357,3 +357,41 @@ def test_gpnets_corrected_annotations_are_preferred_and_reported(tmp_path: Path)
         a, b = (tmp_path / "out" / "annotations" / f / f"box000_{suffix}.npy"
                 for f in ("candidate", "candidate_contact_v2"))  # fmt: skip
         assert a.read_bytes() == b.read_bytes()
+
+
+# ------------------------------------------------------------------------ centre offset
+
+
+def test_the_centre_convention_is_told_per_shape_from_the_data(tmp_path: Path):
+    """Point 4: GPNet's generator writes _c with the simulator's +15 mm along Z, its
+    get_contact_cos.py without; which one a shape follows is found from the data (with _q's
+    Z, or the frame's where _q is absent) and reported; the export writes _c without it,
+    as L2G's evaluator compares its un-offset predictions with _c as found."""
+    root = tmp_path / "rel"
+    rng = np.random.default_rng(7)
+    cases = {"box000": True, "box001": False, "box002": True, "box003": None}
+    grasps = {}
+    for shape, offset in cases.items():
+        authors_urdf(root, shape, box())
+        authors_views(root, shape, box())
+        grasps[shape] = g = generator_grasps(rng)
+        write_candidates(root, shape, g, offset=bool(offset))
+    (root / "annotations" / "candidate" / "box002_q.npy").unlink()  # Z from the frame
+    wrong = grasps["box003"]["centres"] + [0.005, 0, 0]  # 5 mm off: neither
+    np.save(root / "annotations" / "candidate" / "box003_c.npy", wrong)
+    (root / "test_set.csv").write_text("".join(f"{s}\n" for s in cases))
+    report = import_released(root, tmp_path / "data" / "sn8")
+    assert report["centre_offset"] == {"15mm": 2, "none": 1, "neither": 1}
+    assert report["centre_check_mm"] < 1e-6
+    ds = DataSet(tmp_path / "data" / "sn8")
+    assert {o["id"]: o["centre_offset"] for o in ds.objects()} == {
+        "box000": "15mm", "box001": "none", "box002": "15mm", "box003": "neither"
+    }  # fmt: skip
+    for shape, g in grasps.items():  # the centres are the contacts' either way
+        assert np.allclose(read_npz(ds.grasps(shape))["centres"], g["centres"], atol=1e-12)
+    export_released(ds.root, tmp_path / "out")
+    cand = tmp_path / "out" / "annotations" / "candidate"
+    contacts = np.load(cand / "box000_contact.npy")
+    assert np.abs(np.load(cand / "box000_c.npy") - contacts.mean(axis=1)).max() < 1e-12
+    again = import_released(tmp_path / "out", tmp_path / "data" / "back")
+    assert again["centre_offset"] == {"15mm": 0, "none": 4, "neither": 0}

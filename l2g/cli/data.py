@@ -203,7 +203,8 @@ def data_export_released(
     data_root: Path | None = ProfileDataOpt,
 ) -> None:
     """Write a set in the released benchmark's layout (depth maps, CameraInfo, candidates
-    with the simulator's +15 mm offset, labels, URDFs, split lists), for the authors' code."""
+    with centres as the authors' evaluator reads them, without the simulator's 15 mm offset,
+    labels, URDFs, split lists of bare ids), for the authors' code."""
     from l2g.data.dataset import DatasetError
     from l2g.data.released import ReleasedError, export_released
 

@@ -11,7 +11,9 @@ The layout, per shape id:
   images/<id>/render<v>Depth0001.exr   depth in the R channel; no return: a huge depth
   point_clouds/<id>/pc<v>.npy          YCB sets: the view's cloud itself, table frame
   annotations/candidate/<id>_contact.npy (N, 2, 3), _cos.npy (N,), _c.npy (N, 3) centres
-                                       with the simulator's +15 mm along the gripper's Z,
+                                       with the simulator's +15 mm along the gripper's Z
+                                       (GPNet's generator) or without (get_contact_cos.py):
+                                       told per shape from the data, written without,
                                        _q.npy (N, 4) wxyz, _d.npy (N,) widths
   annotations/candidate_contact_v2/    GPNet's corrected _contact, _cos and _c: preferred
   annotations/simulateResult/<id>.npy  (N,) bool
@@ -333,6 +335,7 @@ def import_released(
             "files": {"mesh": f"meshes/{shape}.obj", "urdf": f"urdf/{shape}.urdf"},
             "views": int(len(views["offsets"]) - 1), "candidates": int(len(grasps["success"])),
             **({"annotations": checks["folder"]} if checks["folder"] else {}),
+            **({"centre_offset": checks["centre_offset"]} if checks["centre_offset"] else {}),
             **({} if len(grasps["success"]) else {"annotated": False}),  # rule metrics: none
         })  # fmt: skip
     if not objects:
@@ -355,7 +358,11 @@ def import_released(
         "centre_check_mm": 1000.0 * max(finite) if finite else None,
         "annotations": {
             f: sum(o.get("annotations") == f for o in objects) for f in ("candidate", CORRECTED)
-        },  # fmt: skip
+        },
+        "centre_offset": {
+            c: sum(o.get("centre_offset") == c for o in objects)
+            for c in ("15mm", "none", "neither")
+        },
         "q_check": {
             "shapes": len(q_checks),
             "max_deg": max((c[0] for c in q_checks.values()), default=None),
@@ -371,8 +378,9 @@ def import_released(
 
 def export_released(root: Path, path: Path) -> dict[str, Any]:
     """The suite's set at `root` written in the released layout under `path`: depth maps
-    from its views (each point at its pixel), CameraInfo, candidates (centres with the
-    +15 mm offset), labels, URDFs with their meshes, the split lists (val as val_set.csv)."""
+    from its views (each point at its pixel), CameraInfo, candidates (centres without the
+    15 mm offset, as the authors' evaluator reads them), labels, URDFs with their meshes,
+    the split lists (val as val_set.csv)."""
     ds, path = DataSet(Path(root)), Path(path)
     objects = ds.objects()
     lists: dict[str, list[str]] = {"train": [], "val": [], "test": []}

@@ -32,6 +32,7 @@ from l2g.io import atomic_path
 
 Z_OFFSET = 0.015  # m: the simulator's gripper base sits this far along the gripper's +Z
 CORRECTED = "candidate_contact_v2"  # GPNet's corrected contacts, cosines and centres
+CENTRE_TOL = 1e-4  # m: a _c this near a convention follows it (the two lie 15 mm apart)
 Q_TOL_DEG = 1.0  # a released _q this far from the imported frame (finger swap aside) is counted
 _EPS = 1e-12  # torch.nn.functional.normalize's eps
 
@@ -107,6 +108,28 @@ def _empty() -> dict[str, np.ndarray]:
     }  # fmt: skip
 
 
+def centre_convention(released: np.ndarray, centres: np.ndarray, z: np.ndarray) -> dict[str, Any]:
+    """Which convention a shape's _c follows, told from the data: "15mm" where _c is the
+    contacts' centre plus the simulator's 15 mm along Z (GPNet's generator), "none" where it
+    is the centre itself (get_contact_cos.py rewrites candidate/_c so, and L2G's evaluator
+    compares un-offset predictions with _c as found), "neither" where the median grasp is
+    within CENTRE_TOL of neither. centre_error: the largest distance (m) under the
+    convention found (NaN for "neither"); centre_medians_mm: both medians."""
+    if not len(released):
+        return {"centre_offset": None, "centre_error": float("nan")}
+    plain = np.linalg.norm(released - centres, axis=1)
+    offset = np.linalg.norm(released - Z_OFFSET * z - centres, axis=1)
+    medians = [float(np.median(plain)), float(np.median(offset))]
+    if min(medians) > CENTRE_TOL:
+        found, error = "neither", float("nan")
+    elif medians[1] < medians[0]:
+        found, error = "15mm", float(offset.max())
+    else:
+        found, error = "none", float(plain.max())
+    return {"centre_offset": found, "centre_error": error,
+            "centre_medians_mm": [round(1000.0 * m, 6) for m in medians]}  # fmt: skip
+
+
 def annotation_folder(root: Path, shape: str) -> Path:
     """Where a shape's contacts, cosines and centres are read: GPNet's corrected
     annotations/candidate_contact_v2/ where it holds the shape's contacts and cosines (its
@@ -123,15 +146,15 @@ def read_grasps(
     root: Path, shape: str, optional: bool = False
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The suite's grasps file of one shape and what was checked: the folder read
-    (`annotation_folder`), the largest distance (m) between a released centre, less its
-    15 mm offset, and the centre of its contacts (NaN without released centres), and the
-    _q check (`quat_check`; None without _q). optional: a shape with no annotation file at
-    all gets an empty grasps file (YCB-76 is annotated only on its YCB-8 subset; the rest
-    is scored in simulation alone)."""
+    (`annotation_folder`), the _c convention and its residual (`centre_convention`; None
+    and NaN without _c), and the _q check (`quat_check`; None without _q). optional: a
+    shape with no annotation file at all gets an empty grasps file (YCB-76 is annotated
+    only on its YCB-8 subset; the rest is scored in simulation alone)."""
     cand, folder = root / "annotations" / "candidate", annotation_folder(root, shape)
     contact_path, cos_path = folder / f"{shape}_contact.npy", folder / f"{shape}_cos.npy"
     label_path = root / "annotations" / "simulateResult" / f"{shape}.npy"
-    checks: dict[str, Any] = {"folder": folder.name, "centre_error": float("nan"), "q_check": None}
+    checks: dict[str, Any] = {"folder": folder.name, "centre_offset": None, "q_check": None}
+    checks["centre_error"] = float("nan")
     if optional and not any(p.exists() for p in (contact_path, cos_path, label_path)):
         return _empty(), {**checks, "folder": None}
     contacts = _load(contact_path).astype(np.float64)
@@ -150,17 +173,18 @@ def read_grasps(
     quats = matrix_to_quat_wxyz(rotations)
     centres = (contacts[:, 0] + contacts[:, 1]) / 2
     q_path, c_path = cand / f"{shape}_q.npy", folder / f"{shape}_c.npy"
+    z = rotations[:, :, 2]
     if q_path.is_file():
         q = _load(q_path).astype(np.float64)
         if q.shape != quats.shape:
             raise ReleasedError(f"{q_path}: shape {q.shape}, expected {quats.shape}")
         checks["q_check"] = quat_check(quats, q)
-        if c_path.is_file():
-            c = _load(c_path).astype(np.float64)
-            if c.shape == centres.shape and len(c):
-                z = quat_wxyz_to_matrix(q)[:, :, 2]
-                error = np.linalg.norm(c - Z_OFFSET * z - centres, axis=1).max()
-                checks["centre_error"] = float(error)
+        z = quat_wxyz_to_matrix(q)[:, :, 2]  # the offset was applied along _q's Z
+    if c_path.is_file():
+        c = _load(c_path).astype(np.float64)
+        if c.shape != centres.shape:
+            raise ReleasedError(f"{c_path}: shape {c.shape}, expected {centres.shape}")
+        checks.update(centre_convention(c, centres, z))
     arrays = {
         "contacts": contacts,
         "cos": to_suite_cos(contacts, cos),
@@ -176,16 +200,16 @@ def read_grasps(
 def write_grasps(path: Path, shape: str, grasps: dict[str, np.ndarray]) -> None:
     """One shape's annotations under `path` (the released folder) as the authors' tools read
     them: contacts in `authors_order`, cos relative to that order's authors' X, _q its
-    authors' frame, _c the contacts' centre with the +15 mm offset, _d the widths; _c,
+    authors' frame, _c the contacts' centre without the 15 mm offset (the authors' evaluator
+    compares L2G's un-offset predictions with _c as found), _d the widths; _c,
     _contact and _cos again in candidate_contact_v2/ (GPNet's training loader reads them
     there); the labels in simulateResult/."""
     contacts = authors_order(grasps["contacts"]).reshape(-1, 2, 3)
     cos = to_suite_cos(contacts, np.asarray(grasps["cos"], dtype=np.float64).reshape(-1))
     quats = matrix_to_quat_wxyz(authors_frame(contacts, cos)).reshape(-1, 4)
     cand = path / "annotations" / "candidate"
-    z = quat_wxyz_to_matrix(quats)[:, :, 2]
     for suffix, array in (
-        ("c", (contacts[:, 0] + contacts[:, 1]) / 2 + Z_OFFSET * z),
+        ("c", (contacts[:, 0] + contacts[:, 1]) / 2),
         ("q", quats),
         ("d", np.linalg.norm(contacts[:, 0] - contacts[:, 1], axis=1)),
         ("contact", contacts),

@@ -348,6 +348,12 @@ def stage_main(stage: str, argv: list[str]) -> None:
     )
 
 
+def _conventions(objects: dict) -> str:
+    """The import report's count of shapes per released-centre convention, in words."""
+    n = {c: objects.get("centre_offset", {}).get(c, 0) for c in ("15mm", "none", "neither")}
+    return f"{n['15mm']} with it, {n['none']} without, {n['neither']} neither"
+
+
 def data_report(data_root: Path, reports_root: Path, profile: str = "default") -> str:
     """reports/data.md: per set and category, objects, views, grasps, positive rate and the
     outcome shares, with the collision-model and split checks from the stage reports."""
@@ -392,8 +398,9 @@ def data_report(data_root: Path, reports_root: Path, profile: str = "default") -
                 "Imported from the released layout (its labels say success or failure, not "
                 "why)"
                 + (
-                    f"; released centres, less their 15 mm offset, within {check:.3f} mm of "
-                    "the centres computed from the contacts."
+                    f"; released centres within {check:.3f} mm of the contacts' centres, "
+                    "the simulator's 15 mm offset along Z taken off where a shape's have it "
+                    f"({_conventions(objects)})."
                     if check is not None
                     else "."
                 )
