@@ -28,13 +28,16 @@ class ReleasedSetConfig:
     repository root or absolute; depth maps resized to `resolution` (the authors' loader:
     224; 0 keeps each map's size); `val_share` of the training list held out for validation
     (the release has none); `test_only`: every listed shape is a test object (YCB-76, which
-    the paper only tests on). Keys left out keep these defaults."""
+    the paper only tests on); `crop`: the model input cropped to L2G's workspace, False for
+    a set the authors feed whole (YCB-76: YCB76_Data does not crop). Keys left out keep
+    these defaults."""
 
     SPARSE: ClassVar[bool] = True
     path: str = ""
     resolution: int = 224
     val_share: float = 0.1
     test_only: bool = False
+    crop: bool = True
 
     def check(self, key: str) -> None:
         if not self.path:

@@ -177,14 +177,14 @@ def test_a_ycb_scene_reads_its_clouds(tmp_path: Path):
     clouds = root / "point_clouds" / "mug"
     clouds.mkdir(parents=True)
     pcs = [rng.uniform(-0.05, 0.05, (300, 3)) + [0, 0, 0.05] for _ in range(3)]
-    pcs[1][:10, 2] = 0.001  # table points: dropped as by the loader's crop
+    pcs[1][:10, 2] = 0.001  # table points: kept, as L2G's YCB loaders keep them
     for v, pc in enumerate(pcs):
         np.save(clouds / f"pc{v}.npy", pc)
     (root / "test_set.csv").write_text("mug.obj\n")
     import_released(root, tmp_path / "data" / "ycb")
     views = read_npz(DataSet(tmp_path / "data" / "ycb").views("mug"))
     for v, pc in enumerate(pcs):
-        assert np.array_equal(view_points(views, v), pc[pc[:, 2] > 0.002].astype(np.float32))
+        assert np.array_equal(view_points(views, v), pc.astype(np.float32))
 
 
 def test_a_test_only_scene_without_annotations_is_scored_in_simulation_alone(tmp_path: Path):

@@ -395,3 +395,75 @@ def test_the_centre_convention_is_told_per_shape_from_the_data(tmp_path: Path):
     assert np.abs(np.load(cand / "box000_c.npy") - contacts.mean(axis=1)).max() < 1e-12
     again = import_released(tmp_path / "out", tmp_path / "data" / "back")
     assert again["centre_offset"] == {"15mm": 0, "none": 4, "neither": 0}
+
+
+# --------------------------------------------------------------------------- YCB clouds
+
+
+def ycb_release(root: Path, rng: np.random.Generator, camera: bool = True) -> dict:
+    """An L2G YCB-76-style folder: point_clouds/<id>/pc<v>.npy in the table frame with the
+    table's points (z = 0, the back-projection's zeroed rays among them) and a 25 cm bottle
+    standing above L2G's 22 cm crop; images/<id>/CameraInfo.npy; bare ids in test_set.csv
+    (YCB76_Data reads each line whole); no annotations (YCB-76 is scored in simulation)."""
+    bottle = trimesh.creation.cylinder(0.035, 0.25).apply_translation((0, 0, 0.125))
+    authors_urdf(root, "bottle", bottle)
+    images = root / "images" / "bottle"
+    images.mkdir(parents=True)
+    poses = look_at_poses(np.array([0.3, 2.0, 4.0]), np.radians([40.0, 60.0, 30.0]),
+                          np.array([0.5, 0.55, 0.6]), np.array([0.0, 0.0, 0.1]))  # fmt: skip
+    K = Intrinsics.from_fov(97, 61, 45.0).matrix
+    if camera:
+        info = np.zeros(len(poses), dtype=CAMERA_DTYPE)
+        for v, pose in enumerate(poses):
+            info[v] = (f"view{v}".encode(), pose[:3, 3], matrix_to_quat_wxyz(pose[:3, :3]),
+                       K.reshape(9))  # fmt: skip
+        np.save(images / "CameraInfo.npy", info)
+    clouds = root / "point_clouds" / "bottle"
+    clouds.mkdir(parents=True)
+    pcs = []
+    for v in range(len(poses)):
+        surface = bottle.sample(400, seed=v)
+        table = np.c_[rng.uniform(-0.2, 0.2, (200, 2)), np.zeros(200)]
+        pcs.append(np.concatenate([surface, table, np.zeros((5, 3))]))
+        np.save(clouds / f"pc{v}.npy", pcs[-1])
+    (root / "test_set.csv").write_text("bottle\n")
+    return {"clouds": pcs, "poses": poses, "K": K}
+
+
+def test_ycb_clouds_are_read_and_fed_as_the_authors_loaders_do(tmp_path: Path):
+    """Point 6: L2G's YCB loaders keep the table points (no 2 mm shelf); YCB76_Data does not
+    crop (pc / [0.11, 0.11, 0.22] only), the ycb8_test split crops (prune_and_normalize)."""
+    from l2g.data.dataset import clean_cloud, model_cloud, model_input, view_points
+    from l2g.evaluation.evaluate import predict_set
+
+    written = ycb_release(tmp_path / "YCB-76", np.random.default_rng(8))
+    import_released(tmp_path / "YCB-76", tmp_path / "data" / "ycb76", test_only=True, crop=False)
+    import_released(tmp_path / "YCB-76", tmp_path / "data" / "ycb8", test_only=True)
+    whole, cropped = DataSet(tmp_path / "data" / "ycb76"), DataSet(tmp_path / "data" / "ycb8")
+    assert whole.objects()[0]["model_input"] == {"shelf": False, "crop": False}
+    assert cropped.objects()[0]["model_input"] == {"shelf": False, "crop": True}
+    views, rule = read_npz(whole.views("bottle")), model_input(whole.objects()[0])
+    scale = np.array([0.11, 0.11, 0.22])
+    for v, pc in enumerate(written["clouds"]):
+        assert np.array_equal(view_points(views, v), pc.astype(np.float32))
+        fed = clean_cloud(
+            view_points(views, v).astype(np.float64), **model_input(whole.objects()[0])
+        )
+        assert np.allclose(fed / scale, pc / scale, atol=1e-6)  # YCB76_Data: the whole cloud
+        inside = (np.abs(pc[:, 0]) <= 0.11) & (np.abs(pc[:, 1]) <= 0.11) & (pc[:, 2] <= 0.22)
+        pruned = clean_cloud(view_points(views, v).astype(np.float64), shelf=False, crop=True)
+        assert np.allclose(pruned, pc[inside], atol=1e-6)  # ycb8_test: prune_and_normalize
+        assert (pc[:, 2] > 0.22).any() and (pc[:, 2] <= 0.002).sum() >= 205
+    rng = np.random.default_rng(0)
+    cloud = model_cloud(view_points(views, 0), 4096, rng, **rule)
+    assert cloud[:, 2].max() > 0.22 and (cloud[:, 2] == 0).any()
+
+    class Recorder:  # a predictor that records the rule it is called with
+        rules: list = []
+
+        def __call__(self, points, rng, shelf=True, crop=True):
+            self.rules.append((shelf, crop))
+            return None
+
+    out = predict_set(Recorder(), whole, whole.objects(), seed=0, warmup=0)
+    assert Recorder.rules == [(False, False)] * 3 and len(out[0][3]) == len(written["clouds"][0])

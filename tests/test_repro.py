@@ -101,7 +101,7 @@ def test_a_released_set_is_given_to_dvc_as_a_new_mapping(tmp_path: Path) -> None
     assert (
         '++data.released={synthetic:{path:"released/ShapeNetSem-8",resolution:224,'
         'val_share:0.1,test_only:false},external:{path:"released/YCB-76",resolution:224,'
-        "val_share:0.0,test_only:true}}"
+        "val_share:0.0,test_only:true,crop:false}}"
     ) in overrides
 
 

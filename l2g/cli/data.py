@@ -167,6 +167,12 @@ def data_import_released(
         "--test-only",
         help="Every listed shape a test object (a set only tested on: YCB-76).",
     ),
+    crop: bool = typer.Option(
+        True,
+        "--crop/--no-crop",
+        help="Crop the model input to L2G's workspace; --no-crop feeds the cloud whole, as "
+        "L2G's YCB76_Data does.",
+    ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
     data_root: Path | None = ProfileDataOpt,
@@ -182,7 +188,7 @@ def data_import_released(
     cfg = read_config(params, profile)
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
     try:
-        report = import_released(path, data_root / name, resolution, val_share, test_only)
+        report = import_released(path, data_root / name, resolution, val_share, test_only, crop)
     except ReleasedError as err:
         fail(str(err))
     write_json(reports_root / "data" / f"objects-{name}.json", report)

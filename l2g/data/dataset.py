@@ -122,12 +122,22 @@ CROP = (0.11, 0.11, 0.22)  # m: L2G keeps |x|, |y| <= 0.11 and z <= 0.22 (REFERE
 TABLE_Z = 0.002  # m: points at or below this height are table
 
 
-def clean_cloud(points: np.ndarray) -> np.ndarray:
+def clean_cloud(points: np.ndarray, shelf: bool = True, crop: bool = True) -> np.ndarray:
     """L2G's input cleaning of a cloud (P, 3) in the table frame (metres): drop table points
-    (z <= 2 mm) and crop to |x|, |y| <= 0.11, z <= 0.22. Returns (Q, 3), Q <= P."""
+    (z <= 2 mm) and crop to |x|, |y| <= 0.11, z <= 0.22. Returns (Q, 3), Q <= P. shelf /
+    crop False: that step left out, as the authors' YCB loaders do (`model_input`)."""
     x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    keep = (z > TABLE_Z) & (np.abs(x) <= CROP[0]) & (np.abs(y) <= CROP[1]) & (z <= CROP[2])
+    keep = (z > TABLE_Z) | (not shelf)
+    if crop:
+        keep &= (np.abs(x) <= CROP[0]) & (np.abs(y) <= CROP[1]) & (z <= CROP[2])
     return points[keep]
+
+
+def model_input(obj: dict[str, Any]) -> dict[str, bool]:
+    """The cleaning rule of a manifest object: its `model_input` (shelf, crop), where an
+    import wrote one (l2g.data.released), else both steps."""
+    rule = obj.get("model_input", {})
+    return {"shelf": bool(rule.get("shelf", True)), "crop": bool(rule.get("crop", True))}
 
 
 def resample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -154,10 +164,13 @@ def view_rng(seed: int, obj_id: str, view: int) -> np.random.Generator:
     return object_rng(seed, f"{obj_id}/view{view}")
 
 
-def model_cloud(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+def model_cloud(
+    points: np.ndarray, n: int, rng: np.random.Generator, shelf: bool = True, crop: bool = True
+) -> np.ndarray:
     """A view's raw points (P, 3), metres, table frame -> the model's input (n, 3) float32,
-    still in metres: cleaned, then resampled. Raises ValueError when nothing is left."""
-    cleaned = clean_cloud(np.asarray(points, dtype=np.float64))
+    still in metres: cleaned (`clean_cloud`), then resampled. Raises ValueError when
+    nothing is left."""
+    cleaned = clean_cloud(np.asarray(points, dtype=np.float64), shelf, crop)
     if len(cleaned) == 0:
         raise ValueError("no point left after removing the table and cropping to the workspace")
     return resample(cleaned, n, rng).astype(np.float32)

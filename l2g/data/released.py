@@ -252,7 +252,9 @@ def _copy_urdf(src: Path, release: Path, dest_root: Path, shape: str) -> Path:
 
 
 def _views(root: Path, shape: str, resolution: int) -> dict[str, np.ndarray]:
-    """The views file of one shape: rendered depth maps back-projected, or YCB's clouds."""
+    """The views file of one shape: rendered depth maps back-projected (the table's 2 mm
+    dropped, as L2G's get_point_cloud_from_cam_info), or YCB's clouds as they are (L2G's
+    ycb8_test split and YCB76_Data read pc<v>.npy with no shelf filter)."""
     clouds, poses, K, size = [], [], np.eye(3), (0, 0)
     pc_dir = root / "point_clouds" / shape
     if pc_dir.is_dir():  # YCB: the clouds themselves
@@ -261,7 +263,7 @@ def _views(root: Path, shape: str, resolution: int) -> dict[str, np.ndarray]:
             pc = np.load(path, allow_pickle=False)
             if pc.ndim != 2 or pc.shape[1] != 3 or not np.isfinite(pc).all():
                 raise ReleasedError(f"{path}: expected a finite (P, 3) cloud")
-            clouds.append(pc[pc[:, 2] > SHELF])
+            clouds.append(pc)  # the table kept, as L2G's YCB loaders keep it
             poses.append(np.eye(4))
     else:
         info_path = root / "images" / shape / "CameraInfo.npy"
@@ -289,16 +291,28 @@ def _views(root: Path, shape: str, resolution: int) -> dict[str, np.ndarray]:
     }
 
 
+def _model_input(clouds: Path, crop: bool) -> dict[str, Any]:
+    """The manifest's `model_input` of a shape where it is not the default (the table's
+    2 mm dropped, then the crop; l2g.data.dataset.clean_cloud): a YCB cloud keeps its table
+    points, and a set imported with crop=False is fed whole."""
+    rule = {"shelf": not clouds.is_dir(), "crop": crop}
+    return {} if all(rule.values()) else {"model_input": rule}
+
+
 def import_released(
     path: Path,
     root: Path,
     resolution: int = AUTHORS_SIZE,
     val_share: float = 0.1,
     test_only: bool = False,
+    crop: bool = True,
 ) -> dict[str, Any]:
     """The released folder `path` as the suite's set at `root` (manifest, views, grasps,
     URDFs, meshes). `test_only`: every listed shape is a test object (a set only tested on,
-    as YCB-76). A shape that cannot be read is skipped with its reason; returns the report."""
+    as YCB-76). `crop`: the model input is cropped to L2G's workspace; False: the cloud is
+    fed whole, as L2G's YCB76_Data does (dataset/sample_grasp_dataset.py). A YCB shape's
+    table points are kept in the model input too (`model_input` in the manifest). A shape
+    that cannot be read is skipped with its reason; returns the report."""
     path, ds = Path(path), DataSet(Path(root))
     if not path.is_dir():
         raise ReleasedError(f"{path}: not a folder")
@@ -337,13 +351,14 @@ def import_released(
             **({"annotations": checks["folder"]} if checks["folder"] else {}),
             **({"centre_offset": checks["centre_offset"]} if checks["centre_offset"] else {}),
             **({} if len(grasps["success"]) else {"annotated": False}),  # rule metrics: none
+            **_model_input(path / "point_clouds" / shape, crop),
         })  # fmt: skip
     if not objects:
         raise ReleasedError(f"{path}: no shape could be read ({len(skipped)} skipped)")
     (ds.root / "meshes").mkdir(parents=True, exist_ok=True)  # empty where no mesh is an .obj
     config = {
         "source": str(path.resolve()), "resolution": resolution, "val_share": val_share,
-        "test_only": test_only,
+        "test_only": test_only, "crop": crop,
     }  # fmt: skip
     ds.write_manifest({
         "set": ds.name, "kind": "released", "config": config, "objects": objects,

@@ -34,7 +34,15 @@ import numpy as np
 import torch
 
 from l2g.config import EvaluateConfig, ModelConfig
-from l2g.data.dataset import DataSet, clean_cloud, model_cloud, read_npz, view_points, view_rng
+from l2g.data.dataset import (
+    DataSet,
+    clean_cloud,
+    model_cloud,
+    model_input,
+    read_npz,
+    view_points,
+    view_rng,
+)
 from l2g.data.render import visible_contacts
 from l2g.data.sim import SUCCESS
 from l2g.grasp import (
@@ -117,9 +125,12 @@ class Predictor:
         return cls(net, model, cfg.score_min, cfg.max_width, device, proposal_cap=cap)
 
     @torch.no_grad()
-    def __call__(self, points: np.ndarray, rng: np.random.Generator) -> Prediction:
+    def __call__(
+        self, points: np.ndarray, rng: np.random.Generator, shelf: bool = True, crop: bool = True
+    ) -> Prediction:
+        """shelf, crop: the set's cleaning rule (l2g.data.dataset.model_input)."""
         start = time.perf_counter()
-        cloud = model_cloud(points, self.points, rng)
+        cloud = model_cloud(points, self.points, rng, shelf, crop)
         proposals = capped = 0
         if isinstance(self.net, GPNet):
             generator = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
@@ -319,12 +330,12 @@ def predict_set(
         views = read_npz(ds.views(obj["id"]), ("points", "offsets"))
         n_views = len(views["offsets"]) - 1
         for v in range(min(n_views, views_per_object) if views_per_object else n_views):
-            raw = view_points(views, v)
+            raw, rule = view_points(views, v), model_input(obj)
             if i == 0 and v == 0:
                 for _ in range(warmup):
-                    predictor(raw, view_rng(seed, obj["id"], v))
-            pred = predictor(raw, view_rng(seed, obj["id"], v))
-            out.append((obj, v, pred, clean_cloud(raw.astype(np.float64))))
+                    predictor(raw, view_rng(seed, obj["id"], v), **rule)
+            pred = predictor(raw, view_rng(seed, obj["id"], v), **rule)
+            out.append((obj, v, pred, clean_cloud(raw.astype(np.float64), **rule)))
     return out
 
 

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from l2g.config import EvaluateConfig
-from l2g.data.dataset import DataSet, clean_cloud, read_npz, view_points
+from l2g.data.dataset import DataSet, clean_cloud, model_input, read_npz, view_points
 from l2g.evaluation.evaluate import Prediction, _view_row, aggregate, simulate_views
 
 FILE = re.compile(r"(?P<object>.+)_v(?P<view>\d+)\.npz")
@@ -138,7 +138,8 @@ def score_set(
         for v in range(min(n, cfg.views_per_object) if cfg.views_per_object else n):
             path = files.get((obj["id"], v))
             pred = read_prediction(path) if path else read_prediction_empty()
-            views.append((obj, v, pred, clean_cloud(view_points(raw, v).astype(np.float64))))
+            cleaned = clean_cloud(view_points(raw, v).astype(np.float64), **model_input(obj))
+            views.append((obj, v, pred, cleaned))
     rows = []
     scored = simulate_views(ds, views, cfg, radius, workers, progress)
     for (obj, v, pred, _), (outcome, grasps, rate) in zip(views, scored, strict=True):

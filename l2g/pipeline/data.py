@@ -315,7 +315,12 @@ def run_import_stage(
     start = time.perf_counter()
     try:
         report = import_released(
-            source, Path(data_root) / set_name, cfg.resolution, cfg.val_share, cfg.test_only
+            source,
+            Path(data_root) / set_name,
+            cfg.resolution,
+            cfg.val_share,
+            cfg.test_only,
+            cfg.crop,
         )
     except ReleasedError as err:
         raise SystemExit(f"data.released.{set_name}: {err}") from None
