@@ -32,6 +32,7 @@ from l2g.grasp import (
     rotation_angle,
 )
 from l2g.io import write_npz
+from tests.test_released import rotation
 
 AUTHORS_URDF = """
 <?xml version="1.0"?>
@@ -53,7 +54,11 @@ AUTHORS_URDF = """
 
 
 def write_exr(path: Path, depth: np.ndarray, half: bool = False) -> None:
-    d = depth.astype(np.float16 if half else np.float32)
+    d = (
+        np.where(depth < 65504, depth, np.inf).astype(np.float16)
+        if half
+        else depth.astype(np.float32)
+    )
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     with OpenEXR.File(header, {c: OpenEXR.Channel(d) for c in "RGB"}) as exr:
         exr.write(str(path))
@@ -467,3 +472,100 @@ def test_ycb_clouds_are_read_and_fed_as_the_authors_loaders_do(tmp_path: Path):
 
     out = predict_set(Recorder(), whole, whole.objects(), seed=0, warmup=0)
     assert Recorder.rules == [(False, False)] * 3 and len(out[0][3]) == len(written["clouds"][0])
+
+
+# ----------------------------------------------------------------------------- round trip
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file()}  # fmt: skip
+
+
+def test_an_imported_ycb_set_exports_and_round_trips_byte_for_byte(tmp_path: Path):
+    """Point 8: an imported YCB set is exported (its clouds to point_clouds/, its
+    CameraInfo read and written again, depth maps where the EXRs gave an image size), and
+    export -> import -> export gives the same bytes; without a CameraInfo it exports too."""
+    root = tmp_path / "YCB-8"
+    written = ycb_release(root, np.random.default_rng(9))
+    bottle = trimesh.creation.cylinder(0.035, 0.25).apply_translation((0, 0, 0.125))
+    renderer, intr = Renderer(bottle, table=True), Intrinsics.from_fov(97, 61, 45.0)
+    for v, pose in enumerate(written["poses"]):  # odd-sized half-float renders beside them
+        depth = renderer.render(pose, intr)
+        write_exr(root / "images" / "bottle" / f"render{v}Depth0001.exr",
+                  np.where(depth > 0, depth, FAR), half=True)  # fmt: skip
+    write_candidates(root, "bottle", generator_grasps(np.random.default_rng(10)), offset=True)
+    import_released(root, tmp_path / "data" / "a", test_only=True)
+    a = DataSet(tmp_path / "data" / "a")
+    views = read_npz(a.views("bottle"))
+    assert tuple(views["image_size"]) == (97, 61) and np.allclose(views["K"], intr.matrix)
+    assert np.allclose(views["camera_poses"], written["poses"], atol=1e-9)
+    export_released(a.root, tmp_path / "e1")
+    import_released(tmp_path / "e1", tmp_path / "data" / "b", test_only=True)
+    export_released(tmp_path / "data" / "b", tmp_path / "e2")
+    first, second = _tree(tmp_path / "e1"), _tree(tmp_path / "e2")
+    assert "point_clouds/bottle/pc2.npy" in first and "images/bottle/render2Depth0001.exr" in first
+    assert first.keys() == second.keys() and first == second
+    assert (first["images/bottle/CameraInfo.npy"] ==
+            (root / "images" / "bottle" / "CameraInfo.npy").read_bytes())  # fmt: skip
+    b = read_npz(DataSet(tmp_path / "data" / "b").views("bottle"))
+    assert np.array_equal(b["points"], views["points"])
+
+    bare = tmp_path / "YCB-76"
+    ycb_release(bare, np.random.default_rng(11), camera=False)
+    import_released(bare, tmp_path / "data" / "c", test_only=True, crop=False)
+    export_released(tmp_path / "data" / "c", tmp_path / "e3")
+    import_released(tmp_path / "e3", tmp_path / "data" / "d", test_only=True, crop=False)
+    export_released(tmp_path / "data" / "d", tmp_path / "e4")
+    assert not (tmp_path / "e3" / "images").exists()
+    assert _tree(tmp_path / "e3") == _tree(tmp_path / "e4")
+
+
+# ------------------------------------------------------------------- depth as the loader
+
+
+def authors_cloud(exr: Path, position, orientation, K) -> np.ndarray:
+    """L2G's get_point_cloud_from_cam_info: exr2tiff (R as float32), cv2.resize to 224 x 224
+    INTER_NEAREST, Depth2PointCloud (its float32 QuaternionToMatrix), NaN and > 100 m to 0,
+    then the points above the 2 mm shelf."""
+    cv2 = pytest.importorskip("cv2")
+    with OpenEXR.File(str(exr), separate_channels=True) as f:
+        depth = np.asarray(f.channels()["R"].pixels, dtype=np.float32)
+    org_h, org_w = depth.shape
+    depth = cv2.resize(depth, (224, 224), interpolation=cv2.INTER_NEAREST)
+    h, w = depth.shape
+    cx, cy, fx, fy = K[0, 2] * w / org_w, K[1, 2] * h / org_h, K[0, 0], K[1, 1]
+    x, y = np.meshgrid(np.arange(w), np.arange(h))
+    x3 = (x - cx) * depth * 1.0 / fx * org_w / w
+    y3 = (y - cy) * depth * 1.0 / fy * org_h / h
+    pc = np.stack([x3.ravel(), -y3.ravel(), -depth.ravel()], axis=0)
+    mat = np.zeros((4, 4), dtype=np.float32)
+    mat[:3, :3] = rotation(np.asarray(orientation) / np.linalg.norm(orientation))
+    mat[:3, 3], mat[3, 3] = position, 1
+    with np.errstate(invalid="ignore"):
+        pc = (mat @ np.concatenate([pc, np.ones((1, pc.shape[1]))], 0))[:3].T
+        pc[(pc != pc) | (np.abs(pc) > 100)] = 0.0
+    return pc[pc[:, 2] > 0.002]
+
+
+@pytest.mark.parametrize(("size", "half"), [((97, 61), True), ((800, 600), False)])
+def test_half_and_float_depth_of_odd_sizes_give_the_authors_clouds(tmp_path: Path, size, half):
+    """The depth maps as Blender wrote them for GPNet (half or float EXR, any size) give the
+    cloud of L2G's loader on the same files, to float32 precision."""
+    from l2g.data.dataset import view_points
+
+    root = tmp_path / "rel"
+    authors_urdf(root, "box000", box())
+    authors_views(root, "box000", box(), size=size, half=half)
+    _annotations(root, "box000", np.random.default_rng(12))
+    (root / "test_set.csv").write_text("box000\n")
+    import_released(root, tmp_path / "data" / "sn8")
+    views = read_npz(DataSet(tmp_path / "data" / "sn8").views("box000"))
+    info = np.load(root / "images" / "box000" / "CameraInfo.npy")
+    for v, item in enumerate(info):
+        exr = root / "images" / "box000" / f"render{v}Depth0001.exr"
+        K = item["calibration_matrix"].reshape(3, 3)
+        want = authors_cloud(exr, item["position"], item["orientation"], K)
+        got = view_points(views, v)
+        assert got.shape == want.shape and len(want) > 100
+        assert np.abs(got - want).max() < 1e-6

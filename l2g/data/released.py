@@ -140,8 +140,9 @@ def back_project(
     return world[world[:, 2] > SHELF], scaled, (w, h)
 
 
-def read_camera_info(path: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """view index -> (camera-to-world pose (4, 4), K (3, 3)) from a CameraInfo.npy."""
+def read_camera_info(path: Path) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """view index -> (camera-to-world pose (4, 4), K (3, 3), the orientation as written
+    (4,) wxyz) from a CameraInfo.npy."""
     try:
         info = np.load(path, allow_pickle=False)
         names = set(info.dtype.names or ())
@@ -157,17 +158,25 @@ def read_camera_info(path: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         if not match:
             raise ReleasedError(f"{path}: camera id {item['id']!r} is not view<v>")
         pose = pose_matrix(item["position"], item["orientation"])
-        out[int(match[1])] = (pose, np.asarray(item["calibration_matrix"], float).reshape(3, 3))
+        K = np.asarray(item["calibration_matrix"], float).reshape(3, 3)
+        out[int(match[1])] = (pose, K, np.asarray(item["orientation"], dtype=np.float64))
     return out
 
 
-def camera_info(poses: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """The CameraInfo array of a view file's poses (V, 4, 4) and K (3, 3)."""
+def camera_info(poses: np.ndarray, K: np.ndarray, wxyz: np.ndarray | None = None) -> np.ndarray:
+    """The CameraInfo array of a view file's poses (V, 4, 4) and K (3, 3); wxyz (V, 4): the
+    orientations to write (an imported set's, as read, so a round trip keeps the bytes)."""
+    if wxyz is None:
+        wxyz = matrix_to_quat_wxyz(poses[:, :3, :3])
     info = np.zeros(len(poses), dtype=CAMERA_DTYPE)
     for v, pose in enumerate(poses):
-        info[v] = (f"view{v}".encode(), pose[:3, 3], matrix_to_quat_wxyz(pose[:3, :3]),
-                   np.asarray(K, float).reshape(9))  # fmt: skip
+        info[v] = (f"view{v}".encode(), pose[:3, 3], wxyz[v], np.asarray(K, float).reshape(9))
     return info
+
+
+def exr_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an OpenEXR file's data window."""
+    return tuple(int(n) for n in read_exr_depth(path).shape[::-1])  # type: ignore[return-value]
 
 
 def depth_map(
@@ -254,25 +263,32 @@ def _copy_urdf(src: Path, release: Path, dest_root: Path, shape: str) -> Path:
 def _views(root: Path, shape: str, resolution: int) -> dict[str, np.ndarray]:
     """The views file of one shape: rendered depth maps back-projected (the table's 2 mm
     dropped, as L2G's get_point_cloud_from_cam_info), or YCB's clouds as they are (L2G's
-    ycb8_test split and YCB76_Data read pc<v>.npy with no shelf filter)."""
+    ycb8_test split and YCB76_Data read pc<v>.npy with no shelf filter), with their
+    CameraInfo where the folder has one (the image size then from the EXRs, if any)."""
+    images, pc_dir = root / "images" / shape, root / "point_clouds" / shape
+    info_path = images / "CameraInfo.npy"
+    cameras = read_camera_info(info_path) if info_path.is_file() else None
     clouds, poses, K, size = [], [], np.eye(3), (0, 0)
-    pc_dir = root / "point_clouds" / shape
     if pc_dir.is_dir():  # YCB: the clouds themselves
         paths = sorted(pc_dir.glob("pc*.npy"), key=lambda p: int(p.stem[2:] or 0))
-        for path in paths:
-            pc = np.load(path, allow_pickle=False)
-            if pc.ndim != 2 or pc.shape[1] != 3 or not np.isfinite(pc).all():
-                raise ReleasedError(f"{path}: expected a finite (P, 3) cloud")
+        for v, path in enumerate(paths):
+            pc = _load_cloud(path)
             clouds.append(pc)  # the table kept, as L2G's YCB loaders keep it
-            poses.append(np.eye(4))
+            if cameras is None:
+                poses.append(np.eye(4))
+            elif v not in cameras:
+                raise ReleasedError(f"{info_path}: no view{v} for {path.name}")
+            else:
+                poses.append(cameras[v][0])
+                K = cameras[v][1]
+                exr = images / f"render{v}Depth0001.exr"
+                size = exr_size(exr) if exr.is_file() else size
     else:
-        info_path = root / "images" / shape / "CameraInfo.npy"
-        if not info_path.is_file():
+        if cameras is None:
             raise ReleasedError(f"{info_path}: missing (nor point_clouds/{shape}/)")
-        cameras = read_camera_info(info_path)
         for v in sorted(cameras):
-            pose, K_raw = cameras[v]
-            exr = root / "images" / shape / f"render{v}Depth0001.exr"
+            pose, K_raw, _ = cameras[v]
+            exr = images / f"render{v}Depth0001.exr"
             if not exr.is_file():
                 raise ReleasedError(f"{exr}: missing (CameraInfo names view{v})")
             points, K, size = back_project(read_exr_depth(exr), K_raw, pose, resolution)
@@ -282,13 +298,26 @@ def _views(root: Path, shape: str, resolution: int) -> dict[str, np.ndarray]:
         raise ReleasedError(f"{root}: no view of {shape}")
     offsets = np.zeros(len(clouds) + 1, dtype=np.int64)
     offsets[1:] = np.cumsum([len(c) for c in clouds])
-    return {
+    out = {
         "points": np.concatenate(clouds).astype(np.float32),
         "offsets": offsets,
         "camera_poses": np.stack(poses),
         "K": K,
         "image_size": np.array(size, dtype=np.int64),
     }
+    if cameras is not None:  # the orientations as written, for a byte-stable export
+        out["camera_wxyz"] = np.stack([cameras[v][2] for v in range(len(clouds))])
+    return out
+
+
+def _load_cloud(path: Path) -> np.ndarray:
+    try:
+        pc = np.load(path, allow_pickle=False)
+    except Exception as err:
+        raise ReleasedError(f"{path}: not a numpy array ({err})") from None
+    if pc.ndim != 2 or pc.shape[1] != 3 or not np.isfinite(pc).all():
+        raise ReleasedError(f"{path}: expected a finite (P, 3) cloud")
+    return pc
 
 
 def _model_input(clouds: Path, crop: bool) -> dict[str, Any]:
@@ -352,6 +381,7 @@ def import_released(
             **({"centre_offset": checks["centre_offset"]} if checks["centre_offset"] else {}),
             **({} if len(grasps["success"]) else {"annotated": False}),  # rule metrics: none
             **_model_input(path / "point_clouds" / shape, crop),
+            **({"views_from": "point_clouds"} if (path / "point_clouds" / shape).is_dir() else {}),
         })  # fmt: skip
     if not objects:
         raise ReleasedError(f"{path}: no shape could be read ({len(skipped)} skipped)")
@@ -403,14 +433,7 @@ def export_released(root: Path, path: Path) -> dict[str, Any]:
         shape = obj["id"]
         if "." in shape:
             raise ReleasedError(f"{ds.root}: object id {shape!r} has a '.', which the lists cut")
-        views = read_npz(ds.views(shape), ("points", "offsets", "camera_poses", "K", "image_size"))
-        folder = path / "images" / shape
-        folder.mkdir(parents=True, exist_ok=True)
-        for v, pose in enumerate(views["camera_poses"]):
-            depth = depth_map(view_points(views, v), pose, views["K"], views["image_size"])
-            write_exr_depth(folder / f"render{v}Depth0001.exr", depth)
-        with atomic_path(folder / "CameraInfo.npy", ".npy") as tmp:
-            np.save(tmp, camera_info(views["camera_poses"], views["K"]))
+        _export_views(ds, obj, path)
         g = read_npz(ds.grasps(shape), ("contacts", "cos", "success"))
         write_grasps(path, shape, g)
         _export_urdf(ds, shape, path / "urdf")
@@ -421,6 +444,35 @@ def export_released(root: Path, path: Path) -> dict[str, Any]:
                 tmp.write_text("".join(f"{s}\n" for s in shapes))
     return {"set": ds.name, "objects": len(objects), "path": str(path),
             "splits": {s: len(v) for s, v in lists.items()}}  # fmt: skip
+
+
+def _export_views(ds: DataSet, obj: dict[str, Any], path: Path) -> None:
+    """One object's views in the layout: a set read from point_clouds/ (YCB) as its clouds
+    again, with CameraInfo where it had one; every other set as CameraInfo and depth maps.
+    Depth maps only where the image size is known (a YCB folder without EXRs has none)."""
+    shape = obj["id"]
+    views = read_npz(ds.views(shape), ("points", "offsets", "camera_poses", "K", "image_size"))
+    clouds = obj.get("views_from") == "point_clouds"
+    n = len(views["offsets"]) - 1
+    if clouds:
+        for v in range(n):
+            _save_npy(path / "point_clouds" / shape / f"pc{v}.npy", view_points(views, v))
+    if clouds and "camera_wxyz" not in views:
+        return  # no camera was released: none to write
+    folder = path / "images" / shape
+    folder.mkdir(parents=True, exist_ok=True)
+    if int(np.prod(views["image_size"])) > 0:
+        for v, pose in enumerate(views["camera_poses"]):
+            depth = depth_map(view_points(views, v), pose, views["K"], views["image_size"])
+            write_exr_depth(folder / f"render{v}Depth0001.exr", depth)
+    info = camera_info(views["camera_poses"], views["K"], views.get("camera_wxyz"))
+    _save_npy(folder / "CameraInfo.npy", info)
+
+
+def _save_npy(path: Path, array: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, ".npy") as tmp:
+        np.save(tmp, array)
 
 
 def _export_urdf(ds: DataSet, shape: str, folder: Path) -> None:
