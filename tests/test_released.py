@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,7 @@ from l2g.data.released import (
 )
 from l2g.data.released_grasps import read_grasps
 from l2g.data.render import Intrinsics, Renderer, look_at_poses
-from l2g.grasp import contacts_to_pose, quat_wxyz_to_matrix
+from l2g.grasp import contacts_to_pose, quat_wxyz_to_matrix, rotation_angle
 
 QUAT = np.array([0.9, 0.1, -0.3, 0.2]) / np.linalg.norm([0.9, 0.1, -0.3, 0.2])  # wxyz
 
@@ -290,10 +291,56 @@ data:
   generate: []
   released:
     synthetic: {path: released/ShapeNetSem-8, resolution: 0, val_share: 0.1, test_only: false}
-    external: {path: released/YCB-76, resolution: 224, val_share: 0.0, test_only: true}
+    external: {path: released/YCB-76, resolution: 224, val_share: 0.0, test_only: true,
+               crop: false}
 train: {deco_models: []}
 studies: {ablation: [], models: [], fraction_models: [], m: [], nn: []}
 """
+
+
+def as_the_authors_wrote_it(folder: Path, ycb: bool) -> None:
+    """An exported folder rewritten the way the authors' generators left theirs: URDFs with
+    an empty first line and their meshes in ../processed/ (GPNet-simulator); candidate/_c
+    with the simulator's +15 mm along _q's Z (GPNet's generator) and the un-offset
+    candidate_contact_v2/ for every other shape only; "<id>.obj" lines in train_set.csv.
+    ycb: the views as point_clouds/<id>/pc<v>.npy with 50 table points each (z = 0), the
+    CameraInfo kept and no depth map (L2G's YCB-76)."""
+    (folder / "processed").mkdir()
+    for i, urdf in enumerate(sorted((folder / "urdf").glob("*.urdf"))):
+        tree, moved = ET.parse(urdf), {}
+        for mesh in tree.iter("mesh"):
+            old = mesh.get("filename")
+            if old not in moved:
+                moved[old] = f"{urdf.stem}_{len(moved)}.obj"
+                shutil.move(urdf.parent / old, folder / "processed" / moved[old])
+            mesh.set("filename", f"../processed/{moved[old]}")
+        urdf.write_text("\n" + ET.tostring(tree.getroot(), xml_declaration=True).decode())
+        shutil.rmtree(urdf.parent / urdf.stem)
+        cand = folder / "annotations" / "candidate"
+        q = np.load(cand / f"{urdf.stem}_q.npy")
+        c = np.load(cand / f"{urdf.stem}_c.npy") + 0.015 * quat_wxyz_to_matrix(q)[:, :, 2]
+        np.save(cand / f"{urdf.stem}_c.npy", c)
+        if i % 2:
+            for path in (folder / "annotations" / "candidate_contact_v2").glob(f"{urdf.stem}_*"):
+                path.unlink()
+    if (folder / "train_set.csv").is_file():
+        lines = (folder / "train_set.csv").read_text().split()
+        (folder / "train_set.csv").write_text("".join(f"{s}.obj\n" for s in lines))
+    if ycb:
+        from l2g.data.released import read_camera_info
+
+        for images in sorted((folder / "images").iterdir()):
+            info = read_camera_info(images / "CameraInfo.npy")
+            for v, (pose, K, _) in sorted(info.items()):
+                exr = images / f"render{v}Depth0001.exr"
+                with OpenEXR.File(str(exr), separate_channels=True) as f:
+                    depth = f.channels()["R"].pixels
+                points, _, _ = back_project(depth, K, pose, resolution=0)
+                table = np.c_[np.linspace(-0.1, 0.1, 50), np.zeros(50), np.zeros(50)]
+                (folder / "point_clouds" / images.name).mkdir(parents=True, exist_ok=True)
+                np.save(folder / "point_clouds" / images.name / f"pc{v}.npy",
+                        np.concatenate([points, table]))  # fmt: skip
+                exr.unlink()
 
 
 @pytest.mark.slow
@@ -311,6 +358,8 @@ def test_the_released_profile_runs_the_chain_on_imported_sets(smoke_repo: Path, 
                                        str(repo / "released" / folder),
                                        "--data-root", str(smoke_repo / SMOKE_DATA)])  # fmt: skip
         assert out.exit_code == 0, out.output
+        as_the_authors_wrote_it(repo / "released" / folder, ycb=role == "external")
+    assert next((repo / "released/ShapeNetSem-8/urdf").glob("*.urdf")).read_text()[0] == "\n"
     shipped = yaml.safe_load((repo / "profiles" / "released.yaml").read_text())["data"]
     profile = yaml.safe_load(RELEASED_SMOKE)
     assert {r: c["path"] for r, c in shipped["released"].items()} == {
@@ -334,6 +383,18 @@ def test_the_released_profile_runs_the_chain_on_imported_sets(smoke_repo: Path, 
     assert np.abs(read_npz(a.views(obj))["points"] - read_npz(b.views(obj))["points"]).max() < 1e-6
     external = DataSet(data / "external").objects()
     assert external and {o["split"] for o in external} == {"test"}
+    assert {(o["views_from"], str(o["model_input"])) for o in external} == {
+        ("point_clouds", "{'shelf': False, 'crop': False}")
+    }
+    imported = json.loads((reports / "data" / "objects-synthetic.json").read_text())
+    n = len(a.objects())
+    assert imported["centre_offset"] == {"15mm": n // 2, "none": n - n // 2, "neither": 0}
+    assert imported["annotations"] == {"candidate": n // 2, "candidate_contact_v2": n - n // 2}
+    assert imported["q_check"]["grasps_over_tol"] == 0 and imported["centre_check_mm"] < 1e-6
+    for obj in a.objects():  # the grasps as the set had them: the same poses
+        ga, gb = read_npz(a.grasps(obj["id"])), read_npz(b.grasps(obj["id"]))
+        assert np.allclose(ga["centres"], gb["centres"], atol=1e-12)
+        assert np.degrees(rotation_angle(ga["quats_wxyz"], gb["quats_wxyz"])).max() < 1e-4
     # trained on the imported train split, tested on its test list and on the unseen set
     metrics = json.loads((reports / "metrics" / "l2g-0-synthetic.json").read_text())
     assert sorted(metrics["objects"]) == sorted(o["id"] for o in a.objects("test"))
@@ -341,7 +402,9 @@ def test_the_released_profile_runs_the_chain_on_imported_sets(smoke_repo: Path, 
     tables = (reports / "tables.md").read_text()
     assert "## Table I: released ShapeNetSem-8, the shapes of its test list" in tables
     assert "## Table II: released YCB-76, every shape a test object" in tables
-    assert "Imported from the released layout" in (reports / "data.md").read_text()
+    data_md = (reports / "data.md").read_text()
+    assert "Imported from the released layout" in data_md
+    assert f"({n // 2} with it, {n - n // 2} without, 0 neither)" in data_md
     assert (reports / "figures" / "qualitative-external.png").is_file()
     claims = (reports / "claims.md").read_text()  # YCB-76 is no longer among the not reproduced
     assert "Table I, GraspNet row" in claims and "Table II (right), YCB-76" not in claims

@@ -9,7 +9,8 @@ The layout, per shape id:
   images/<id>/CameraInfo.npy           structured: id b"view<v>", position (3,), orientation
                                        (4,) wxyz, calibration_matrix (9,), camera to world
   images/<id>/render<v>Depth0001.exr   depth in the R channel; no return: a huge depth
-  point_clouds/<id>/pc<v>.npy          YCB sets: the view's cloud itself, table frame
+  point_clouds/<id>/pc<v>.npy          YCB sets: the view's cloud itself, table frame, its
+                                       table points kept (as L2G's YCB loaders keep them)
   annotations/candidate/<id>_contact.npy (N, 2, 3), _cos.npy (N,), _c.npy (N, 3) centres
                                        with the simulator's +15 mm along the gripper's Z
                                        (GPNet's generator) or without (get_contact_cos.py):
@@ -30,7 +31,9 @@ exported here is then lossless to float32 precision).
 
 A grasp is (contacts, cos) in both formats, its orientation L2G's getOrientation2 of them,
 and the released _q compared with it (l2g/data/released_grasps.py). The release has
-no validation split: `val_share` of each training list (every k-th id) becomes one.
+no validation split: `val_share` of each training list (every k-th id) becomes one. An
+imported views file also holds camera_wxyz (V, 4), the CameraInfo orientations as read,
+which the export writes back (so export -> import -> export keeps the bytes).
 """
 
 from __future__ import annotations
