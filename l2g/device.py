@@ -57,6 +57,22 @@ def denormals_flushed() -> Iterator[None]:
             torch.set_flush_denormal(False)
 
 
+@contextlib.contextmanager
+def denormals_kept() -> Iterator[None]:
+    """IEEE denormal arithmetic for the block, inside a denormals_flushed one (flushing back
+    on after it; nothing to do outside one): scipy's cKDTree build segfaults with flushing
+    on for some clouds, e.g. a YCB view whose table points lie at z = 0 exactly (the
+    released YCB sets keep them: l2g.data.released)."""
+    if _flushing == 0:
+        yield
+        return
+    torch.set_flush_denormal(False)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(True)
+
+
 def flushing_denormals(fn: Callable[P, R]) -> Callable[P, R]:
     """`fn` run inside denormals_flushed."""
 

@@ -31,7 +31,7 @@ from l2g.data.released import (
 )
 from l2g.data.released_grasps import read_grasps
 from l2g.data.render import Intrinsics, Renderer, look_at_poses
-from l2g.grasp import contacts_to_pose, quat_wxyz_to_matrix, rotation_angle
+from l2g.grasp import canonical_contacts, contacts_to_pose, quat_wxyz_to_matrix, rotation_angle
 
 QUAT = np.array([0.9, 0.1, -0.3, 0.2]) / np.linalg.norm([0.9, 0.1, -0.3, 0.2])  # wxyz
 
@@ -266,8 +266,13 @@ def test_export_then_import_gives_the_same_set_and_the_same_scores(
         assert np.abs(va["points"] - vb["points"]).max() < 1e-6
         assert np.allclose(va["camera_poses"], vb["camera_poses"], atol=1e-9)
         ga, gb = read_npz(a.grasps(obj["id"])), read_npz(b.grasps(obj["id"]))
-        for key in ("contacts", "cos", "success", "centres", "quats_wxyz", "widths"):
+        # the pairs as the authors' getOrientation2 reads them: a horizontal one swapped
+        assert np.array_equal(
+            canonical_contacts(ga["contacts"]), canonical_contacts(gb["contacts"])
+        )
+        for key in ("cos", "success", "centres", "widths"):
             assert np.allclose(ga[key], gb[key], atol=1e-12), key
+        assert np.degrees(rotation_angle(ga["quats_wxyz"], gb["quats_wxyz"])).max() < 1e-4
     report = json.loads((tmp_path / "reports" / "data" / "objects-back.json").read_text())
     assert report["centre_check_mm"] < 1e-6
     # the same grasps on the round trip's set score as on the original (its URDFs copied)

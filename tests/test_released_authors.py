@@ -569,3 +569,32 @@ def test_half_and_float_depth_of_odd_sizes_give_the_authors_clouds(tmp_path: Pat
         got = view_points(views, v)
         assert got.shape == want.shape and len(want) > 100
         assert np.abs(got - want).max() < 1e-6
+
+
+CANDIDATE_RATE = """
+import sys
+import numpy as np
+from l2g.data.dataset import DataSet, read_npz, view_points
+from l2g.device import denormals_flushed
+from l2g.evaluation.evaluate import random_candidate_rate
+ds = DataSet(__import__("pathlib").Path(sys.argv[1]))
+view = view_points(read_npz(ds.views("bottle")), 0).astype(np.float64)
+with denormals_flushed():  # as the evaluate stage runs
+    print(random_candidate_rate(view, read_npz(ds.grasps("bottle")), 0.0035))
+"""
+
+
+def test_a_view_with_its_table_is_scored_with_denormals_flushed(tmp_path: Path):
+    """A YCB view keeps its table at z = 0, on which scipy's cKDTree build segfaulted with
+    the evaluate stage's denormal flushing on (l2g.device.denormals_kept lifts it there)."""
+    import subprocess
+    import sys
+
+    root = tmp_path / "YCB"
+    ycb_release(root, np.random.default_rng(0))
+    write_candidates(root, "bottle", generator_grasps(np.random.default_rng(1)), offset=True)
+    import_released(root, tmp_path / "data" / "external", test_only=True, crop=False)
+    folder = str(tmp_path / "data" / "external")
+    out = subprocess.run([sys.executable, "-c", CANDIDATE_RATE, folder],
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert out.returncode == 0, out.stderr[-2000:]

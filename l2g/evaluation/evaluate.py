@@ -45,6 +45,7 @@ from l2g.data.dataset import (
 )
 from l2g.data.render import visible_contacts
 from l2g.data.sim import SUCCESS
+from l2g.device import denormals_kept
 from l2g.grasp import (
     centre_distance,
     contacts_to_pose,
@@ -244,7 +245,8 @@ def random_candidate_rate(
 ) -> float:
     """Success rate of the annotated candidates with both contacts visible in the view; NaN
     when none is."""
-    visible = visible_contacts(cleaned_view, grasps["contacts"], radius).all(axis=1)
+    with denormals_kept():  # cKDTree's build can crash with flushing on (l2g.device)
+        visible = visible_contacts(cleaned_view, grasps["contacts"], radius).all(axis=1)
     return float(grasps["success"][visible].mean()) if visible.any() else float("nan")
 
 
