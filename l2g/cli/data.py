@@ -168,6 +168,12 @@ def data_import_released(
         "--test-only",
         help="Every listed shape a test object (a set only tested on: YCB-76).",
     ),
+    crop: bool = typer.Option(
+        True,
+        "--crop/--no-crop",
+        help="Crop the model input to L2G's workspace; --no-crop feeds the cloud whole, as "
+        "L2G's YCB76_Data does.",
+    ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
     data_root: Path | None = ProfileDataOpt,
@@ -183,7 +189,7 @@ def data_import_released(
     cfg = read_config(params, profile)
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
     try:
-        report = import_released(path, data_root / name, resolution, val_share, test_only)
+        report = import_released(path, data_root / name, resolution, val_share, test_only, crop)
     except ReleasedError as err:
         fail(str(err))
     write_json(reports_root / "data" / f"objects-{name}.json", report)
@@ -204,7 +210,8 @@ def data_export_released(
     data_root: Path | None = ProfileDataOpt,
 ) -> None:
     """Write a set in the released benchmark's layout (depth maps, CameraInfo, candidates
-    with the simulator's +15 mm offset, labels, URDFs, split lists), for the authors' code."""
+    with centres as the authors' evaluator reads them, without the simulator's 15 mm offset,
+    labels, URDFs, split lists of bare ids), for the authors' code."""
     from l2g.data.dataset import DatasetError
     from l2g.data.released import ReleasedError, export_released
 

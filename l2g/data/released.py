@@ -3,33 +3,42 @@ the suite's data set format, and a set of the suite written in it (REFERENCE.md,
 layout").
 
 The layout, per shape id:
-  <split>_set.csv                      one "<id>.<ext>" per line (train, test, train_half, ...)
+  <split>_set.csv                      one id per line (train, test, train_half, ...): bare
+                                       in GPNet's lists, read whole by the evaluator;
+                                       "<id>.obj" in others, read to the first '.'
   images/<id>/CameraInfo.npy           structured: id b"view<v>", position (3,), orientation
                                        (4,) wxyz, calibration_matrix (9,), camera to world
   images/<id>/render<v>Depth0001.exr   depth in the R channel; no return: a huge depth
-  point_clouds/<id>/pc<v>.npy          YCB sets: the view's cloud itself, table frame
+  point_clouds/<id>/pc<v>.npy          YCB sets: the view's cloud itself, table frame, its
+                                       table points kept (as L2G's YCB loaders keep them)
   annotations/candidate/<id>_contact.npy (N, 2, 3), _cos.npy (N,), _c.npy (N, 3) centres
-                                       with the simulator's +15 mm along the gripper's Z,
+                                       with the simulator's +15 mm along the gripper's Z
+                                       (GPNet's generator) or without (get_contact_cos.py):
+                                       told per shape from the data, written without,
                                        _q.npy (N, 4) wxyz, _d.npy (N,) widths
+  annotations/candidate_contact_v2/    GPNet's corrected _contact, _cos and _c: preferred
   annotations/simulateResult/<id>.npy  (N,) bool
-  urdf/<id>.urdf                       with the meshes it names, relative to urdf/
+  urdf/<id>.urdf                       with the meshes it names, relative to urdf/ (GPNet:
+                                       ../processed/<id>.obj; an empty first line)
 
 Depth is back-projected as the authors' loader does (dataset/sample_grasp_dataset.py and
 depth2points.py of antoalli/L2G): the depth map resized to 224 x 224 by nearest neighbour
-(OpenCV's INTER_NEAREST: source pixel floor(x W / 224)), the intrinsics scaled with it,
+(OpenCV's INTER_NEAREST: source pixel floor(x (1 / (224 / W)))), the intrinsics scaled,
 pixel (x, y, d) -> ((x - cx) d / fx, -(y - cy) d / fy, -d), through the camera pose to the
 world; NaN coordinates and those beyond 100 m set to 0; points at or below 2 mm dropped
 (the table). `resolution=0` keeps the depth map's own size (the round trip of a set
 exported here is then lossless to float32 precision).
 
-A grasp is (contacts, cos) in both formats; the suite's centres, quaternions and widths are
-computed from them (`l2g.grasp.contacts_to_pose`), and the released centres, less their
-15 mm offset, are compared with those as a check (reported, never used). The release has
-no validation split: `val_share` of each training list (every k-th id) becomes one.
+A grasp is (contacts, cos) in both formats, its orientation L2G's getOrientation2 of them,
+and the released _q compared with it (l2g/data/released_grasps.py). The release has
+no validation split: `val_share` of each training list (every k-th id) becomes one. An
+imported views file also holds camera_wxyz (V, 4), the CameraInfo orientations as read,
+which the export writes back (so export -> import -> export keeps the bytes).
 """
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import xml.etree.ElementTree as ET
@@ -40,11 +49,17 @@ from typing import Any
 import numpy as np
 
 from l2g.data.dataset import DataSet, read_npz, view_points
-from l2g.grasp import contacts_to_pose, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from l2g.data.released_grasps import (
+    CORRECTED,
+    Q_TOL_DEG,
+    ReleasedError,
+    read_grasps,
+    write_grasps,
+)
+from l2g.grasp import matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from l2g.io import atomic_path, write_npz
 
 AUTHORS_SIZE = 224  # the authors' loader resizes every depth map to 224 x 224
-Z_OFFSET = 0.015  # m: the released centres sit this far along the gripper's +Z
 FAR = 1.0e10  # depth written where a ray hits nothing (> 100 m: the loader zeroes it)
 SHELF = 0.002  # m: the loader keeps points above this height
 CAMERA_DTYPE = np.dtype(
@@ -56,10 +71,6 @@ CAMERA_DTYPE = np.dtype(
     ]  # fmt: skip
 )
 VIEW = re.compile(rb"view(\d+)")
-
-
-class ReleasedError(ValueError):
-    """A released folder or file that cannot be read; the message names it."""
 
 
 # ------------------------------------------------------------------------ depth and views
@@ -90,11 +101,14 @@ def write_exr_depth(path: Path, depth: np.ndarray) -> None:
 
 
 def nearest_resize(depth: np.ndarray, size: int) -> np.ndarray:
-    """OpenCV's INTER_NEAREST to (size, size): destination pixel x takes source column
-    min(floor(x W / size), W - 1), and the same for rows."""
+    """OpenCV's INTER_NEAREST to (size, size), as cv2.resize computes it: destination pixel x
+    takes source column min(floor(x * (1 / (size / W))), W - 1) in double precision, and the
+    same for rows. floor(x * (W / size)) differs from it for 123 of the sides 16..2048, 800
+    among them (at 7 of its 224 columns)."""
     h, w = depth.shape
-    cols = np.minimum(np.floor(np.arange(size) * (w / size)).astype(int), w - 1)
-    rows = np.minimum(np.floor(np.arange(size) * (h / size)).astype(int), h - 1)
+    x = np.arange(size, dtype=np.float64)
+    cols = np.minimum(np.floor(x * (1.0 / (size / w))).astype(np.int64), w - 1)
+    rows = np.minimum(np.floor(x * (1.0 / (size / h))).astype(np.int64), h - 1)
     return depth[np.ix_(rows, cols)]
 
 
@@ -129,8 +143,9 @@ def back_project(
     return world[world[:, 2] > SHELF], scaled, (w, h)
 
 
-def read_camera_info(path: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """view index -> (camera-to-world pose (4, 4), K (3, 3)) from a CameraInfo.npy."""
+def read_camera_info(path: Path) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """view index -> (camera-to-world pose (4, 4), K (3, 3), the orientation as written
+    (4,) wxyz) from a CameraInfo.npy."""
     try:
         info = np.load(path, allow_pickle=False)
         names = set(info.dtype.names or ())
@@ -146,17 +161,25 @@ def read_camera_info(path: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         if not match:
             raise ReleasedError(f"{path}: camera id {item['id']!r} is not view<v>")
         pose = pose_matrix(item["position"], item["orientation"])
-        out[int(match[1])] = (pose, np.asarray(item["calibration_matrix"], float).reshape(3, 3))
+        K = np.asarray(item["calibration_matrix"], float).reshape(3, 3)
+        out[int(match[1])] = (pose, K, np.asarray(item["orientation"], dtype=np.float64))
     return out
 
 
-def camera_info(poses: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """The CameraInfo array of a view file's poses (V, 4, 4) and K (3, 3)."""
+def camera_info(poses: np.ndarray, K: np.ndarray, wxyz: np.ndarray | None = None) -> np.ndarray:
+    """The CameraInfo array of a view file's poses (V, 4, 4) and K (3, 3); wxyz (V, 4): the
+    orientations to write (an imported set's, as read, so a round trip keeps the bytes)."""
+    if wxyz is None:
+        wxyz = matrix_to_quat_wxyz(poses[:, :3, :3])
     info = np.zeros(len(poses), dtype=CAMERA_DTYPE)
     for v, pose in enumerate(poses):
-        info[v] = (f"view{v}".encode(), pose[:3, 3], matrix_to_quat_wxyz(pose[:3, :3]),
-                   np.asarray(K, float).reshape(9))  # fmt: skip
+        info[v] = (f"view{v}".encode(), pose[:3, 3], wxyz[v], np.asarray(K, float).reshape(9))
     return info
+
+
+def exr_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an OpenEXR file's data window."""
+    return tuple(int(n) for n in read_exr_depth(path).shape[::-1])  # type: ignore[return-value]
 
 
 def depth_map(
@@ -180,7 +203,8 @@ def depth_map(
 
 
 def _split_lists(root: Path) -> dict[str, str]:
-    """id -> split from the <split>_set.csv files (train and test; val if written here)."""
+    """id -> split from the <split>_set.csv files (train and test; val if written here):
+    bare ids or "<id>.<ext>", read to the first '.' as the authors' loaders do."""
     splits: dict[str, str] = {}
     for name in ("train", "val", "test"):
         path = root / f"{name}_set.csv"
@@ -195,52 +219,79 @@ def _split_lists(root: Path) -> dict[str, str]:
     return splits
 
 
-def _copy_urdf(src: Path, dest_root: Path, shape: str) -> Path:
-    """Copy urdf/<shape>.urdf and every mesh it names (relative paths kept, never outside
-    the set's urdf/ folder); returns the visual mesh's copy (or the first mesh)."""
+def read_urdf(path: Path) -> ET.ElementTree:
+    """A URDF parsed as pybullet reads it: whitespace before the XML declaration skipped
+    (every URDF GPNet and its simulator ship begins with an empty line)."""
     try:
-        tree = ET.parse(src)
-    except ET.ParseError as err:
-        raise ReleasedError(f"{src}: not a URDF ({err})") from None
-    meshes = []
-    for tag in ("visual", "collision"):
-        for node in tree.iter(tag):
-            for mesh in node.iter("mesh"):
-                meshes.append(mesh.get("filename", ""))
+        return ET.ElementTree(ET.fromstring(path.read_bytes().lstrip()))
+    except (ET.ParseError, OSError) as err:
+        raise ReleasedError(f"{path}: not a URDF ({err})") from None
+
+
+def urdf_meshes(tree: ET.ElementTree) -> list[ET.Element]:
+    """The URDF's <mesh> elements, visual ones first, then collision."""
+    return [m for tag in ("visual", "collision") for n in tree.iter(tag) for m in n.iter("mesh")]
+
+
+def _copy_urdf(src: Path, release: Path, dest_root: Path, shape: str) -> Path:
+    """urdf/<shape>.urdf of the release and every mesh it names into the set: each mesh
+    (relative to urdf/ as pybullet resolves it, e.g. GPNet's ../processed/<id>.obj) must stay
+    inside the released folder; its copy is urdf/<shape>/mesh<i><suffix>, the URDF rewritten
+    to it. Returns the first mesh's copy (visual before collision)."""
+    tree = read_urdf(src)
+    meshes = urdf_meshes(tree)
     if not meshes:
         raise ReleasedError(f"{src}: names no mesh")
+    root = Path(os.path.normpath(release.absolute()))
+    names = list(dict.fromkeys(m.get("filename", "") for m in meshes))
+    sources = [Path(os.path.normpath(src.parent.absolute() / name)) for name in names]
+    for name, source in zip(names, sources, strict=True):
+        if not source.is_relative_to(root):
+            raise ReleasedError(f"{src}: mesh {name!r} is outside the released folder {release}")
+        if not source.is_file():
+            raise ReleasedError(f"{src}: mesh {name!r} is not a file ({source})")
     folder = dest_root / "urdf"
-    for name in dict.fromkeys(meshes):
-        target = (folder / name).resolve()
-        if not target.is_relative_to(folder.resolve()) or not (src.parent / name).is_file():
-            raise ReleasedError(f"{src}: mesh {name!r} is not a file beside it in urdf/")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(src.parent / name, target)
-    folder.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(src, folder / f"{shape}.urdf")
-    return folder / meshes[0]
+    copies = {name: f"{shape}/mesh{i}{source.suffix}" for i, (name, source) in
+              enumerate(zip(names, sources, strict=True))}  # fmt: skip
+    (folder / shape).mkdir(parents=True, exist_ok=True)
+    for name, source in zip(names, sources, strict=True):
+        shutil.copyfile(source, folder / copies[name])
+    for mesh in meshes:
+        mesh.set("filename", copies[mesh.get("filename", "")])
+    with atomic_path(folder / f"{shape}.urdf", ".urdf") as tmp:
+        tree.write(tmp, xml_declaration=True, encoding="utf-8")
+    return folder / copies[names[0]]
 
 
 def _views(root: Path, shape: str, resolution: int) -> dict[str, np.ndarray]:
-    """The views file of one shape: rendered depth maps back-projected, or YCB's clouds."""
+    """The views file of one shape: rendered depth maps back-projected (the table's 2 mm
+    dropped, as L2G's get_point_cloud_from_cam_info), or YCB's clouds as they are (L2G's
+    ycb8_test split and YCB76_Data read pc<v>.npy with no shelf filter), with their
+    CameraInfo where the folder has one (the image size then from the EXRs, if any)."""
+    images, pc_dir = root / "images" / shape, root / "point_clouds" / shape
+    info_path = images / "CameraInfo.npy"
+    cameras = read_camera_info(info_path) if info_path.is_file() else None
     clouds, poses, K, size = [], [], np.eye(3), (0, 0)
-    pc_dir = root / "point_clouds" / shape
     if pc_dir.is_dir():  # YCB: the clouds themselves
         paths = sorted(pc_dir.glob("pc*.npy"), key=lambda p: int(p.stem[2:] or 0))
-        for path in paths:
-            pc = np.load(path, allow_pickle=False)
-            if pc.ndim != 2 or pc.shape[1] != 3 or not np.isfinite(pc).all():
-                raise ReleasedError(f"{path}: expected a finite (P, 3) cloud")
-            clouds.append(pc[pc[:, 2] > SHELF])
-            poses.append(np.eye(4))
+        for v, path in enumerate(paths):
+            pc = _load_cloud(path)
+            clouds.append(pc)  # the table kept, as L2G's YCB loaders keep it
+            if cameras is None:
+                poses.append(np.eye(4))
+            elif v not in cameras:
+                raise ReleasedError(f"{info_path}: no view{v} for {path.name}")
+            else:
+                poses.append(cameras[v][0])
+                K = cameras[v][1]
+                exr = images / f"render{v}Depth0001.exr"
+                size = exr_size(exr) if exr.is_file() else size
     else:
-        info_path = root / "images" / shape / "CameraInfo.npy"
-        if not info_path.is_file():
+        if cameras is None:
             raise ReleasedError(f"{info_path}: missing (nor point_clouds/{shape}/)")
-        cameras = read_camera_info(info_path)
         for v in sorted(cameras):
-            pose, K_raw = cameras[v]
-            exr = root / "images" / shape / f"render{v}Depth0001.exr"
+            pose, K_raw, _ = cameras[v]
+            exr = images / f"render{v}Depth0001.exr"
             if not exr.is_file():
                 raise ReleasedError(f"{exr}: missing (CameraInfo names view{v})")
             points, K, size = back_project(read_exr_depth(exr), K_raw, pose, resolution)
@@ -250,63 +301,34 @@ def _views(root: Path, shape: str, resolution: int) -> dict[str, np.ndarray]:
         raise ReleasedError(f"{root}: no view of {shape}")
     offsets = np.zeros(len(clouds) + 1, dtype=np.int64)
     offsets[1:] = np.cumsum([len(c) for c in clouds])
-    return {
+    out = {
         "points": np.concatenate(clouds).astype(np.float32),
         "offsets": offsets,
         "camera_poses": np.stack(poses),
         "K": K,
         "image_size": np.array(size, dtype=np.int64),
     }
+    if cameras is not None:  # the orientations as written, for a byte-stable export
+        out["camera_wxyz"] = np.stack([cameras[v][2] for v in range(len(clouds))])
+    return out
 
 
-def _grasps(root: Path, shape: str, optional: bool = False) -> tuple[dict[str, np.ndarray], float]:
-    """The grasps file of one shape and the largest distance (m) between a released centre,
-    less its 15 mm offset, and the centre computed here (NaN without released centres).
-    optional: a shape with no annotation file at all gets an empty grasps file (YCB-76 is
-    annotated only on its YCB-8 subset; the rest is scored in simulation alone)."""
-    cand = root / "annotations" / "candidate"
-    contact_path, cos_path = cand / f"{shape}_contact.npy", cand / f"{shape}_cos.npy"
-    label_path = root / "annotations" / "simulateResult" / f"{shape}.npy"
-    if optional and not any(p.exists() for p in (contact_path, cos_path, label_path)):
-        empty = {
-            "contacts": np.zeros((0, 2, 3)), "cos": np.zeros(0), "centres": np.zeros((0, 3)),
-            "quats_wxyz": np.zeros((0, 4)), "widths": np.zeros(0),
-            "success": np.zeros(0, dtype=bool), "outcome": np.zeros(0, dtype=np.int8),
-        }  # fmt: skip
-        return empty, float("nan")
+def _load_cloud(path: Path) -> np.ndarray:
     try:
-        contacts = np.load(contact_path, allow_pickle=False).astype(np.float64)
-        cos = np.load(cos_path, allow_pickle=False).astype(np.float64).reshape(-1)
-        success = np.load(label_path, allow_pickle=False).astype(bool).reshape(-1)
-    except FileNotFoundError as err:
-        raise ReleasedError(f"{err.filename}: missing") from None
-    if (
-        contacts.ndim != 3
-        or contacts.shape[1:] != (2, 3)
-        or not (len(contacts) == len(cos) == len(success))
-    ):
-        raise ReleasedError(
-            f"{cand / shape}_contact.npy: {contacts.shape} contacts, {cos.shape} cos and "
-            f"{success.shape} labels do not describe one list of grasps"
-        )
-    centres, quats, widths = contacts_to_pose(contacts, cos)
-    offset_error = float("nan")
-    if (cand / f"{shape}_c.npy").is_file() and (cand / f"{shape}_q.npy").is_file():
-        c = np.load(cand / f"{shape}_c.npy", allow_pickle=False).astype(np.float64)
-        q = np.load(cand / f"{shape}_q.npy", allow_pickle=False).astype(np.float64)
-        if c.shape == centres.shape and q.shape == quats.shape and len(c):
-            z = quat_wxyz_to_matrix(q / np.linalg.norm(q, axis=1, keepdims=True))[:, :, 2]
-            offset_error = float(np.linalg.norm(c - Z_OFFSET * z - centres, axis=1).max())
-    arrays = {
-        "contacts": contacts,
-        "cos": cos,
-        "centres": centres,
-        "quats_wxyz": quats,
-        "widths": widths,
-        "success": success,
-        "outcome": np.where(success, 0, 2).astype(np.int8),  # failures: cause not released
-    }
-    return arrays, offset_error
+        pc = np.load(path, allow_pickle=False)
+    except Exception as err:
+        raise ReleasedError(f"{path}: not a numpy array ({err})") from None
+    if pc.ndim != 2 or pc.shape[1] != 3 or not np.isfinite(pc).all():
+        raise ReleasedError(f"{path}: expected a finite (P, 3) cloud")
+    return pc
+
+
+def _model_input(clouds: Path, crop: bool) -> dict[str, Any]:
+    """The manifest's `model_input` of a shape where it is not the default (the table's
+    2 mm dropped, then the crop; l2g.data.dataset.clean_cloud): a YCB cloud keeps its table
+    points, and a set imported with crop=False is fed whole."""
+    rule = {"shelf": not clouds.is_dir(), "crop": crop}
+    return {} if all(rule.values()) else {"model_input": rule}
 
 
 def import_released(
@@ -315,10 +337,14 @@ def import_released(
     resolution: int = AUTHORS_SIZE,
     val_share: float = 0.1,
     test_only: bool = False,
+    crop: bool = True,
 ) -> dict[str, Any]:
     """The released folder `path` as the suite's set at `root` (manifest, views, grasps,
     URDFs, meshes). `test_only`: every listed shape is a test object (a set only tested on,
-    as YCB-76). A shape that cannot be read is skipped with its reason; returns the report."""
+    as YCB-76). `crop`: the model input is cropped to L2G's workspace; False: the cloud is
+    fed whole, as L2G's YCB76_Data does (dataset/sample_grasp_dataset.py). A YCB shape's
+    table points are kept in the model input too (`model_input` in the manifest). A shape
+    that cannot be read is skipped with its reason; returns the report."""
     path, ds = Path(path), DataSet(Path(root))
     if not path.is_dir():
         raise ReleasedError(f"{path}: not a folder")
@@ -330,15 +356,15 @@ def import_released(
         step = max(2, round(1 / val_share))
         for shape in train[::step]:
             splits[shape] = "val"
-    objects, skipped, offset_errors = [], [], []
+    objects, skipped, offset_errors, q_checks = [], [], [], {}
     for shape in sorted(splits):
         try:
             urdf = path / "urdf" / f"{shape}.urdf"
             if not urdf.is_file():
                 raise ReleasedError(f"{urdf}: missing")
             views = _views(path, shape, resolution)
-            grasps, offset_error = _grasps(path, shape, optional=test_only)
-            mesh = _copy_urdf(urdf, ds.root, shape)
+            grasps, checks = read_grasps(path, shape, optional=test_only)
+            mesh = _copy_urdf(urdf, path, ds.root, shape)
         except ReleasedError as err:
             skipped.append({"id": shape, "source": shape, "reason": str(err)})
             continue
@@ -347,19 +373,25 @@ def import_released(
         if mesh.suffix == ".obj":
             ds.mesh(shape).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(mesh, ds.mesh(shape))
-        offset_errors.append(offset_error)
+        offset_errors.append(checks["centre_error"])
+        if checks["q_check"] is not None:
+            q_checks[shape] = checks["q_check"]
         objects.append({
             "id": shape, "category": "released", "split": splits[shape], "source": str(path),
             "files": {"mesh": f"meshes/{shape}.obj", "urdf": f"urdf/{shape}.urdf"},
             "views": int(len(views["offsets"]) - 1), "candidates": int(len(grasps["success"])),
+            **({"annotations": checks["folder"]} if checks["folder"] else {}),
+            **({"centre_offset": checks["centre_offset"]} if checks["centre_offset"] else {}),
             **({} if len(grasps["success"]) else {"annotated": False}),  # rule metrics: none
+            **_model_input(path / "point_clouds" / shape, crop),
+            **({"views_from": "point_clouds"} if (path / "point_clouds" / shape).is_dir() else {}),
         })  # fmt: skip
     if not objects:
         raise ReleasedError(f"{path}: no shape could be read ({len(skipped)} skipped)")
     (ds.root / "meshes").mkdir(parents=True, exist_ok=True)  # empty where no mesh is an .obj
     config = {
         "source": str(path.resolve()), "resolution": resolution, "val_share": val_share,
-        "test_only": test_only,
+        "test_only": test_only, "crop": crop,
     }  # fmt: skip
     ds.write_manifest({
         "set": ds.name, "kind": "released", "config": config, "objects": objects,
@@ -372,6 +404,20 @@ def import_released(
         "splits": {s: sum(o["split"] == s for o in objects) for s in ("train", "val", "test")},
         "skipped": skipped,
         "centre_check_mm": 1000.0 * max(finite) if finite else None,
+        "annotations": {
+            f: sum(o.get("annotations") == f for o in objects) for f in ("candidate", CORRECTED)
+        },
+        "centre_offset": {
+            c: sum(o.get("centre_offset") == c for o in objects)
+            for c in ("15mm", "none", "neither")
+        },
+        "q_check": {
+            "shapes": len(q_checks),
+            "max_deg": max((c[0] for c in q_checks.values()), default=None),
+            "grasps_over_tol": sum(c[1] for c in q_checks.values()),
+            "tol_deg": Q_TOL_DEG,
+            "per_shape_max_deg": {k: round(c[0], 6) for k, c in sorted(q_checks.items())},
+        },
     }
 
 
@@ -380,8 +426,9 @@ def import_released(
 
 def export_released(root: Path, path: Path) -> dict[str, Any]:
     """The suite's set at `root` written in the released layout under `path`: depth maps
-    from its views (each point at its pixel), CameraInfo, candidates (centres with the
-    +15 mm offset), labels, URDFs with their meshes, the split lists (val as val_set.csv)."""
+    from its views (each point at its pixel), CameraInfo, candidates (centres without the
+    15 mm offset, as the authors' evaluator reads them), labels, URDFs with their meshes,
+    the split lists (val as val_set.csv)."""
     ds, path = DataSet(Path(root)), Path(path)
     objects = ds.objects()
     lists: dict[str, list[str]] = {"train": [], "val": [], "test": []}
@@ -389,29 +436,11 @@ def export_released(root: Path, path: Path) -> dict[str, Any]:
         shape = obj["id"]
         if "." in shape:
             raise ReleasedError(f"{ds.root}: object id {shape!r} has a '.', which the lists cut")
-        views = read_npz(ds.views(shape), ("points", "offsets", "camera_poses", "K", "image_size"))
-        folder = path / "images" / shape
-        folder.mkdir(parents=True, exist_ok=True)
-        for v, pose in enumerate(views["camera_poses"]):
-            depth = depth_map(view_points(views, v), pose, views["K"], views["image_size"])
-            write_exr_depth(folder / f"render{v}Depth0001.exr", depth)
-        with atomic_path(folder / "CameraInfo.npy", ".npy") as tmp:
-            np.save(tmp, camera_info(views["camera_poses"], views["K"]))
-        g = read_npz(ds.grasps(shape), ("contacts", "cos", "centres", "quats_wxyz", "widths",
-                                         "success"))  # fmt: skip
-        z = quat_wxyz_to_matrix(g["quats_wxyz"])[:, :, 2] if len(g["success"]) else np.zeros((0, 3))
-        cand = path / "annotations" / "candidate"
-        for suffix, array in (
-            ("c", g["centres"] + Z_OFFSET * z),
-            ("q", g["quats_wxyz"]),
-            ("d", g["widths"]),
-            ("contact", g["contacts"]),
-            ("cos", g["cos"]),
-        ):
-            _save(cand / f"{shape}_{suffix}.npy", array)  # fmt: skip
-        _save(path / "annotations" / "simulateResult" / f"{shape}.npy", g["success"])
+        _export_views(ds, obj, path)
+        g = read_npz(ds.grasps(shape), ("contacts", "cos", "success"))
+        write_grasps(path, shape, g)
         _export_urdf(ds, shape, path / "urdf")
-        lists[obj["split"]].append(f"{shape}.obj")
+        lists[obj["split"]].append(shape)  # bare ids, as GPNet's lists and the evaluator
     for split, shapes in lists.items():
         if shapes:
             with atomic_path(path / f"{split}_set.csv", ".csv") as tmp:
@@ -420,22 +449,49 @@ def export_released(root: Path, path: Path) -> dict[str, Any]:
             "splits": {s: len(v) for s, v in lists.items()}}  # fmt: skip
 
 
-def _save(path: Path, array: np.ndarray) -> None:
+def _export_views(ds: DataSet, obj: dict[str, Any], path: Path) -> None:
+    """One object's views in the layout: a set read from point_clouds/ (YCB) as its clouds
+    again, with CameraInfo where it had one; every other set as CameraInfo and depth maps.
+    Depth maps only where the image size is known (a YCB folder without EXRs has none)."""
+    shape = obj["id"]
+    views = read_npz(ds.views(shape), ("points", "offsets", "camera_poses", "K", "image_size"))
+    clouds = obj.get("views_from") == "point_clouds"
+    n = len(views["offsets"]) - 1
+    if clouds:
+        for v in range(n):
+            _save_npy(path / "point_clouds" / shape / f"pc{v}.npy", view_points(views, v))
+    if clouds and "camera_wxyz" not in views:
+        return  # no camera was released: none to write
+    folder = path / "images" / shape
+    folder.mkdir(parents=True, exist_ok=True)
+    if int(np.prod(views["image_size"])) > 0:
+        for v, pose in enumerate(views["camera_poses"]):
+            depth = depth_map(view_points(views, v), pose, views["K"], views["image_size"])
+            write_exr_depth(folder / f"render{v}Depth0001.exr", depth)
+    info = camera_info(views["camera_poses"], views["K"], views.get("camera_wxyz"))
+    _save_npy(folder / "CameraInfo.npy", info)
+
+
+def _save_npy(path: Path, array: np.ndarray) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, ".npy") as tmp:
         np.save(tmp, array)
 
 
 def _export_urdf(ds: DataSet, shape: str, folder: Path) -> None:
-    """The object's URDF into folder/<shape>.urdf, its meshes beside it in
-    folder/<shape>/ and the mesh paths rewritten to them."""
+    """The object's URDF into folder/<shape>.urdf, its meshes beside it as
+    folder/<shape>/mesh<i><suffix> (the import's names, so a round trip keeps them)."""
     src = ds.urdf(shape)
-    tree = ET.parse(src)
+    tree = read_urdf(src)
+    meshes = urdf_meshes(tree)
+    names = list(dict.fromkeys(m.get("filename", "") for m in meshes))
     (folder / shape).mkdir(parents=True, exist_ok=True)
-    for i, mesh in enumerate(tree.iter("mesh")):
-        source = (src.parent / mesh.get("filename", "")).resolve()
-        name = f"{shape}/{i}_{source.name}"
-        shutil.copyfile(source, folder / name)
-        mesh.set("filename", name)
+    copies = {}
+    for i, name in enumerate(names):
+        source = src.parent / name
+        copies[name] = f"{shape}/mesh{i}{source.suffix}"
+        shutil.copyfile(source, folder / copies[name])
+    for mesh in meshes:
+        mesh.set("filename", copies[mesh.get("filename", "")])
     with atomic_path(folder / f"{shape}.urdf", ".urdf") as tmp:
         tree.write(tmp, xml_declaration=True, encoding="utf-8")

@@ -333,7 +333,12 @@ def run_import_stage(
     start = time.perf_counter()
     try:
         report = import_released(
-            source, Path(data_root) / set_name, cfg.resolution, cfg.val_share, cfg.test_only
+            source,
+            Path(data_root) / set_name,
+            cfg.resolution,
+            cfg.val_share,
+            cfg.test_only,
+            cfg.crop,
         )
     except ReleasedError as err:
         raise SystemExit(f"data.released.{set_name}: {err}") from None
@@ -365,6 +370,12 @@ def stage_main(stage: str, argv: list[str]) -> None:
         config.paths.reports_root,
         workers=default_workers(),
     )
+
+
+def _conventions(objects: dict) -> str:
+    """The import report's count of shapes per released-centre convention, in words."""
+    n = {c: objects.get("centre_offset", {}).get(c, 0) for c in ("15mm", "none", "neither")}
+    return f"{n['15mm']} with it, {n['none']} without, {n['neither']} neither"
 
 
 def data_report(data_root: Path, reports_root: Path, profile: str = "default") -> str:
@@ -411,8 +422,9 @@ def data_report(data_root: Path, reports_root: Path, profile: str = "default") -
                 "Imported from the released layout (its labels say success or failure, not "
                 "why)"
                 + (
-                    f"; released centres, less their 15 mm offset, within {check:.3f} mm of "
-                    "the centres computed from the contacts."
+                    f"; released centres within {check:.3f} mm of the contacts' centres, "
+                    "the simulator's 15 mm offset along Z taken off where a shape's have it "
+                    f"({_conventions(objects)})."
                     if check is not None
                     else "."
                 )
