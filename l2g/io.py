@@ -1,7 +1,8 @@
 """Atomic file writing: every output is written to a temporary file and renamed, so an
 interrupted stage never leaves a half-written file behind. Outputs get the permissions of
 any file the user creates (0o666 less the umask: 0644 under umask 022), not the 0600 of a
-temporary file."""
+temporary file. A target under a repository's data/ or reports/ whose folder is a link
+leading outside it is refused before anything is made (`l2g.paths.check_inside`)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from l2g.paths import check_inside
 
 _UMASK_LOCK = threading.Lock()
 ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)  # the earliest time a zip member can carry
@@ -47,9 +50,12 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     umask's permissions (mkstemp makes it 0600) just before the rename; if the block
     raises, the temporary file is removed and `path` is left as it was. A write that fails
     (a full disk, a read-only folder) is an OSError naming `path`, not the temporary file,
-    also when torch's writer reports a full disk as a RuntimeError.
+    also when torch's writer reports a full disk as a RuntimeError. A target under data/ or
+    reports/ that resolves outside it (a link) is an `l2g.paths.OutsideError` naming `path`,
+    before any folder is made.
     """
     path = Path(path)
+    check_inside(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(
         dir=path.parent, prefix=f".{path.name}.", suffix=suffix or "".join(path.suffixes)

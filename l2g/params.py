@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import types
 import typing
 from pathlib import Path
@@ -163,26 +164,95 @@ def check_studies(config: Config, source: str = "<config>") -> Config:
     return config
 
 
-def check_paths(config: Config, source: str = "<config>") -> Config:
-    """A profile other than the default writes into folders of its own: sharing data/ or
-    reports/ would mix its runs with the default's committed results."""
-    default = PathsConfig()
-    if config.profile != "default":
-        shared = [k for k in ("data", "reports") if getattr(config.paths, k) == getattr(default, k)]
-        if shared:
-            key = shared[0]
-            raise ConfigError(
-                f"{source}: profile '{config.profile}' writes into the default profile's "
-                f"{getattr(default, key)}/ (paths.{key}); give it its own folder, e.g. "
-                f"paths.{key}: {getattr(default, key)}/profiles/{config.profile}"
+def check_paths(
+    config: Config,
+    source: str = "<config>",
+    params: str | Path = "params.yaml",
+    overlay: Path | None = None,
+) -> Config:
+    """A profile's folders, resolved (normalised, links followed) from the repository of
+    `params`: the default profile's are data/ and reports/ and the name `default` is
+    params.yaml's alone (a profile `overlay` may not take it); every other profile's lie
+    inside data/profiles/ and reports/profiles/ and neither equal, contain nor sit inside
+    the folders of another profile in profiles/ (`overlay` itself, or, with none, a profile
+    of the same name: params.yaml holding its keys in a DVC experiment, left out)."""
+    root = Path(params).resolve().parent
+    if overlay is not None and config.profile == "default":
+        raise ConfigError(
+            f"{source}: the profile name 'default' is params.yaml's; give the profile its "
+            "own (profile: NAME)"
+        )
+    mine = _profile_folders(root, config.paths)
+    for key, folder in mine.items():
+        base = (root / key).resolve()
+        if config.profile == "default":  # its folders hold data/profiles/, reports/profiles/
+            if folder != base:
+                raise ConfigError(
+                    f"{source}: paths.{key} of the default profile must be {key}/ (dvc.yaml's "
+                    f"committed outputs), got {getattr(config.paths, key)!r}"
+                )
+            continue
+        given, profiles = getattr(config.paths, key), root / key / "profiles"
+        written = Path(os.path.normpath(root / given))  # as given, no link followed
+        if not written.is_relative_to(profiles) or written == profiles:
+            where = (
+                "writes into the default profile's"
+                if written.is_relative_to(root / key)
+                else ("writes outside the repository's")
             )
+            raise ConfigError(
+                f"{source}: profile '{config.profile}' {where} {key}/ (paths.{key}: {given}); "
+                f"give it a folder of its own under {key}/profiles/, e.g. "
+                f"paths.{key}: {key}/profiles/{config.profile}"
+            )
+        if not (folder.is_relative_to(base / "profiles") and folder != base / "profiles"):
+            raise ConfigError(
+                f"{source}: paths.{key} ({given}) resolves to {folder}, outside "
+                f"{base / 'profiles'}: a link below {key}/ leads elsewhere (a profile's "
+                f"folders are {key}/profiles/NAME)"
+            )
+    for path, name, theirs in () if config.profile == "default" else _other_profiles(root):
+        if (overlay is not None and path == overlay.resolve()) or (
+            overlay is None and name == config.profile
+        ):
+            continue
+        for key, folder in mine.items():
+            other = theirs.get(key)
+            if other is not None and (folder == other or other in folder.parents
+                                      or folder in other.parents):  # fmt: skip
+                raise ConfigError(
+                    f"{source}: paths.{key} ({getattr(config.paths, key)}) overlaps the folder "
+                    f"{other} of profile {name} ({path.name}); give the profile its own "
+                    f"folder, e.g. paths.{key}: {key}/profiles/{config.profile}"
+                )
     return config
+
+
+def _profile_folders(root: Path, paths: PathsConfig) -> dict[str, Path]:
+    return {key: (root / getattr(paths, key)).resolve() for key in ("data", "reports")}
+
+
+def _other_profiles(root: Path) -> list[tuple[Path, str, dict[str, Path]]]:
+    """(file, name, resolved folders) of each profile in profiles/ beside params.yaml that
+    reads (one that does not is refused when it is loaded, not here)."""
+    found = []
+    for path in sorted((root / "profiles").glob("*.yaml")):
+        try:
+            overlay = read_profile(root / "params.yaml", path)
+            paths = overlay.get("paths", {})
+            name = overlay.get("profile", "default")
+            folders = PathsConfig(**{k: v for k, v in paths.items() if k in ("data", "reports")})
+        except (ConfigError, TypeError, AttributeError):
+            continue
+        found.append((path.resolve(), str(name), _profile_folders(root, folders)))
+    return found
 
 
 def load_config(params: str | Path = "params.yaml", profile: str | Path | None = None) -> Config:
     source = str(params) if profile is None else f"{params} + {profile}"
     config = config_from_dict(load_params(params, profile), source)
-    return check_paths(check_studies(config, source), source)
+    overlay = None if profile is None else profile_path(params, profile)
+    return check_paths(check_studies(config, source), source, params, overlay)
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):

@@ -127,3 +127,72 @@ def test_repro_refuses_a_params_file_dvc_would_not_read(tmp_path):
         repro_command(other, "default")
     with pytest.raises(ConfigError, match="file not found"):
         repro_command(tmp_path / "missing" / "params.yaml", "default")
+
+
+MINE = "profile: mine\npaths: {{data: {data}, reports: {reports}}}\n"
+
+
+@pytest.mark.parametrize(
+    ("data", "reports", "message"),
+    [
+        ("data/profiles/mine", "reports/", r"writes into the default profile's reports/"),
+        ("./data", "reports/profiles/mine", r"writes into the default profile's data/"),
+        ("data/synthetic", "reports/profiles/mine", r"default profile's data/ \(paths.data"),
+        ("data/profiles", "reports/profiles/mine", r"a folder of its own under data/profiles/"),
+        ("data/profiles/smoke", "reports/profiles/mine", r"overlaps the folder .* profile smoke"),
+        ("data/profiles/smoke/x", "reports/profiles/mine", r"overlaps .*data/profiles/smoke "),
+        ("data/profiles/mine", "reports/profiles/./paper/", r"overlaps .* profile paper"),
+        ("scratch/mine", "reports/profiles/mine", r"outside the repository's data/"),
+    ],
+)
+def test_a_profile_may_not_write_the_defaults_or_another_profiles_folders(
+    tmp_path, data, reports, message
+):
+    """Each folder resolved (trailing slashes, ./, links) before it is compared: never the
+    default's, inside the default's outputs, nor equal to, inside or around another's."""
+    (tmp_path / "mine.yaml").write_text(MINE.format(data=data, reports=reports))
+    with pytest.raises(ConfigError, match=message):
+        load_config(ROOT / "params.yaml", tmp_path / "mine.yaml")
+
+
+def test_a_profile_folder_that_is_a_link_elsewhere_is_refused(tmp_path):
+    import shutil
+
+    shutil.copy(ROOT / "params.yaml", tmp_path / "params.yaml")
+    shutil.copytree(ROOT / "profiles", tmp_path / "profiles")
+    (tmp_path / "mine.yaml").write_text(
+        MINE.format(data="data/profiles/mine/", reports="./reports/profiles/mine")
+    )
+    config = load_config(tmp_path / "params.yaml", tmp_path / "mine.yaml")  # normalised: fine
+    assert config.paths.data_root == Path("data/profiles/mine")
+    (tmp_path / "data" / "profiles").mkdir(parents=True)
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "data" / "profiles" / "mine").symlink_to(tmp_path / "elsewhere")
+    with pytest.raises(ConfigError, match=r"resolves to .*elsewhere, outside .*a link below data/"):
+        load_config(tmp_path / "params.yaml", tmp_path / "mine.yaml")
+
+
+@pytest.mark.parametrize("name", ["profile: default\n", ""])
+def test_the_name_default_is_params_yamls_alone(tmp_path, name):
+    (tmp_path / "mine.yaml").write_text(f"{name}train: {{steps: 400}}\n")
+    with pytest.raises(ConfigError, match="the profile name 'default' is params.yaml's"):
+        load_config(ROOT / "params.yaml", tmp_path / "mine.yaml")
+    text = (ROOT / "params.yaml").read_text().replace("  data: data ", "  data: data/x ", 1)
+    (tmp_path / "params.yaml").write_text(text)
+    with pytest.raises(ConfigError, match="paths.data of the default profile must be data/"):
+        load_config(tmp_path / "params.yaml")
+
+
+def test_a_dvc_experiment_of_a_profile_is_its_own_folders(tmp_path):
+    """`dvc exp run -S` writes the smoke profile's keys into params.yaml: loaded without an
+    overlay, it is the smoke profile, not one overlapping smoke.yaml's folders."""
+    import shutil
+
+    from dvc.utils.hydra import apply_overrides
+
+    from l2g.repro import profile_overrides
+
+    shutil.copy(ROOT / "params.yaml", tmp_path / "params.yaml")
+    shutil.copytree(ROOT / "profiles", tmp_path / "profiles")
+    apply_overrides(tmp_path / "params.yaml", profile_overrides(ROOT / "params.yaml", "smoke"))
+    assert load_config(tmp_path / "params.yaml").paths.data == "data/profiles/smoke"

@@ -150,3 +150,63 @@ def test_checkpoints_and_npz_files_are_the_same_bytes_when_written_again(tmp_pat
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
     loaded = np.load(tmp_path / "b" / "v.npz")
     assert np.array_equal(loaded["points"], arrays["points"]) and str(loaded["hash"]) == "k"
+
+
+def _repository(tmp_path: Path) -> Path:
+    repo = tmp_path / "repo"
+    (repo / "data").mkdir(parents=True)
+    (repo / "reports").mkdir()
+    (repo / "dvc.yaml").write_text("stages: {}\n")
+    return repo
+
+
+@pytest.mark.parametrize("folder", ["data/synthetic", "data/profiles/mine", "reports/figures"])
+def test_a_write_through_a_link_out_of_data_or_reports_is_refused(tmp_path: Path, folder: str):
+    """A set folder, a profile's data folder or a reports folder that is a link elsewhere:
+    the write is refused naming the target, and nothing is made or written where it led."""
+    from l2g.paths import OutsideError
+
+    repo, elsewhere = _repository(tmp_path), tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (repo / folder).parent.mkdir(parents=True, exist_ok=True)
+    (repo / folder).symlink_to(elsewhere)
+    for write in (lambda p: write_text(p, "x"), lambda p: write_npz(p, a=np.zeros(2)),
+                  lambda p: save_checkpoint(p, {"step": 1})):  # fmt: skip
+        target = repo / folder / "views" / "obj.npz"
+        with pytest.raises(OutsideError, match=r"outside .*views/obj.npz") as caught:
+            write(target)
+        assert caught.value.filename == str(target)  # the CLI prints it as one line
+    assert os.listdir(elsewhere) == []  # not even the views/ folder
+
+
+def test_data_itself_may_be_a_link_and_a_last_name_link_is_replaced(tmp_path: Path):
+    """data/ on another disk is fine (what is below it resolves inside it); a link as the
+    file's own name is replaced by the new file, and the file it pointed to is untouched."""
+    repo, disk = tmp_path / "repo", tmp_path / "disk"
+    (repo / "reports").mkdir(parents=True)
+    (repo / ".git").mkdir()
+    disk.mkdir()
+    (repo / "data").symlink_to(disk)
+    write_json(repo / "data" / "synthetic" / "manifest.json", {"objects": []})
+    assert json.loads((disk / "synthetic" / "manifest.json").read_text()) == {"objects": []}
+    secret = tmp_path / "secret.txt"
+    secret.write_text("keep")
+    (repo / "reports" / "tables.md").symlink_to(secret)
+    write_text(repo / "reports" / "tables.md", "# Results\n")
+    assert secret.read_text() == "keep" and not (repo / "reports" / "tables.md").is_symlink()
+    outside = tmp_path / "mine" / "out.json"  # not under a repository's data/ or reports/
+    write_json(outside, {"a": 1})
+    assert json.loads(outside.read_text()) == {"a": 1}
+
+
+def test_a_sets_file_is_read_only_from_inside_its_folder(tmp_path: Path):
+    from l2g.paths import OutsideError, resolve_inside
+
+    folder = tmp_path / "released" / "set"
+    (folder / "meshes").mkdir(parents=True)
+    (folder / "meshes" / "a.obj").write_text("v 0 0 0\n")
+    (folder / "meshes" / "b.obj").symlink_to("/etc/passwd")
+    assert resolve_inside(folder, "meshes/a.obj") == (folder / "meshes" / "a.obj").resolve()
+    for name in ("meshes/b.obj", "../../../../etc/passwd.obj", "/etc/passwd"):
+        with pytest.raises(OutsideError, match="outside"):
+            resolve_inside(folder, name)

@@ -41,9 +41,16 @@ NUMBERS = st.one_of(
 )
 
 
+MINE = {
+    "profile": "mine",
+    "paths": {"data": "data/profiles/mine", "reports": "reports/profiles/mine"},
+}
+
+
 def _overlay(tmp_path: Path, section: str, key: str, value: object) -> Path:
+    """A profile of its own (the name `default` is params.yaml's) setting one key."""
     path = tmp_path / "overlay.yaml"
-    path.write_text(yaml.safe_dump({section: {key: value}}))
+    path.write_text(yaml.safe_dump({**MINE, section: {key: value}}))
     return path
 
 
