@@ -11,12 +11,13 @@ import math
 import os
 import types
 import typing
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 import yaml
 
-from l2g.config import Config, ConfigError, PathsConfig
+from l2g.config import Config, ConfigError, ModelConfig, PathsConfig
 
 
 def deep_merge(base: dict, overlay: dict, source: str, prefix: str = "") -> dict:
@@ -147,13 +148,21 @@ def profile_path(params: str | Path, profile: str | Path) -> Path:
 
 def check_studies(config: Config, source: str = "<config>") -> Config:
     """A profile's studies against its main runs: studies.steps within train.steps (the
-    reference is the main run's checkpoint at that step) and a main run of every model the
-    studies compare with."""
+    reference is the main run's checkpoint at that step), each M and nn of the sweeps once
+    and within the cloud, and a main run of every model the studies compare with."""
     if config.studies.steps > config.train.steps:
         raise ConfigError(
             f"{source}: studies.steps ({config.studies.steps}) must be <= train.steps "
             f"({config.train.steps}): the reference is the main run's checkpoint at that step"
         )
+    points = config.model.points
+    for key in ("m", "nn"):
+        values = getattr(config.studies, key)
+        if len(set(values)) < len(values) or max(values, default=0) > points:
+            raise ConfigError(
+                f"{source}: studies.{key} {list(values)} must list each value once, each <= "
+                f"model.points ({points}): a cloud has no more points to pick"
+            )
     trained = {*config.train.models, *config.train.deco_models}
     missing = sorted({*config.studies.models, *config.studies.fraction_models} - trained)
     if missing:
@@ -248,11 +257,88 @@ def _other_profiles(root: Path) -> list[tuple[Path, str, dict[str, Path]]]:
     return found
 
 
+# The least memory a setting needs, from the config's own arithmetic: what the code must hold
+# at once whatever else it allocates (float64 rays and depth per pixel; per candidate its two
+# contacts, pitch and label; per cloud point its xyz and point features in float32; per
+# classifier grasp its two contacts and pitch). Lower bounds: a setting above the machine's
+# memory by these cannot run; one below may still not (the layers take more).
+PIXEL_BYTES, CANDIDATE_BYTES, GRASP_BYTES = 32, 57, 28
+
+
+def machine_memory() -> int | None:
+    """This machine's physical memory in bytes (None where the system does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _point_bytes(model: ModelConfig) -> int:
+    """float32 xyz and the narrowest encoder's point features (128 x its width factor)."""
+    width = 128 * min(model.encoder.width_factor, model.deco.width_factor)
+    return 4 * (3 + max(1, round(width)))
+
+
+def _refuse_over(source: str, sizes: Sequence[tuple[str, tuple[int, ...], int]]) -> None:
+    """Each (keys, their values, bytes per unit): refused where the product exceeds memory."""
+    memory = machine_memory()
+    for keys, values, unit in sizes if memory is not None else ():
+        need = math.prod(values) * unit
+        if need > memory:
+            given = " x ".join(f"{v:,}" for v in values)
+            raise ConfigError(
+                f"{source}: {keys} ({given}) needs at least {need / 2**30:.1f} GiB at once, "
+                f"more than this machine's {memory / 2**30:.1f} GiB of memory"
+            )
+
+
+def check_model_size(model: ModelConfig, source: str = "<config>") -> ModelConfig:
+    """One cloud of model.points through the network (an evaluation, a prediction): refused
+    (ConfigError) where its points alone cannot fit this machine's memory."""
+    _refuse_over(source, [("model.points", (model.points,), _point_bytes(model))])
+    return model
+
+
+def check_sizes(config: Config, source: str = "<config>") -> Config:
+    """Every size that cannot fit this machine's memory refused before anything is allocated,
+    from the config's own arithmetic (PIXEL_BYTES ...): width x height of a view, candidates
+    of an object, points x batch of a training step (and of DeCo's pretraining), contacts x
+    neighbours x batch of L2G's heads, classifier grasps x batch."""
+    r, m, t, p = config.render, config.model, config.train, config.pretrain
+    point = _point_bytes(m)
+    check_model_size(m, source)
+    _refuse_over(
+        source,
+        [
+            ("render.width x render.height", (r.width, r.height), PIXEL_BYTES),
+            ("annotate.candidates", (config.annotate.candidates,), CANDIDATE_BYTES),
+            ("model.points x train.batch_size", (m.points, t.batch_size), point),
+            ("model.l2g.m x nn x train.batch_size", (m.l2g.m, m.l2g.nn, t.batch_size), point),
+            (
+                "train.classifier_grasps x batch_size",
+                (t.classifier_grasps, t.batch_size),
+                GRASP_BYTES,
+            ),
+            ("pretrain.points x batch_size", (p.points, p.batch_size), point),
+        ]
+        + [  # the budget study's settings train at their own points and batch
+            (
+                f"budget.settings.{name} points x batch_size",
+                (s.points or m.points, s.batch_size or t.batch_size),
+                point,
+            )
+            for name, s in config.budget.settings.items()
+        ],  # fmt: skip
+    )
+    return config
+
+
 def load_config(params: str | Path = "params.yaml", profile: str | Path | None = None) -> Config:
     source = str(params) if profile is None else f"{params} + {profile}"
     config = config_from_dict(load_params(params, profile), source)
     overlay = None if profile is None else profile_path(params, profile)
-    return check_paths(check_studies(config, source), source, params, overlay)
+    config = check_sizes(check_studies(config, source), source)
+    return check_paths(config, source, params, overlay)
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):

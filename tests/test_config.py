@@ -196,3 +196,61 @@ def test_a_dvc_experiment_of_a_profile_is_its_own_folders(tmp_path):
     shutil.copytree(ROOT / "profiles", tmp_path / "profiles")
     apply_overrides(tmp_path / "params.yaml", profile_overrides(ROOT / "params.yaml", "smoke"))
     assert load_config(tmp_path / "params.yaml").paths.data == "data/profiles/smoke"
+
+
+def _mine(tmp_path, **sections) -> Path:
+    path = tmp_path / "mine.yaml"
+    paths = {"data": "data/profiles/mine", "reports": "reports/profiles/mine"}
+    path.write_text(yaml.safe_dump({"profile": "mine", "paths": paths, **sections}))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("sections", "message"),
+    [
+        (
+            {"render": {"width": 100000, "height": 100000}},
+            r"render.width x render.height "
+            r"\(100,000 x 100,000\) needs at least 298.0 GiB",
+        ),
+        ({"model": {"points": 10**8}}, r"model.points \(100,000,000\) needs at least 25.0 GiB"),
+        ({"train": {"batch_size": 10**6}}, r"model.points x train.batch_size \(1,024 x 1,000,000"),
+        ({"annotate": {"candidates": 10**12}}, r"annotate.candidates \(1,000,000,000,000\)"),
+        ({"budget": {"settings": {"batch12": {"batch_size": 10**6}}}}, r"settings.batch12"),
+    ],  # fmt: skip
+)
+def test_a_size_that_cannot_fit_is_refused_before_anything_runs(
+    tmp_path, monkeypatch, sections, message
+):
+    import l2g.params as P
+
+    monkeypatch.setattr(P, "machine_memory", lambda: 16 * 2**30)
+    with pytest.raises(ConfigError, match=message + r".* more than this machine's 16.0 GiB"):
+        load_config(ROOT / "params.yaml", _mine(tmp_path, **sections))
+
+
+def test_the_size_check_is_the_configs_own_arithmetic(tmp_path, monkeypatch):
+    """4000 points x batch 6 x 4 bytes x (3 + 64 point features) fit exactly; one more point
+    does not (the budget's batch12 setting here at batch 6 too)."""
+    import l2g.params as P
+
+    monkeypatch.setattr(P, "machine_memory", lambda: 4000 * 6 * 4 * (3 + 64))
+    fits = {"model": {"points": 4000}, "train": {"batch_size": 6}, "render": {"width": 16,
+            "height": 16}, "budget": {"settings": {"batch12": {"batch_size": 6}}}}  # fmt: skip
+    assert load_config(ROOT / "params.yaml", _mine(tmp_path, **fits)).model.points == 4000
+    fits["model"]["points"] = 4001
+    with pytest.raises(ConfigError, match=r"model.points x train.batch_size \(4,001 x 6\)"):
+        load_config(ROOT / "params.yaml", _mine(tmp_path, **fits))
+
+
+@pytest.mark.parametrize(
+    ("sections", "message"),
+    [
+        ({"evaluate": {"ks": [10, 30, 10]}}, r"evaluate.ks must be distinct"),
+        ({"studies": {"m": [25, 2000]}}, r"studies.m \[25, 2000\] .* <= model.points \(1024\)"),
+        ({"studies": {"nn": [5, 5]}}, r"studies.nn \[5, 5\] must list each value once"),
+    ],
+)
+def test_duplicate_ks_and_sweeps_past_the_cloud_are_refused(tmp_path, sections, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(ROOT / "params.yaml", _mine(tmp_path, **sections))

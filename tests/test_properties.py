@@ -186,3 +186,36 @@ def test_a_closed_mesh_loads_outward_and_in_size_or_is_refused(
         return
     assert mesh.volume > 0 and mesh.extents.max() <= 1.0
     assert np.allclose(np.sort(mesh.extents), np.sort(extents), atol=1e-6)
+
+
+@FEW
+@given(
+    width=st.integers(16, 10**6),
+    height=st.integers(16, 10**6),
+    points=st.integers(128, 10**9),
+    batch=st.integers(1, 10**7),
+)
+def test_a_size_is_accepted_only_where_the_configs_arithmetic_fits_the_memory(
+    tmp_path_factory: pytest.TempPathFactory, width: int, height: int, points: int, batch: int
+) -> None:
+    """On a machine of 8 GiB: a view's float64 rays and depth (32 bytes a pixel) and a
+    training step's points (4 bytes x (3 + 64 features) each, x batch) must fit, or the
+    config is refused naming the keys; never a MemoryError later."""
+    from unittest import mock
+
+    import l2g.params as P
+
+    path = tmp_path_factory.mktemp("p") / "overlay.yaml"
+    budget = {"settings": {"batch12": {"batch_size": batch}, "large": {"points": points}}}
+    sizes = {"render": {"width": width, "height": height}, "model": {"points": points},
+             "train": {"batch_size": batch}, "budget": budget}  # fmt: skip
+    path.write_text(yaml.safe_dump({**MINE, **sizes}))
+    memory = 8 * 2**30
+    fits = width * height * 32 <= memory and points * batch * 4 * 67 <= memory
+    with mock.patch.object(P, "machine_memory", lambda: memory):
+        try:
+            cfg = load_config(ROOT / "params.yaml", path)
+        except ConfigError as err:
+            assert not fits and "needs at least" in str(err) and "8.0 GiB" in str(err), err
+            return
+    assert fits and cfg.render.width == width and cfg.model.points == points

@@ -71,6 +71,7 @@ from l2g.training.checkpoints import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_VERSION,
     CheckpointError,
+    check_step,
     load_checkpoint,
     save_checkpoint,
 )
@@ -125,9 +126,6 @@ def train_code(name: str) -> tuple[str, ...]:
 # a fixed resampling. It is kept under data/cache/, one file per kind and settings, keyed per
 # view by a digest of the arrays it is computed from, so that a run on a subset (a training
 # fraction) finds its views and a changed view is recomputed. Deleting the folder is safe.
-
-
-# ------------------------------------------------------------------------------ models
 
 
 def run_hash(name: str, seed: int, cfg: Config, pretrained_hash: str | None = None) -> str:
@@ -422,8 +420,9 @@ def _optimise(run: _Run, batch: dict[str, Any]) -> None:
     run.optimiser.step()
     flush_denormals_(run.net)
     run.seconds += time.perf_counter() - tick
-    run.window.add(distributed.mean_over_ranks(values, run.ranks))  # the batch's values
-    run.step += 1
+    values, run.step = distributed.mean_over_ranks(values, run.ranks), run.step + 1
+    check_step(f"{run.name}-{run.seed}", run.step, values["loss"], run.net, tc.lr)  # diverged?
+    run.window.add(values)  # the batch's values, the same on every rank
 
 
 def _log(run: _Run, val_objs: list, device: torch.device, tracker: Any | None) -> dict:

@@ -1,0 +1,74 @@
+"""Training's faults, each in the class it must fall in: a diverged run stops with one line
+naming the step and the loss (nothing of it saved); a checkpoint of NaN weights or of a cloud
+size no machine holds is refused by everything that loads one; a run resumed after a kill
+writes the very bytes of an uninterrupted one (on the tiny data of test_train)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+import l2g.training.checkpoints as CK
+import l2g.training.train as T
+from l2g.config import ConfigError
+from l2g.training.build import build_model
+from tests.test_train import TINY_MODEL, tiny_config
+from tests.test_train import tiny_data as tiny_data  # the fixture
+
+
+def test_a_diverged_training_stops_naming_the_step_and_the_loss(tiny_data: Path, tmp_path):
+    """train.lr 1e30: the first step's update leaves weights near 1e30, the second's loss is
+    no longer finite; the run stops there (a settings error, one line), before the step-2
+    checkpoint is written."""
+    with pytest.raises(CK.DivergedError) as caught:
+        T.train(tiny_config(lr=1e30), "l2g", 0, tiny_data, tmp_path / "run", progress=False)
+    message = str(caught.value)
+    assert isinstance(caught.value, ConfigError) and "\n" not in message
+    assert (
+        message.startswith("train l2g-0: diverged at step ") and "lower train.lr (1e+30)" in message
+    )
+    step = int(message.split("step ")[1].split(" ")[0])
+    assert 1 <= step <= 2 and (
+        "loss nan" in message or "loss inf" in message or "weight" in message
+    )
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
+
+
+def _checkpoint(path: Path, points: int = 256, nan: bool = False) -> Path:
+    """A checkpoint of the tiny L2G network as training writes one (fresh weights)."""
+    import dataclasses
+    import json
+
+    model = dataclasses.replace(TINY_MODEL, points=points)
+    torch.manual_seed(0)
+    state = build_model("l2g", TINY_MODEL).state_dict()
+    if nan:
+        next(v for v in state.values() if v.is_floating_point()).fill_(float("nan"))
+    payload = {"format": CK.CHECKPOINT_FORMAT, "version": CK.CHECKPOINT_VERSION, "model": "l2g",
+               "model_config": json.loads(json.dumps(dataclasses.asdict(model))),
+               "step": 2, "state_dict": state}  # fmt: skip
+    CK.save_checkpoint(path, payload)
+    return path
+
+
+def test_nan_weights_are_refused_by_everything_that_loads_a_checkpoint(tmp_path):
+    """validate, evaluate and predict rebuild the network with model_from_checkpoint; a
+    resumed run loads with load_checkpoint: each refuses it (CheckpointError, one line)."""
+    from l2g.evaluation.planner import load_predictor
+
+    good, bad = _checkpoint(tmp_path / "good.pt"), _checkpoint(tmp_path / "nan.pt", nan=True)
+    assert CK.model_from_checkpoint(good)[2]["step"] == 2
+    for load in (CK.load_checkpoint, CK.model_from_checkpoint, lambda p: load_predictor(str(p))):
+        with pytest.raises(CK.CheckpointError, match=r"nan.pt: its weights are not finite"):
+            load(bad)
+
+
+def test_a_checkpoint_whose_cloud_cannot_fit_is_refused(tmp_path, monkeypatch):
+    import l2g.params as P
+
+    monkeypatch.setattr(P, "machine_memory", lambda: 64 * 2**30)
+    huge = _checkpoint(tmp_path / "huge.pt", points=10**9)
+    with pytest.raises(CK.CheckpointError, match=r"huge.pt.*model.points \(1,000,000,000\) needs"):
+        CK.model_from_checkpoint(huge)
