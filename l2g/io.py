@@ -10,6 +10,7 @@ import errno
 import hashlib
 import json
 import os
+import pickle
 import shutil
 import tempfile
 import threading
@@ -109,16 +110,36 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+class _ValuePickler(pickle.Pickler):
+    """A pickler without a memo (pickle's fast mode): each object is written by its value,
+    never as a reference to an equal one written before, so the bytes do not depend on which
+    objects happen to be shared. A run resumed from a checkpoint holds the history it loaded
+    (its keys and numbers unpickled objects) beside rows it makes itself (the keys the code's
+    own strings): with a memo the two pickled differently. Needs no reference cycles."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.fast = True
+
+
+class _ByValue:
+    """The pickle module torch.save is given: pickle, with _ValuePickler."""
+
+    Pickler = _ValuePickler
+    Unpickler = pickle.Unpickler
+
+
 def save_torch(path: str | os.PathLike, obj: Any) -> None:
     """torch.save through memory, then atomically to `path`: the same bytes for the same
-    object (torch names the archive inside a file after the file, and the temporary file's
-    name is random). torch is imported here only: the module stays light."""
+    values (torch names the archive inside a file after the file, and the temporary file's
+    name is random; the pickle has no memo, _ValuePickler, so a resumed run's checkpoint is
+    the uninterrupted run's bytes). torch is imported here only: the module stays light."""
     import io
 
     import torch
 
     buffer = io.BytesIO()
-    torch.save(obj, buffer)
+    torch.save(obj, buffer, pickle_module=_ByValue)
     write_bytes(path, buffer.getvalue())
 
 

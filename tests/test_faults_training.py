@@ -72,3 +72,27 @@ def test_a_checkpoint_whose_cloud_cannot_fit_is_refused(tmp_path, monkeypatch):
     huge = _checkpoint(tmp_path / "huge.pt", points=10**9)
     with pytest.raises(CK.CheckpointError, match=r"huge.pt.*model.points \(1,000,000,000\) needs"):
         CK.model_from_checkpoint(huge)
+
+
+def test_a_run_resumed_after_a_kill_writes_the_uninterrupted_runs_bytes(
+    tiny_data: Path, tmp_path, monkeypatch
+):
+    """Stopped right after its step-2 checkpoint (as kill -9 would leave it) and run again:
+    the final checkpoint is byte for byte the one of a run never stopped (the history it
+    loaded and the rows it made pickle alike: l2g.io's pickle has no memo)."""
+    cfg = tiny_config(steps=4, checkpoint_every=2, log_every=1)
+    whole = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "whole", progress=False)
+    save = T.save_checkpoint
+
+    def save_then_die(path, payload):
+        save(path, payload)
+        if payload["step"] == 2:
+            raise SystemExit(137)  # nothing after the checkpoint runs
+
+    monkeypatch.setattr(T, "save_checkpoint", save_then_die)
+    with pytest.raises(SystemExit):
+        T.train(cfg, "l2g", 0, tiny_data, tmp_path / "resumed", progress=False)
+    monkeypatch.setattr(T, "save_checkpoint", save)
+    resumed = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "resumed", progress=False)
+    assert resumed.history[0]["step"] == 1 and len(resumed.history) == 4
+    assert resumed.checkpoint.read_bytes() == whole.checkpoint.read_bytes()
