@@ -5,8 +5,10 @@ writes the very bytes of an uninterrupted one (on the tiny data of test_train)."
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -96,3 +98,65 @@ def test_a_run_resumed_after_a_kill_writes_the_uninterrupted_runs_bytes(
     resumed = T.train(cfg, "l2g", 0, tiny_data, tmp_path / "resumed", progress=False)
     assert resumed.history[0]["step"] == 1 and len(resumed.history) == 4
     assert resumed.checkpoint.read_bytes() == whole.checkpoint.read_bytes()
+
+
+def _views(n: int = 3) -> list:
+    """Stand-ins for training views: what the cache reads of one (object, view, cloud)."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(0)
+    return [
+        SimpleNamespace(obj_id=f"box-{i}", view=0, cloud=rng.random((64, 3)).astype(np.float32))
+        for i in range(n)
+    ]
+
+
+def _indices(views: list) -> None:
+    """A computation whose right answer is known: the view's point order, as int64 indices."""
+    for v in views:
+        v.indices = torch.from_numpy(np.argsort(v.cloud[:, 0], kind="stable")).to(torch.int64)
+
+
+def test_a_cache_file_with_flipped_bytes_is_recomputed_not_trained_on(tmp_path):
+    from l2g.training.precompute import cached
+
+    folder = tmp_path / "cache"
+    assert cached(_views(), "indices", folder, {"s": 1}, _indices) == 3
+    (path,) = folder.glob("indices-*.pt")
+    assert cached(_views(), "indices", folder, {"s": 1}, _indices) == 0  # all read back
+    want = _views()
+    _indices(want)
+    data = bytearray(path.read_bytes())
+    stored = want[1].indices.numpy().tobytes()
+    at = data.index(stored) + len(stored) // 2  # a byte inside one view's stored indices
+    data[at] ^= 0xFF
+    path.write_bytes(bytes(data))
+    got = _views()
+    assert cached(got, "indices", folder, {"s": 1}, _indices) == 1  # that view, recomputed
+    assert all(torch.equal(g.indices, w.indices) for g, w in zip(got, want, strict=True))
+    assert cached(_views(), "indices", folder, {"s": 1}, _indices) == 0  # and the file mended
+
+
+@pytest.mark.parametrize("damage", ["middle byte", "truncated", "random bytes", "old format"])
+def test_a_damaged_cache_file_is_recomputed_never_used(tmp_path, damage):
+    from l2g.training.precompute import cached
+
+    folder = tmp_path / "cache"
+    cached(_views(), "indices", folder, {"s": 1}, _indices)
+    (path,) = folder.glob("indices-*.pt")
+    data = bytearray(path.read_bytes())
+    if damage == "middle byte":
+        data[len(data) // 2] ^= 0xFF
+    elif damage == "truncated":
+        data = data[: len(data) // 2]
+    elif damage == "random bytes":
+        data = bytearray(np.random.default_rng(0).bytes(len(data)))
+    else:
+        buffer = io.BytesIO()
+        torch.save({"whatever": torch.zeros(3, dtype=torch.int64)}, buffer)
+        data = bytearray(buffer.getvalue())
+    path.write_bytes(bytes(data))
+    got, want = _views(), _views()
+    _indices(want)
+    assert cached(got, "indices", folder, {"s": 1}, _indices) >= 1
+    assert all(torch.equal(g.indices, w.indices) for g, w in zip(got, want, strict=True))

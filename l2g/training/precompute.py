@@ -1,7 +1,7 @@
 """What training computes once per view and keeps: PointNet++'s sampling and grouping
 indices of a fixed cloud, a frozen DeCo encoder's features, GPNet's labelled proposals;
-cached under data/cache/, one file per kind and settings, keyed per view by its content
-(`cached`)."""
+cached under data/cache/, one file per kind and settings, keyed per view by its content, each
+entry with a digest of what it holds, checked as it is read (`cached`)."""
 
 from __future__ import annotations
 
@@ -101,6 +101,54 @@ def example_digest(ex: ViewExample, *arrays: np.ndarray | None) -> str:
     return digest.hexdigest()[:24]
 
 
+CACHE_FORMAT = 2  # {"format", "entries": {key: packed}, "digests": {key: content digest}}
+
+
+def entry_digest(value: Any) -> str:
+    """A digest of a packed cache entry's content: its structure, the dtype, shape and bytes
+    of every tensor (a flipped byte in a file changes it)."""
+    digest = hashlib.sha256()
+
+    def walk(v: Any) -> None:
+        if isinstance(v, torch.Tensor):
+            t = v.detach().cpu().contiguous()
+            digest.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+            digest.update(t.view(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        elif isinstance(v, dict):
+            digest.update(b"D")
+            for k in sorted(v):
+                digest.update(repr(k).encode())
+                walk(v[k])
+        elif isinstance(v, (tuple, list)):
+            digest.update(f"L{len(v)}".encode())
+            for x in v:
+                walk(x)
+        else:
+            digest.update(repr(v).encode())
+
+    walk(value)
+    return digest.hexdigest()[:32]
+
+
+def _read_cache(path: Path) -> tuple[dict[str, Any], dict[str, str]]:
+    """The entries and digests of a cache file; none where it is missing, does not load
+    (truncated, random bytes, a flipped byte in its index) or is of another format."""
+    if not path.is_file():
+        return {}, {}
+    try:
+        # memory-mapped: a run reads the pages of its own views only (GPNet's proposals
+        # cache is ~2 GB: 7 s to read whole, 0.3 s mapped)
+        stored = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        if stored.get("format") != CACHE_FORMAT:
+            return {}, {}
+        entries, digests = stored["entries"], stored["digests"]
+        if isinstance(entries, dict) and isinstance(digests, dict):
+            return entries, digests
+    except Exception:
+        pass
+    return {}, {}
+
+
 def cached(
     examples: Sequence[ViewExample],
     attribute: str,
@@ -111,34 +159,32 @@ def cached(
 ) -> int:
     """Set `attribute` of every example from the cache file of (attribute, settings) under
     folder, computing (and adding) the views it lacks; folder None: compute them all.
-    Returns how many were computed. An unreadable cache file is recomputed, not an error."""
+    Returns how many were computed. Each entry carries a digest of its content, checked as
+    it is read: a file that does not load is recomputed whole, an entry whose bytes changed
+    (a flipped byte mid-file) is recomputed, never trained on."""
     from l2g.tracking.tracker import params_hash
 
     if folder is None:
         compute(list(examples))
         return len(examples)
     path = Path(folder) / f"{attribute}-{params_hash({'settings': settings})}.pt"
-    stored: dict[str, Any] = {}
-    if path.is_file():
-        try:
-            # memory-mapped: a run reads the pages of its own views only (GPNet's proposals
-            # cache is ~2 GB: 7 s to read whole, 0.3 s mapped)
-            stored = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-        except Exception:
-            stored = {}
+    entries, digests = _read_cache(path)
     keys = [example_digest(ex, *inputs(ex)) for ex in examples]
     todo = []
     for ex, key in zip(examples, keys, strict=True):
-        if key in stored:
-            setattr(ex, attribute, _unpack(stored[key]))
+        entry = entries.get(key)
+        if entry is not None and digests.get(key) == entry_digest(entry):
+            setattr(ex, attribute, _unpack(entry))
         else:
             todo.append((ex, key))
     if todo:
         compute([ex for ex, _ in todo])
-        stored.update({key: _pack(getattr(ex, attribute)) for ex, key in todo})
+        fresh = {key: _pack(getattr(ex, attribute)) for ex, key in todo}
+        entries = {**entries, **fresh}
+        digests = {**digests, **{key: entry_digest(value) for key, value in fresh.items()}}
         path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(path) as tmp:
-            torch.save(stored, tmp)
+            torch.save({"format": CACHE_FORMAT, "entries": entries, "digests": digests}, tmp)
     return len(todo)
 
 
