@@ -17,8 +17,11 @@ import fcntl
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -138,17 +141,54 @@ def _one_at_a_time(root: Path) -> Iterator[None]:
         yield
 
 
+def _git(root: Path, *args: str) -> str | None:
+    """A git command's output in `root`; None outside git or when it fails."""
+    try:
+        done = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return done.stdout.strip()
+
+
+@contextlib.contextmanager
+def _git_state_kept(root: Path) -> Iterator[None]:
+    """git's index and HEAD as they were before the block, whatever ends it: DVC stages the
+    experiment's files and detaches HEAD while it runs, and an experiment stopped before
+    DVC's own clean-up leaves both so (46 files staged after a Ctrl-C). The index file is put
+    back byte for byte (a stale index.lock of the stopped run removed), a detached HEAD on
+    the same commit re-attached to its branch. Outside git: nothing to keep."""
+    path = _git(root, "rev-parse", "--git-path", "index")
+    if path is None:
+        yield
+        return
+    index = root / path
+    lock = index.with_name(index.name + ".lock")
+    saved, locked = (index.read_bytes() if index.is_file() else None), lock.exists()
+    branch, head = _git(root, "symbolic-ref", "-q", "HEAD"), _git(root, "rev-parse", "HEAD")
+    try:
+        yield
+    finally:
+        if branch and _git(root, "symbolic-ref", "-q", "HEAD") != branch:
+            if _git(root, "rev-parse", "HEAD") == head:
+                _git(root, "symbolic-ref", "HEAD", branch)
+        if lock.exists() and not locked:
+            lock.unlink(missing_ok=True)
+        if saved is not None and (not index.is_file() or index.read_bytes() != saved):
+            write_bytes(index, saved)
+
+
 @contextlib.contextmanager
 def profile_workspace(params: Path, profile: str) -> Iterator[Path]:
     """The workspace set up for a profile's experiment and put back afterwards, whatever
-    happens in between (an error, Ctrl-C): the profile's own kept dvc.lock in place (none on
-    its first run), then its params.yaml and dvc.lock kept in its results folder and the
-    workspace's restored byte for byte. Yields the results folder."""
+    happens in between (an error, Ctrl-C, SIGTERM: `run_profile`): the profile's own kept
+    dvc.lock in place (none on its first run), then its params.yaml and dvc.lock kept in its
+    results folder and the workspace's restored byte for byte, and git's index and HEAD as
+    they were. Yields the results folder."""
     params = Path(params).resolve()
     root = params.parent
     results = results_folder(params, profile)
     lock = root / "dvc.lock"
-    with _one_at_a_time(root):
+    with _one_at_a_time(root), _git_state_kept(root):
         saved = {path: path.read_bytes() if path.is_file() else None for path in (lock, params)}
         kept = results / "dvc.lock"
         if kept.is_file():
@@ -179,16 +219,67 @@ def dvc_executable() -> str:
     return found
 
 
+STOP_GRACE = 60.0  # s: how long DVC and its stage get to end after a signal, before SIGKILL
+
+
+def run_stoppable(cmd: list[str], env: dict[str, str], cwd: Path) -> tuple[int, int | None]:
+    """Run `cmd` (DVC) in a process group of its own until it ends; SIGTERM or SIGINT to this
+    process is passed on to that whole group as SIGINT (what Ctrl-C in a terminal sends: DVC
+    and its stage end through their own clean-up, the stage's MLflow run KILLED), and after
+    STOP_GRACE seconds the group is killed. Returns (exit code, the signal that stopped it
+    or None)."""
+    proc = subprocess.Popen(cmd, env=env, cwd=cwd, start_new_session=True)
+    stopped: list[int] = []
+    if threading.current_thread() is not threading.main_thread():  # no signals there
+        return proc.wait(), None
+
+    def forward(signum: int, frame: object) -> None:
+        stopped.append(signum)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGINT)
+
+    previous = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    deadline = None
+    try:
+        while True:
+            try:
+                code = proc.wait(timeout=0.5)  # a wait the signal handler cannot cut short
+                break
+            except subprocess.TimeoutExpired:
+                if stopped and deadline is None:
+                    deadline = time.monotonic() + STOP_GRACE
+                if deadline is not None and time.monotonic() > deadline:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    with contextlib.suppress(ProcessLookupError):  # a stage DVC left behind
+        os.killpg(proc.pid, signal.SIGKILL)
+    return code, (stopped[0] if stopped else None)
+
+
 def run_profile(params: Path, profile: str) -> tuple[int, Path]:
     """Run the pipeline on a profile (the command of `repro_command`); returns DVC's exit
-    code and the profile's results folder."""
+    code and the profile's results folder. A profile's run stopped by SIGTERM or SIGINT
+    puts the workspace back as a finished one does (`profile_workspace`), says so in one line
+    on stderr and returns 128 + the signal's number."""
     params = Path(params).resolve()
     env = dict(os.environ, DVC_NO_ANALYTICS=os.environ.get("DVC_NO_ANALYTICS", "1"))
     # the stages' `python` must be this environment's, as `dvc` is, venv on PATH or not
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
     cmd = [dvc_executable(), *repro_command(params, profile)[1:]]
-    if profile == DEFAULT:
-        return subprocess.call(cmd, env=env, cwd=params.parent), results_folder(params, profile)
+    if profile == DEFAULT:  # nothing to put back; a signal still ends DVC's stage cleanly
+        code, stopped = run_stoppable(cmd, env, params.parent)
+        return (code if stopped is None else 128 + stopped), results_folder(params, profile)
     with profile_workspace(params, profile) as results:
-        code = subprocess.call(cmd, env=env, cwd=params.parent)
+        code, stopped = run_stoppable(cmd, env, params.parent)
+    if stopped is not None:
+        name = signal.Signals(stopped).name
+        print(
+            f"error: repro --profile {profile} stopped by {name}: params.yaml, dvc.lock and "
+            "git's index put back as they were",
+            file=sys.stderr,
+        )
+        return 128 + stopped, results
     return code, results

@@ -142,3 +142,90 @@ def test_each_set_is_made_or_imported_exactly_once(tmp_path: Path, data, message
     mine.write_text(yaml.safe_dump({"profile": "mine", "paths": paths, "data": data}))
     with pytest.raises(ConfigError, match=message):
         load_config(params, mine)
+
+
+# A stand-in for `dvc exp run`: what DVC does to the workspace before a stage ends (the
+# experiment's params.yaml and dvc.lock written, its files staged, HEAD detached), then a
+# stage that runs until it is stopped. IGNORE: it ignores SIGINT (a DVC that will not end).
+FAKE_DVC = """\
+import pathlib, signal, subprocess, sys, time
+root = pathlib.Path.cwd()
+if "IGNORE" in sys.argv[0]:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+(root / "params.yaml").write_text((root / "params.yaml").read_text() + "# the experiment\\n")
+(root / "dvc.lock").write_text("schema: '2.0'\\nstages: {experiment: {}}\\n")
+for i in range(46):
+    (root / f"out{i}.txt").write_text(str(i))
+subprocess.run(["git", "add", "-A"], check=True)
+subprocess.run(["git", "checkout", "-q", "--detach"], check=True)
+stage = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
+(root / "stage.pid").write_text(str(stage.pid))
+stage.wait()
+time.sleep(120)
+"""
+
+
+def _git_repo(tmp_path: Path) -> Path:
+    import subprocess
+
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    workspace(repo)
+    (repo / "dvc.yaml").write_text("stages: {}\n")
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run(["git", "init", "-q", "-b", "main"], cwd=repo, check=True)
+    subprocess.run([*git, "add", "-A"], cwd=repo, check=True)
+    subprocess.run([*git, "commit", "-qm", "start"], cwd=repo, check=True)
+    return repo
+
+
+@pytest.mark.parametrize(
+    ("signum", "fake"),
+    [("SIGTERM", "dvc"), ("SIGINT", "dvc"), ("SIGTERM", "dvc-IGNORE")],
+)
+def test_a_profile_run_stopped_mid_stage_puts_the_workspace_back(tmp_path: Path, signum, fake):
+    """SIGTERM or SIGINT to `l2g-exp repro --profile smoke` while a stage runs: params.yaml,
+    dvc.lock, git's index and HEAD as before, the stage ended, one line saying so; a DVC
+    that ignores the signal is killed after the grace period."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    repo = _git_repo(tmp_path)
+    before = {p: (repo / p).read_bytes() for p in ("params.yaml", "dvc.lock")}
+    index = (repo / ".git" / "index").read_bytes()
+    (tmp_path / fake).write_text(f"#!{sys.executable}\n" + FAKE_DVC)
+    (tmp_path / fake).chmod(0o755)
+    driver = (
+        "import sys; from pathlib import Path; import l2g.repro as R\n"
+        f"R.dvc_executable = lambda: {str(tmp_path / fake)!r}; R.STOP_GRACE = 2\n"
+        "R.repro_command = lambda params, profile: ['dvc', 'exp', 'run']\n"
+        "sys.exit(R.run_profile(Path('params.yaml'), 'smoke')[0])\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", driver], cwd=repo, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not (repo / "stage.pid").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert (repo / "stage.pid").exists(), proc.stderr.read() if proc.poll() is not None else ""
+    time.sleep(0.3)
+    proc.send_signal(getattr(signal, signum))
+    code = proc.wait(timeout=30)
+    stage = int((repo / "stage.pid").read_text())
+    assert code == 128 + getattr(signal, signum)
+    lines = proc.stderr.read().strip().splitlines()
+    assert lines[-1] == (f"error: repro --profile smoke stopped by {signum}: params.yaml, "
+                         "dvc.lock and git's index put back as they were")  # fmt: skip
+    assert {p: (repo / p).read_bytes() for p in before} == before
+    assert (repo / ".git" / "index").read_bytes() == index
+    status = subprocess.run(["git", "status", "--porcelain"], cwd=repo, capture_output=True,
+                            text=True, check=True).stdout  # fmt: skip
+    assert not [line for line in status.splitlines() if not line.startswith("??")], status
+    head = subprocess.run(["git", "symbolic-ref", "HEAD"], cwd=repo, capture_output=True,
+                          text=True).stdout.strip()  # fmt: skip
+    assert head == "refs/heads/main"
+    time.sleep(0.2)
+    assert not Path(f"/proc/{stage}").exists() or "Z" in Path(f"/proc/{stage}/stat").read_text()
+    kept = repo / "reports" / "profiles" / "smoke"
+    assert "experiment" in (kept / "dvc.lock").read_text()  # the experiment's lock, kept
