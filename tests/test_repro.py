@@ -229,3 +229,43 @@ def test_a_profile_run_stopped_mid_stage_puts_the_workspace_back(tmp_path: Path,
     assert not Path(f"/proc/{stage}").exists() or "Z" in Path(f"/proc/{stage}/stat").read_text()
     kept = repo / "reports" / "profiles" / "smoke"
     assert "experiment" in (kept / "dvc.lock").read_text()  # the experiment's lock, kept
+
+
+def test_real_dvc_stopped_by_sigterm_mid_stage_leaves_the_workspace_as_it_was(tmp_path: Path):
+    """The same with DVC itself: `dvc exp run -S` of the smoke profile's keys on a one-stage
+    pipeline whose stage waits; SIGTERM to the driver once the stage runs."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    repo = _git_repo(tmp_path)
+    (repo / "dvc.yaml").write_text(
+        'stages:\n  wait:\n    cmd: python -c "import pathlib, time; '
+        "pathlib.Path('started').write_text('1'); time.sleep(60)\"\n"
+        "    params: [train.steps]\n    outs: [out.txt]\n"
+    )
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([sys.executable, "-m", "dvc", "init", "-q"], cwd=repo, check=True)
+    (repo / ".gitignore").write_text("/started\n")
+    subprocess.run([*git, "add", "-A"], cwd=repo, check=True)
+    subprocess.run([*git, "commit", "-qm", "dvc"], cwd=repo, check=True)
+    before = {p: (repo / p).read_bytes() for p in ("params.yaml", "dvc.lock")}
+    driver = ("import sys; from pathlib import Path; import l2g.repro as R\n"
+              "sys.exit(R.run_profile(Path('params.yaml'), 'smoke')[0])\n")  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-c", driver], cwd=repo, stderr=subprocess.PIPE,
+                            stdout=subprocess.DEVNULL, text=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not (repo / "started").exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert (repo / "started").exists(), proc.stderr.read()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=90) == 128 + signal.SIGTERM
+    assert proc.stderr.read().strip().endswith("git's index put back as they were")
+    assert {p: (repo / p).read_bytes() for p in before} == before
+    status = subprocess.run(["git", "status", "--porcelain"], cwd=repo, capture_output=True,
+                            text=True, check=True).stdout  # fmt: skip
+    assert status == "", status
+    head = subprocess.run(["git", "symbolic-ref", "HEAD"], cwd=repo, capture_output=True,
+                          text=True).stdout.strip()  # fmt: skip
+    assert head == "refs/heads/main"
