@@ -1,23 +1,33 @@
 """params.yaml and a profile overlay read into a typed `l2g.config.Config`: the YAML read
 with duplicate keys refused, the overlay merged key by key, every value coerced to its
 field's type and checked (an unknown, missing or mistyped key is an error naming the key and
-the file, never silently ignored), and a Config written back as params."""
+the file, never silently ignored), the profile's folders and the sizes checked against the
+repository and the machine, and a Config written back as params. A DVC stage reads its
+config with `stage_config` and runs under `one_line_errors`."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
+import subprocess
+import sys
 import types
 import typing
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import Any, Literal, ParamSpec, TypeVar, get_args, get_origin
 
 import yaml
 
 from l2g.config import Config, ConfigError, ModelConfig, PathsConfig
+from l2g.io import write_bytes
+from l2g.paths import OutsideError, in_experiment_copy
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 def deep_merge(base: dict, overlay: dict, source: str, prefix: str = "") -> dict:
@@ -331,6 +341,58 @@ def check_sizes(config: Config, source: str = "<config>") -> Config:
         ],  # fmt: skip
     )
     return config
+
+
+def stage_config(params: str | Path = "params.yaml") -> Config:
+    """A DVC stage's config (`load_config` of params.yaml). A bad value (`dvc exp run -S
+    train.lr=nan`) is a ConfigError saying so; in a DVC experiment run in the workspace,
+    params.yaml, which DVC rewrote with the -S values before the first stage, is first put
+    back as at the experiment's baseline commit and the rewritten one kept in
+    .dvc/tmp/failed-params.yaml (nothing lost); the error says where."""
+    try:
+        return load_config(params)
+    except ConfigError as err:
+        raise ConfigError(f"{err}{_experiment_params_put_back(Path(params))}") from None
+
+
+def _experiment_params_put_back(params: Path) -> str:
+    rev = os.environ.get("DVC_EXP_BASELINE_REV")
+    if not rev or in_experiment_copy(params.parent) or not params.is_file():
+        return ""
+    try:
+        baseline = subprocess.run(
+            ["git", "show", f"{rev}:./{params.name}"],
+            cwd=params.parent, capture_output=True, check=True,
+        ).stdout  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return ""
+    current = params.read_bytes()
+    if current == baseline:
+        return ""
+    kept = params.parent / ".dvc" / "tmp" / "failed-params.yaml"
+    write_bytes(kept, current)
+    write_bytes(params, baseline)
+    return (
+        f"; {params.name} put back as at {rev[:7]} (the experiment's, with DVC's -S values, "
+        f"kept in .dvc/tmp/{kept.name})"
+    )
+
+
+def one_line_errors(main: Callable[P, R]) -> Callable[P, R]:
+    """A stage's entry point whose ConfigError (a bad params value, a diverged training) or
+    refused write (l2g.paths.OutsideError) ends the process with `error: ...` as one line on
+    stderr and exit code 2, not a traceback in DVC's log."""
+
+    @functools.wraps(main)
+    def run(*args: P.args, **kwargs: P.kwargs) -> R:
+        try:
+            return main(*args, **kwargs)
+        except (ConfigError, OutsideError) as err:
+            text = str(err) if isinstance(err, ConfigError) else f"{err.filename}: {err.strerror}"
+            print("error: " + " ".join(text.split()), file=sys.stderr)
+            raise SystemExit(2) from None
+
+    return run
 
 
 def load_config(params: str | Path = "params.yaml", profile: str | Path | None = None) -> Config:

@@ -27,6 +27,12 @@ def repo_root(start: str | Path | None = None) -> Path:
     return here
 
 
+def in_experiment_copy(start: str | Path | None = None) -> bool:
+    """Whether `start` (default: the cwd) lies in one of DVC's temporary experiment copies
+    (.dvc/tmp/exps/...), where a run leaves the workspace's own files alone."""
+    return _EXPS_MARKER in str(Path(start or Path.cwd()).resolve()) + os.sep
+
+
 def project_root(reports_root: Path) -> Path:
     """The repository a reports folder belongs to (the MLflow store and git live there): the
     nearest folder above it with dvc.yaml or .git (a profile's reports/profiles/<name> too),

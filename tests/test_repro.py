@@ -269,3 +269,50 @@ def test_real_dvc_stopped_by_sigterm_mid_stage_leaves_the_workspace_as_it_was(tm
     head = subprocess.run(["git", "symbolic-ref", "HEAD"], cwd=repo, capture_output=True,
                           text=True).stdout.strip()  # fmt: skip
     assert head == "refs/heads/main"
+
+
+def test_a_bad_dash_s_value_is_one_line_and_dvcs_params_are_put_back(tmp_path: Path):
+    """`dvc exp run -S train.lr=nan`: DVC writes the value into params.yaml and runs the first
+    stage, whose config check refuses it: one line (no traceback in DVC's log), params.yaml
+    as committed, the experiment's kept in .dvc/tmp/failed-params.yaml."""
+    import subprocess
+    import sys
+
+    repo = _git_repo(tmp_path)
+    (repo / "dvc.yaml").write_text(
+        'stages:\n  check:\n    cmd: python -c "from l2g.params import one_line_errors, '
+        'stage_config; one_line_errors(stage_config)()"\n    params: [train.lr]\n'
+    )
+    (repo / "dvc.lock").unlink()  # none yet: the stand-in lock is not one DVC reads
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([sys.executable, "-m", "dvc", "init", "-q"], cwd=repo, check=True)
+    subprocess.run([*git, "add", "-A"], cwd=repo, check=True)
+    subprocess.run([*git, "commit", "-qm", "dvc"], cwd=repo, check=True)
+    committed = (repo / "params.yaml").read_bytes()
+    done = subprocess.run([sys.executable, "-m", "dvc", "exp", "run", "-S", "train.lr=nan"],
+                          cwd=repo, capture_output=True, text=True, timeout=120)  # fmt: skip
+    out = done.stdout + done.stderr
+    assert done.returncode != 0 and "Traceback" not in out, out
+    (line,) = [x for x in out.splitlines() if x.startswith("error: ")]
+    assert line.startswith("error: params.yaml: 'train.lr' must be a finite number, got nan; "
+                           "params.yaml put back as at ")  # fmt: skip
+    assert (repo / "params.yaml").read_bytes() == committed
+    assert "lr: .nan" in (repo / ".dvc" / "tmp" / "failed-params.yaml").read_text()
+
+
+def test_outside_an_experiment_a_bad_value_is_one_line_and_nothing_is_touched(
+    tmp_path: Path, monkeypatch, capsys
+):
+    from l2g.params import one_line_errors, stage_config
+
+    workspace(tmp_path)
+    text = (tmp_path / "params.yaml").read_text().replace("  lr: 1.0e-3 ", "  lr: .nan ", 1)
+    (tmp_path / "params.yaml").write_text(text)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("DVC_EXP_BASELINE_REV", raising=False)
+    with pytest.raises(SystemExit) as stop:
+        one_line_errors(stage_config)()
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert err == "error: params.yaml: 'train.lr' must be a finite number, got nan\n"
+    assert (tmp_path / "params.yaml").read_text() == text

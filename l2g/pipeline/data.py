@@ -16,6 +16,7 @@ from l2g.config import (
 )
 from l2g.data.dataset import DataSet, is_up_to_date, read_npz, view_points
 from l2g.io import write_json, write_npz, write_text
+from l2g.params import one_line_errors
 from l2g.paths import project_root
 from l2g.pipeline.common import (
     DATA_SETS,
@@ -328,17 +329,18 @@ def run_import_stage(
     return report
 
 
+@one_line_errors
 def stage_main(stage: str, argv: list[str]) -> None:
     """Entry point of the DVC data stages: `python stages/<stage>.py SET` in the repo root,
-    reading ./params.yaml (DVC tracks the keys each stage lists); `import` is the import
-    stage (run_import_stage)."""
-    from l2g.params import load_config
+    reading ./params.yaml (DVC tracks the keys each stage lists; a bad value: one line,
+    l2g.params.one_line_errors); `import` is the import stage (run_import_stage)."""
+    from l2g.params import stage_config
     from l2g.workers.pool import default_workers, use_backend
 
     record_stage_modules()
     if len(argv) != 1:
         raise SystemExit(f"usage: python stages/{stage}.py SET")
-    config = load_config("params.yaml")
+    config = stage_config("params.yaml")
     if stage == "import":
         run_import_stage(argv[0], config, config.paths.data_root, config.paths.reports_root)
         return

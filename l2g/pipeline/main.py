@@ -3,16 +3,20 @@ pretrain_deco.py, timing.py, report.py): `python stages/<stage>.py [MODEL SEED]`
 
 from __future__ import annotations
 
+from l2g.params import one_line_errors
 
+
+@one_line_errors
 def model_stage_main(stage: str, argv: list[str]) -> None:
     """Entry point of the DVC model stages: `python stages/<stage>.py MODEL SEED` (train,
-    evaluate) or `python stages/report.py`, in the repo root, reading ./params.yaml."""
-    from l2g.params import load_config
+    evaluate) or `python stages/report.py`, in the repo root, reading ./params.yaml (a bad
+    value, a diverged training: one line, l2g.params.one_line_errors)."""
+    from l2g.params import stage_config
     from l2g.pipeline.common import record_stage_modules
     from l2g.workers.pool import default_workers, use_backend
 
     record_stage_modules()
-    config = load_config("params.yaml")
+    config = stage_config("params.yaml")
     use_backend(config.workers.backend)
     data, reports = config.paths.data_root, config.paths.reports_root
     # Each family's module imported where it runs: a stage process holds only the code it runs
