@@ -160,3 +160,49 @@ def test_a_damaged_cache_file_is_recomputed_never_used(tmp_path, damage):
     _indices(want)
     assert cached(got, "indices", folder, {"s": 1}, _indices) >= 1
     assert all(torch.equal(g.indices, w.indices) for g, w in zip(got, want, strict=True))
+
+
+class _DyingClient:
+    """An MLflow client whose server dies once the run has started: every metric, artifact
+    and status call after that fails as a dead server's does."""
+
+    def __init__(self) -> None:
+        self.failed_calls = 0
+
+    def get_experiment_by_name(self, name):
+        return None
+
+    def create_experiment(self, name, **kwargs):
+        return "1"
+
+    def create_run(self, experiment_id, **kwargs):
+        from types import SimpleNamespace
+
+        return SimpleNamespace(info=SimpleNamespace(run_id="run-1"))
+
+    def log_batch(self, run_id, metrics=(), params=(), tags=()):
+        if metrics:
+            self.failed_calls += 1
+            raise ConnectionError("Connection refused")
+
+    def log_artifact(self, *args):
+        self.failed_calls += 1
+        raise ConnectionError("Connection refused")
+
+    def set_terminated(self, *args, **kwargs):
+        self.failed_calls += 1
+        raise ConnectionError("Connection refused")
+
+
+def test_a_store_dying_mid_run_neither_hangs_nor_kills_the_training(tiny_data, tmp_path, capsys):
+    from l2g.tracking.tracker import Tracker
+
+    tracker = Tracker.__new__(Tracker)  # the real logging paths over the dying client
+    tracker.root, tracker.uri, tracker.failed = tmp_path, "http://127.0.0.1:1", None
+    tracker.client = _DyingClient()
+    result = T.train(tiny_config(steps=2), "l2g", 0, tiny_data, tmp_path / "run",
+                     tracker=tracker, progress=False)  # fmt: skip
+    assert result.checkpoint.is_file() and len(result.history) == 2  # trained to the end
+    assert tracker.client.failed_calls == 1 and tracker.failed == "Connection refused"
+    warnings = [x for x in capsys.readouterr().err.splitlines() if x.startswith("warning")]
+    assert len(warnings) == 1 and "logging metrics at step 1" in warnings[0]

@@ -10,6 +10,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from l2g.tracking.tracker import MetricWindow, Tracker, ended
@@ -95,3 +96,160 @@ def test_the_metric_window_survives_a_checkpoint() -> None:
     window.add({"loss": 3.0, "acc": 0.5})
     again = MetricWindow.from_state(window.state())
     assert again.flush() == window.flush() == {"loss": 2.0, "acc": 0.5}
+
+
+# ---------------------------------------------------------------- the store's faults
+# Each case in the class it must fall in: a store that cannot be used is a TrackingError (a
+# settings error, one line naming the store) within seconds; one that fails once a run logs
+# stops that logging with one warning line and the work goes on.
+
+
+@pytest.fixture(scope="module")
+def made_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An MLflow SQLite store made once (its tables take seconds to create)."""
+    folder = tmp_path_factory.mktemp("store")
+    Tracker(uri=f"sqlite:///{folder / 'mlflow.db'}", root=folder)
+    return folder / "mlflow.db"
+
+
+@pytest.fixture
+def store(made_store: Path, tmp_path: Path) -> str:
+    """A copy of that store for one test: its URI."""
+    import shutil
+
+    shutil.copy(made_store, tmp_path / "mlflow.db")
+    return f"sqlite:///{tmp_path / 'mlflow.db'}"
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _refused(uri: str, match: str, seconds: float = 8.0, root: Path | None = None) -> str:
+    from l2g.config import ConfigError
+    from l2g.tracking.tracker import TrackingError
+
+    start = time.monotonic()
+    with pytest.raises(TrackingError, match=match) as caught:
+        Tracker(uri=uri, root=root)
+    message = str(caught.value)
+    assert isinstance(caught.value, ConfigError) and "\n" not in message and uri in message
+    assert time.monotonic() - start < seconds
+    return message
+
+
+def test_an_unknown_kind_of_store_is_one_line(tmp_path: Path) -> None:
+    _refused("foo://somewhere", r"unknown kind of store 'foo'", root=tmp_path)
+
+
+@pytest.mark.parametrize("damage", ["random bytes", "truncated"])
+def test_a_damaged_sqlite_store_is_one_line(tmp_path: Path, store: str, damage: str) -> None:
+    db, uri = tmp_path / "mlflow.db", store
+    if damage == "random bytes":
+        db.write_bytes(np.random.default_rng(0).bytes(200_000))
+        _refused(uri, r"is not an SQLite database", root=tmp_path)
+        return
+    tracker = Tracker(uri=uri, root=tmp_path)
+    tracker.finish(tracker.start("main", "r", {"a": 1}))
+    data = db.read_bytes()
+    db.write_bytes(data[: len(data) // 2])
+    _refused(uri, r"mlflow.db is truncated \(", root=tmp_path)
+
+
+def test_a_server_that_does_not_answer_is_one_line_within_seconds(tmp_path, monkeypatch) -> None:
+    import socket
+
+    import l2g.tracking.tracker as TR
+
+    _refused(f"http://127.0.0.1:{_free_port()}", r"no answer from the tracking server", 8)
+    monkeypatch.setattr(TR, "PROBE_TIMEOUT", 1.0)
+    with socket.socket() as silent:  # accepts connections, never answers
+        silent.bind(("127.0.0.1", 0))
+        silent.listen()
+        uri = f"http://127.0.0.1:{silent.getsockname()[1]}"
+        _refused(uri, r"no answer from the tracking server within 1 s \(timed out", 4)
+
+
+def test_a_full_disk_when_a_run_starts_is_one_line(tmp_path, store, monkeypatch) -> None:
+    import sqlite3
+
+    from l2g.tracking.tracker import TrackingError
+
+    tracker = Tracker(uri=store, root=tmp_path)
+
+    def full(*args, **kwargs):
+        raise sqlite3.OperationalError("database or disk is full")
+
+    monkeypatch.setattr(tracker.client, "create_run", full)
+    with pytest.raises(TrackingError, match=r"mlflow.db: the disk is full$"):
+        tracker.start("main", "r", {})
+
+
+def test_a_store_dying_mid_run_stops_the_logging_not_the_work(tmp_path, store, monkeypatch,
+                                                              capsys):  # fmt: skip
+    tracker = Tracker(uri=store, root=tmp_path)
+    run_id = tracker.start("main", "r", {"a": 1})
+    tracker.log_metrics(run_id, {"loss": 1.0}, 1)
+    calls = []
+
+    def dead(*args, **kwargs):
+        calls.append(1)
+        raise ConnectionError("Connection refused")
+
+    monkeypatch.setattr(tracker.client, "log_batch", dead)
+    monkeypatch.setattr(tracker.client, "log_artifact", dead)
+    monkeypatch.setattr(tracker.client, "set_terminated", dead)
+    with ended(tracker, run_id):
+        for step in range(2, 50):
+            tracker.log_metrics(run_id, {"loss": 1.0 / step}, step)
+        tracker.log_artifact(run_id, tmp_path / "mlflow.db", "x")
+    assert len(calls) == 1 and tracker.failed == "Connection refused"
+    (line,) = [x for x in capsys.readouterr().err.splitlines() if x.startswith("warning")]
+    assert line.startswith("warning: tracking store sqlite:///") and "at step 2 " in line
+
+
+def test_a_hung_server_mid_run_costs_one_bounded_wait(tmp_path, store, monkeypatch, capsys):
+    """A server that stops answering: with request timeouts (l2g.tracking.tracker's
+    HTTP_SETTINGS, small here) one call waits, then the logging stops."""
+    import socket
+
+    from mlflow.tracking import MlflowClient
+
+    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_TIMEOUT", "1")
+    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")
+    tracker = Tracker(uri=store, root=tmp_path)
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen()
+        tracker.client = MlflowClient(f"http://127.0.0.1:{silent.getsockname()[1]}")
+        start = time.monotonic()
+        for step in range(1, 20):
+            tracker.log_metrics("run", {"loss": 1.0}, step)
+        assert time.monotonic() - start < 10 and tracker.failed is not None
+    assert capsys.readouterr().err.count("warning: tracking store") == 1
+
+
+def test_the_cli_names_a_store_it_cannot_use_in_one_line(tmp_path, monkeypatch) -> None:
+    from typer.testing import CliRunner
+
+    from l2g.cli import app
+    from tests.test_train import tiny_data
+
+    data = tiny_data.__wrapped__(tmp_path)
+    mine = tmp_path / "mine.yaml"
+    mine.write_text("profile: mine\npaths: {data: data/profiles/mine, reports: "
+                    "reports/profiles/mine}\ntrain: {steps: 400}\n")  # fmt: skip
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "foo://nowhere")
+    root = Path(__file__).resolve().parents[1]
+    args = ["train", "l2g", "--params", str(root / "params.yaml"), "--profile", str(mine)]
+    out = CliRunner().invoke(app, [*args, "--data-root", str(data), "--reports-root",
+                                   str(tmp_path / "reports")])  # fmt: skip
+    assert out.exit_code == 2, out.output
+    assert out.output.strip() == (
+        "error: tracking store foo://nowhere: unknown kind of store 'foo' (sqlite:///FILE, "
+        "http(s)://HOST:PORT, or a database URI): set MLFLOW_TRACKING_URI"
+    )

@@ -28,11 +28,16 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import threading
+import urllib.error
+import urllib.parse
+import urllib.request
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from l2g.errors import ConfigError
 from l2g.paths import repo_root
 
 EXPERIMENTS = ("main", "ablation", "robustness", "fractions", "timing", "budget")  # one per study
@@ -134,24 +139,126 @@ def flatten(params: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
     return out
 
 
+class TrackingError(ConfigError):
+    """The tracking store (MLFLOW_TRACKING_URI, else the project's mlflow.db) cannot be used:
+    an unknown kind of URI, a server that does not answer, a damaged SQLite file, a full
+    disk. A setting to fix: printed as one line naming the store."""
+
+
+# The stores MLflow's client opens (SQLAlchemy databases, a server, a folder of files).
+SCHEMES = ("sqlite", "http", "https", "file", "postgresql", "mysql", "mssql", "databricks")
+PROBE_TIMEOUT = 5.0  # s: a tracking server that has not answered by then is not there
+# A tracking server's requests, where the environment does not say otherwise: MLflow's own
+# defaults (a 120 s timeout, 7 retries) retry a dead server for minutes, on every call.
+HTTP_SETTINGS = {
+    "MLFLOW_HTTP_REQUEST_TIMEOUT": "10",
+    "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "2",
+    "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1",
+}
+
+
+def _reason(err: BaseException) -> str:
+    """What went wrong with a store, in a few words (the first line of a long error)."""
+    text = " ".join(str(err).split("\n")[0].split()) or type(err).__name__
+    known = {
+        "file is not a database": "not an SQLite database (damaged, or another file)",
+        "malformed": "a damaged SQLite database (truncated or overwritten)",
+        "disk is full": "the disk is full",
+        "No space left": "the disk is full",
+        "readonly database": "a read-only file",
+    }
+    found = next((said for key, said in known.items() if key in text), None)
+    return found or text[:200]
+
+
+def check_store(uri: str) -> None:
+    """Refuse (TrackingError, within PROBE_TIMEOUT seconds) a store MLflow would fail on
+    later or retry for minutes: an unknown scheme, a server that does not answer, an SQLite
+    file that is not one or is truncated."""
+    scheme = urllib.parse.urlparse(uri).scheme.split("+")[0].lower()
+    if scheme and scheme not in SCHEMES:  # none: a folder, MLflow's file store
+        raise TrackingError(
+            f"tracking store {uri}: unknown kind of store {scheme or uri!r} (sqlite:///FILE, "
+            "http(s)://HOST:PORT, or a database URI): set MLFLOW_TRACKING_URI"
+        )
+    db = local_store(uri)
+    if db is not None and db.is_file():
+        _check_sqlite_file(db, uri)
+    if scheme in ("http", "https"):
+        try:
+            urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=PROBE_TIMEOUT).close()
+        except urllib.error.HTTPError:
+            pass  # it answered
+        except (OSError, ValueError) as err:
+            reason = getattr(err, "reason", err)
+            raise TrackingError(
+                f"tracking store {uri}: no answer from the tracking server within "
+                f"{PROBE_TIMEOUT:g} s ({_reason(reason)}): start it, or set MLFLOW_TRACKING_URI"
+            ) from None
+
+
+def _check_sqlite_file(db: Path, uri: str) -> None:
+    """SQLite's header: its magic string, and the file at least as long as the database
+    size it records (where that size is valid: the change counter it was written with)."""
+    with open(db, "rb") as handle:
+        head = handle.read(100)
+    if not head:
+        return  # an empty file: SQLite makes a new database in it
+    if len(head) < 100 or not head.startswith(b"SQLite format 3\x00"):
+        raise TrackingError(
+            f"tracking store {uri}: {db} is not an SQLite database (damaged, or another "
+            "file): move it away (a new store is made) or set MLFLOW_TRACKING_URI"
+        )
+    page = int.from_bytes(head[16:18], "big")
+    page = 65536 if page == 1 else page
+    pages = int.from_bytes(head[28:32], "big")
+    size = db.stat().st_size
+    if pages and head[24:28] == head[92:96] and size < pages * page:
+        raise TrackingError(
+            f"tracking store {uri}: {db} is truncated ({size:,} of its {pages * page:,} "
+            "bytes): restore it from a copy or move it away (a new store is made)"
+        )
+
+
 class Tracker:
-    """One MLflow store: experiments by study name, runs by id."""
+    """One MLflow store: experiments by study name, runs by id. Opening checks the store
+    (`check_store`, then one query): a store that cannot be used is a TrackingError naming it.
+    A store that fails once a run is logging (a server that died, a disk that filled) stops
+    that process's logging with one warning line; the work goes on (`failed`)."""
 
     def __init__(self, uri: str | None = None, root: str | Path | None = None) -> None:
         os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
-        from mlflow.tracking import MlflowClient
-
         self.root = repo_root(root)
         self.uri = uri or tracking_uri(self.root)
+        self.failed: str | None = None  # why logging stopped, once it has
+        check_store(self.uri)
+        if self.uri.split("://", 1)[0].lower() in ("http", "https"):
+            for key, value in HTTP_SETTINGS.items():
+                os.environ.setdefault(key, value)
+        from mlflow.tracking import MlflowClient
+
         db = local_store(self.uri)
-        if db is None:
-            self.client = MlflowClient(tracking_uri=self.uri)
-            return
-        db.parent.mkdir(parents=True, exist_ok=True)
-        with open(db.with_name(db.name + ".lock"), "a") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
-            self.client = MlflowClient(tracking_uri=self.uri)  # creates or migrates the store
-            self.client.search_experiments(max_results=1)
+        try:
+            if db is None:
+                self.client = MlflowClient(tracking_uri=self.uri)
+                self.client.search_experiments(max_results=1)
+                return
+            db.parent.mkdir(parents=True, exist_ok=True)
+            with open(db.with_name(db.name + ".lock"), "a") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+                self.client = MlflowClient(tracking_uri=self.uri)  # creates or migrates it
+                self.client.search_experiments(max_results=1)
+        except Exception as err:
+            raise TrackingError(f"tracking store {self.uri}: {_reason(err)}") from None
+
+    def _stop_logging(self, err: BaseException, what: str) -> None:
+        """A store that failed mid-run: say so once; the calls that follow log nothing."""
+        self.failed = _reason(err)
+        print(
+            f"warning: tracking store {self.uri} failed {what} ({self.failed}): this "
+            "process's MLflow logging stopped; the work goes on (its results are in its files)",
+            file=sys.stderr,
+        )
 
     def experiment_id(self, study: str) -> str:
         """The id of the study's experiment, created as a model-training experiment
@@ -189,42 +296,61 @@ class Tracker:
             "dvc_exp_name": os.environ.get("DVC_EXP_NAME", ""),
             **{k: str(v) for k, v in tags.items()},
         }
+        if self.failed is not None:
+            raise TrackingError(f"tracking store {self.uri}: {self.failed}")
         if run_id is not None:
             try:
                 self.client.update_run(run_id, status="RUNNING")
                 return run_id
             except Exception:  # a run from another store: start a fresh one
                 pass
-        run = self.client.create_run(self.experiment_id(study), run_name=run_name, tags=all_tags)
-        run_id = run.info.run_id
-        if params:
-            flat = [Param(k, v[:6000]) for k, v in flatten(params).items()]
-            for i in range(0, len(flat), 100):
-                self.client.log_batch(run_id, params=flat[i : i + 100])
-        self.client.log_batch(run_id, tags=[RunTag("mlflow.runName", run_name)])
+        try:
+            run = self.client.create_run(
+                self.experiment_id(study), run_name=run_name, tags=all_tags
+            )
+            run_id = run.info.run_id
+            if params:
+                flat = [Param(k, v[:6000]) for k, v in flatten(params).items()]
+                for i in range(0, len(flat), 100):
+                    self.client.log_batch(run_id, params=flat[i : i + 100])
+            self.client.log_batch(run_id, tags=[RunTag("mlflow.runName", run_name)])
+        except Exception as err:  # before the work: fail cleanly, naming the store
+            raise TrackingError(f"tracking store {self.uri}: {_reason(err)}") from None
         return run_id
 
     def log_metrics(self, run_id: str, values: Mapping[str, float], step: int = 0) -> None:
-        """Finite values only; names may contain letters, digits, _ - . / and spaces."""
+        """Finite values only; names may contain letters, digits, _ - . / and spaces. A store
+        that fails here stops the logging (`_stop_logging`), not the work."""
         import math
         import time
 
         from mlflow.entities import Metric
 
+        if self.failed is not None:
+            return
         now = int(time.time() * 1000)
         metrics = [
             Metric(k, float(v), now, step)
             for k, v in values.items()
             if v is not None and math.isfinite(float(v))
         ]
-        for i in range(0, len(metrics), 500):
-            self.client.log_batch(run_id, metrics=metrics[i : i + 500])
+        try:
+            for i in range(0, len(metrics), 500):
+                self.client.log_batch(run_id, metrics=metrics[i : i + 500])
+        except Exception as err:
+            self._stop_logging(err, f"logging metrics at step {step}")
 
     def log_artifact(self, run_id: str, path: str | Path, folder: str | None = None) -> None:
-        self.client.log_artifact(run_id, str(path), folder)
+        if self.failed is not None:
+            return
+        try:
+            self.client.log_artifact(run_id, str(path), folder)
+        except Exception as err:
+            self._stop_logging(err, f"storing {Path(path).name}")
 
     def finish(self, run_id: str, status: str = "FINISHED") -> None:
-        self.client.set_terminated(run_id, status=status)
+        if self.failed is None:
+            self.client.set_terminated(run_id, status=status)
 
 
 @contextlib.contextmanager
