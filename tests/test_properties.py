@@ -219,3 +219,34 @@ def test_a_size_is_accepted_only_where_the_configs_arithmetic_fits_the_memory(
             assert not fits and "needs at least" in str(err) and "8.0 GiB" in str(err), err
             return
     assert fits and cfg.render.width == width and cfg.model.points == points
+
+
+PARTS = st.sampled_from(["data", "reports", "profiles", "smoke", "paper", "mine", ".", "..", "x"])
+
+
+@FEW
+@given(
+    data=st.lists(PARTS, min_size=1, max_size=4).map("/".join),
+    slash=st.sampled_from(["", "/", "//"]),
+    dot=st.sampled_from(["", "./"]),
+)
+def test_a_profiles_data_folder_is_its_own_under_data_profiles_or_refused(
+    tmp_path_factory: pytest.TempPathFactory, data: str, slash: str, dot: str
+) -> None:
+    """Whatever paths.data is spelled as (trailing slashes, ./, ..), an accepted profile's
+    folder resolves strictly inside data/profiles/ and neither equals, holds nor sits inside
+    another profile's; else the config is refused naming paths.data."""
+    path = tmp_path_factory.mktemp("p") / "overlay.yaml"
+    given_path = dot + data + slash
+    path.write_text(yaml.safe_dump({**MINE, "paths": {**MINE["paths"], "data": given_path}}))
+    try:
+        cfg = load_config(ROOT / "params.yaml", path)
+    except ConfigError as err:
+        assert "paths.data" in str(err)
+        return
+    folder = (ROOT / cfg.paths.data).resolve()
+    profiles = (ROOT / "data" / "profiles").resolve()
+    assert folder.is_relative_to(profiles) and folder != profiles
+    for other in ("smoke", "cpu-full", "paper", "released"):
+        theirs = (ROOT / load_config(ROOT / "params.yaml", other).paths.data).resolve()
+        assert folder != theirs and theirs not in folder.parents and folder not in theirs.parents
