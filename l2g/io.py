@@ -1,7 +1,8 @@
 """Atomic file writing: every output is written to a temporary file and renamed, so an
 interrupted stage never leaves a half-written file behind. Outputs get the permissions of
 any file the user creates (0o666 less the umask: 0644 under umask 022), not the 0600 of a
-temporary file."""
+temporary file. A target under a repository's data/ or reports/ whose folder is a link
+leading outside it is refused before anything is made (`l2g.paths.check_inside`)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import errno
 import hashlib
 import json
 import os
+import pickle
 import shutil
 import tempfile
 import threading
@@ -19,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from l2g.paths import check_inside
 
 _UMASK_LOCK = threading.Lock()
 ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)  # the earliest time a zip member can carry
@@ -47,9 +51,12 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     umask's permissions (mkstemp makes it 0600) just before the rename; if the block
     raises, the temporary file is removed and `path` is left as it was. A write that fails
     (a full disk, a read-only folder) is an OSError naming `path`, not the temporary file,
-    also when torch's writer reports a full disk as a RuntimeError.
+    also when torch's writer reports a full disk as a RuntimeError. A target under data/ or
+    reports/ that resolves outside it (a link) is an `l2g.paths.OutsideError` naming `path`,
+    before any folder is made.
     """
     path = Path(path)
+    check_inside(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(
         dir=path.parent, prefix=f".{path.name}.", suffix=suffix or "".join(path.suffixes)
@@ -103,16 +110,36 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+class _ValuePickler(pickle.Pickler):
+    """A pickler without a memo (pickle's fast mode): each object is written by its value,
+    never as a reference to an equal one written before, so the bytes do not depend on which
+    objects happen to be shared. A run resumed from a checkpoint holds the history it loaded
+    (its keys and numbers unpickled objects) beside rows it makes itself (the keys the code's
+    own strings): with a memo the two pickled differently. Needs no reference cycles."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.fast = True
+
+
+class _ByValue:
+    """The pickle module torch.save is given: pickle, with _ValuePickler."""
+
+    Pickler = _ValuePickler
+    Unpickler = pickle.Unpickler
+
+
 def save_torch(path: str | os.PathLike, obj: Any) -> None:
     """torch.save through memory, then atomically to `path`: the same bytes for the same
-    object (torch names the archive inside a file after the file, and the temporary file's
-    name is random). torch is imported here only: the module stays light."""
+    values (torch names the archive inside a file after the file, and the temporary file's
+    name is random; the pickle has no memo, _ValuePickler, so a resumed run's checkpoint is
+    the uninterrupted run's bytes). torch is imported here only: the module stays light."""
     import io
 
     import torch
 
     buffer = io.BytesIO()
-    torch.save(obj, buffer)
+    torch.save(obj, buffer, pickle_module=_ByValue)
     write_bytes(path, buffer.getvalue())
 
 

@@ -1,21 +1,33 @@
 """params.yaml and a profile overlay read into a typed `l2g.config.Config`: the YAML read
 with duplicate keys refused, the overlay merged key by key, every value coerced to its
 field's type and checked (an unknown, missing or mistyped key is an error naming the key and
-the file, never silently ignored), and a Config written back as params."""
+the file, never silently ignored), the profile's folders and the sizes checked against the
+repository and the machine, and a Config written back as params. A DVC stage reads its
+config with `stage_config` and runs under `one_line_errors`."""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
+import os
+import subprocess
+import sys
 import types
 import typing
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import Any, Literal, ParamSpec, TypeVar, get_args, get_origin
 
 import yaml
 
-from l2g.config import Config, ConfigError, PathsConfig
+from l2g.config import Config, ConfigError, ModelConfig, PathsConfig
+from l2g.io import write_bytes
+from l2g.paths import OutsideError, in_experiment_copy
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 def deep_merge(base: dict, overlay: dict, source: str, prefix: str = "") -> dict:
@@ -146,13 +158,21 @@ def profile_path(params: str | Path, profile: str | Path) -> Path:
 
 def check_studies(config: Config, source: str = "<config>") -> Config:
     """A profile's studies against its main runs: studies.steps within train.steps (the
-    reference is the main run's checkpoint at that step) and a main run of every model the
-    studies compare with."""
+    reference is the main run's checkpoint at that step), each M and nn of the sweeps once
+    and within the cloud, and a main run of every model the studies compare with."""
     if config.studies.steps > config.train.steps:
         raise ConfigError(
             f"{source}: studies.steps ({config.studies.steps}) must be <= train.steps "
             f"({config.train.steps}): the reference is the main run's checkpoint at that step"
         )
+    points = config.model.points
+    for key in ("m", "nn"):
+        values = getattr(config.studies, key)
+        if len(set(values)) < len(values) or max(values, default=0) > points:
+            raise ConfigError(
+                f"{source}: studies.{key} {list(values)} must list each value once, each <= "
+                f"model.points ({points}): a cloud has no more points to pick"
+            )
     trained = {*config.train.models, *config.train.deco_models}
     missing = sorted({*config.studies.models, *config.studies.fraction_models} - trained)
     if missing:
@@ -163,26 +183,224 @@ def check_studies(config: Config, source: str = "<config>") -> Config:
     return config
 
 
-def check_paths(config: Config, source: str = "<config>") -> Config:
-    """A profile other than the default writes into folders of its own: sharing data/ or
-    reports/ would mix its runs with the default's committed results."""
-    default = PathsConfig()
-    if config.profile != "default":
-        shared = [k for k in ("data", "reports") if getattr(config.paths, k) == getattr(default, k)]
-        if shared:
-            key = shared[0]
-            raise ConfigError(
-                f"{source}: profile '{config.profile}' writes into the default profile's "
-                f"{getattr(default, key)}/ (paths.{key}); give it its own folder, e.g. "
-                f"paths.{key}: {getattr(default, key)}/profiles/{config.profile}"
+def check_paths(
+    config: Config,
+    source: str = "<config>",
+    params: str | Path = "params.yaml",
+    overlay: Path | None = None,
+) -> Config:
+    """A profile's folders, resolved (normalised, links followed) from the repository of
+    `params`: the default profile's are data/ and reports/ and the name `default` is
+    params.yaml's alone (a profile `overlay` may not take it); every other profile's lie
+    inside data/profiles/ and reports/profiles/ and neither equal, contain nor sit inside
+    the folders of another profile in profiles/ (`overlay` itself, or, with none, a profile
+    of the same name: params.yaml holding its keys in a DVC experiment, left out)."""
+    root = Path(params).resolve().parent
+    if overlay is not None and config.profile == "default":
+        raise ConfigError(
+            f"{source}: the profile name 'default' is params.yaml's; give the profile its "
+            "own (profile: NAME)"
+        )
+    mine = _profile_folders(root, config.paths)
+    for key, folder in mine.items():
+        base = (root / key).resolve()
+        if config.profile == "default":  # its folders hold data/profiles/, reports/profiles/
+            if folder != base:
+                raise ConfigError(
+                    f"{source}: paths.{key} of the default profile must be {key}/ (dvc.yaml's "
+                    f"committed outputs), got {getattr(config.paths, key)!r}"
+                )
+            continue
+        given, profiles = getattr(config.paths, key), root / key / "profiles"
+        written = Path(os.path.normpath(root / given))  # as given, no link followed
+        if not written.is_relative_to(profiles) or written == profiles:
+            where = (
+                "writes into the default profile's"
+                if written.is_relative_to(root / key)
+                else ("writes outside the repository's")
             )
+            raise ConfigError(
+                f"{source}: profile '{config.profile}' {where} {key}/ (paths.{key}: {given}); "
+                f"give it a folder of its own under {key}/profiles/, e.g. "
+                f"paths.{key}: {key}/profiles/{config.profile}"
+            )
+        if not (folder.is_relative_to(base / "profiles") and folder != base / "profiles"):
+            raise ConfigError(
+                f"{source}: paths.{key} ({given}) resolves to {folder}, outside "
+                f"{base / 'profiles'}: a link below {key}/ leads elsewhere (a profile's "
+                f"folders are {key}/profiles/NAME)"
+            )
+    for path, name, theirs in () if config.profile == "default" else _other_profiles(root):
+        if (overlay is not None and path == overlay.resolve()) or (
+            overlay is None and name == config.profile
+        ):
+            continue
+        for key, folder in mine.items():
+            other = theirs.get(key)
+            if other is not None and (folder == other or other in folder.parents
+                                      or folder in other.parents):  # fmt: skip
+                raise ConfigError(
+                    f"{source}: paths.{key} ({getattr(config.paths, key)}) overlaps the folder "
+                    f"{other} of profile {name} ({path.name}); give the profile its own "
+                    f"folder, e.g. paths.{key}: {key}/profiles/{config.profile}"
+                )
     return config
+
+
+def _profile_folders(root: Path, paths: PathsConfig) -> dict[str, Path]:
+    return {key: (root / getattr(paths, key)).resolve() for key in ("data", "reports")}
+
+
+def _other_profiles(root: Path) -> list[tuple[Path, str, dict[str, Path]]]:
+    """(file, name, resolved folders) of each profile in profiles/ beside params.yaml that
+    reads (one that does not is refused when it is loaded, not here)."""
+    found = []
+    for path in sorted((root / "profiles").glob("*.yaml")):
+        try:
+            overlay = read_profile(root / "params.yaml", path)
+            paths = overlay.get("paths", {})
+            name = overlay.get("profile", "default")
+            folders = PathsConfig(**{k: v for k, v in paths.items() if k in ("data", "reports")})
+        except (ConfigError, TypeError, AttributeError):
+            continue
+        found.append((path.resolve(), str(name), _profile_folders(root, folders)))
+    return found
+
+
+# The least memory a setting needs, from the config's own arithmetic: what the code must hold
+# at once whatever else it allocates (float64 rays and depth per pixel; per candidate its two
+# contacts, pitch and label; per cloud point its xyz and point features in float32; per
+# classifier grasp its two contacts and pitch). Lower bounds: a setting above the machine's
+# memory by these cannot run; one below may still not (the layers take more).
+PIXEL_BYTES, CANDIDATE_BYTES, GRASP_BYTES = 32, 57, 28
+
+
+def machine_memory() -> int | None:
+    """This machine's physical memory in bytes (None where the system does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _point_bytes(model: ModelConfig) -> int:
+    """float32 xyz and the narrowest encoder's point features (128 x its width factor)."""
+    width = 128 * min(model.encoder.width_factor, model.deco.width_factor)
+    return 4 * (3 + max(1, round(width)))
+
+
+def _refuse_over(source: str, sizes: Sequence[tuple[str, tuple[int, ...], int]]) -> None:
+    """Each (keys, their values, bytes per unit): refused where the product exceeds memory."""
+    memory = machine_memory()
+    for keys, values, unit in sizes if memory is not None else ():
+        need = math.prod(values) * unit
+        if need > memory:
+            given = " x ".join(f"{v:,}" for v in values)
+            raise ConfigError(
+                f"{source}: {keys} ({given}) needs at least {need / 2**30:.1f} GiB at once, "
+                f"more than this machine's {memory / 2**30:.1f} GiB of memory"
+            )
+
+
+def check_model_size(model: ModelConfig, source: str = "<config>") -> ModelConfig:
+    """One cloud of model.points through the network (an evaluation, a prediction): refused
+    (ConfigError) where its points alone cannot fit this machine's memory."""
+    _refuse_over(source, [("model.points", (model.points,), _point_bytes(model))])
+    return model
+
+
+def check_sizes(config: Config, source: str = "<config>") -> Config:
+    """Every size that cannot fit this machine's memory refused before anything is allocated,
+    from the config's own arithmetic (PIXEL_BYTES ...): width x height of a view, candidates
+    of an object, points x batch of a training step (and of DeCo's pretraining), contacts x
+    neighbours x batch of L2G's heads, classifier grasps x batch."""
+    r, m, t, p = config.render, config.model, config.train, config.pretrain
+    point = _point_bytes(m)
+    check_model_size(m, source)
+    _refuse_over(
+        source,
+        [
+            ("render.width x render.height", (r.width, r.height), PIXEL_BYTES),
+            ("annotate.candidates", (config.annotate.candidates,), CANDIDATE_BYTES),
+            ("model.points x train.batch_size", (m.points, t.batch_size), point),
+            ("model.l2g.m x nn x train.batch_size", (m.l2g.m, m.l2g.nn, t.batch_size), point),
+            (
+                "train.classifier_grasps x batch_size",
+                (t.classifier_grasps, t.batch_size),
+                GRASP_BYTES,
+            ),
+            ("pretrain.points x batch_size", (p.points, p.batch_size), point),
+        ]
+        + [  # the budget study's settings train at their own points and batch
+            (
+                f"budget.settings.{name} points x batch_size",
+                (s.points or m.points, s.batch_size or t.batch_size),
+                point,
+            )
+            for name, s in config.budget.settings.items()
+        ],  # fmt: skip
+    )
+    return config
+
+
+def stage_config(params: str | Path = "params.yaml") -> Config:
+    """A DVC stage's config (`load_config` of params.yaml). A bad value (`dvc exp run -S
+    train.lr=nan`) is a ConfigError saying so; in a DVC experiment run in the workspace,
+    params.yaml, which DVC rewrote with the -S values before the first stage, is first put
+    back as at the experiment's baseline commit and the rewritten one kept in
+    .dvc/tmp/failed-params.yaml (nothing lost); the error says where."""
+    try:
+        return load_config(params)
+    except ConfigError as err:
+        raise ConfigError(f"{err}{_experiment_params_put_back(Path(params))}") from None
+
+
+def _experiment_params_put_back(params: Path) -> str:
+    rev = os.environ.get("DVC_EXP_BASELINE_REV")
+    if not rev or in_experiment_copy(params.parent) or not params.is_file():
+        return ""
+    try:
+        baseline = subprocess.run(
+            ["git", "show", f"{rev}:./{params.name}"],
+            cwd=params.parent, capture_output=True, check=True,
+        ).stdout  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return ""
+    current = params.read_bytes()
+    if current == baseline:
+        return ""
+    kept = params.parent / ".dvc" / "tmp" / "failed-params.yaml"
+    write_bytes(kept, current)
+    write_bytes(params, baseline)
+    return (
+        f"; {params.name} put back as at {rev[:7]} (the experiment's, with DVC's -S values, "
+        f"kept in .dvc/tmp/{kept.name})"
+    )
+
+
+def one_line_errors(main: Callable[P, R]) -> Callable[P, R]:
+    """A stage's entry point whose ConfigError (a bad params value, a diverged training) or
+    refused write (l2g.paths.OutsideError) ends the process with `error: ...` as one line on
+    stderr and exit code 2, not a traceback in DVC's log."""
+
+    @functools.wraps(main)
+    def run(*args: P.args, **kwargs: P.kwargs) -> R:
+        try:
+            return main(*args, **kwargs)
+        except (ConfigError, OutsideError) as err:
+            text = str(err) if isinstance(err, ConfigError) else f"{err.filename}: {err.strerror}"
+            print("error: " + " ".join(text.split()), file=sys.stderr)
+            raise SystemExit(2) from None
+
+    return run
 
 
 def load_config(params: str | Path = "params.yaml", profile: str | Path | None = None) -> Config:
     source = str(params) if profile is None else f"{params} + {profile}"
     config = config_from_dict(load_params(params, profile), source)
-    return check_paths(check_studies(config, source), source)
+    overlay = None if profile is None else profile_path(params, profile)
+    config = check_sizes(check_studies(config, source), source)
+    return check_paths(config, source, params, overlay)
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):

@@ -41,9 +41,16 @@ NUMBERS = st.one_of(
 )
 
 
+MINE = {
+    "profile": "mine",
+    "paths": {"data": "data/profiles/mine", "reports": "reports/profiles/mine"},
+}
+
+
 def _overlay(tmp_path: Path, section: str, key: str, value: object) -> Path:
+    """A profile of its own (the name `default` is params.yaml's) setting one key."""
     path = tmp_path / "overlay.yaml"
-    path.write_text(yaml.safe_dump({section: {key: value}}))
+    path.write_text(yaml.safe_dump({**MINE, section: {key: value}}))
     return path
 
 
@@ -179,3 +186,67 @@ def test_a_closed_mesh_loads_outward_and_in_size_or_is_refused(
         return
     assert mesh.volume > 0 and mesh.extents.max() <= 1.0
     assert np.allclose(np.sort(mesh.extents), np.sort(extents), atol=1e-6)
+
+
+@FEW
+@given(
+    width=st.integers(16, 10**6),
+    height=st.integers(16, 10**6),
+    points=st.integers(128, 10**9),
+    batch=st.integers(1, 10**7),
+)
+def test_a_size_is_accepted_only_where_the_configs_arithmetic_fits_the_memory(
+    tmp_path_factory: pytest.TempPathFactory, width: int, height: int, points: int, batch: int
+) -> None:
+    """On a machine of 8 GiB: a view's float64 rays and depth (32 bytes a pixel) and a
+    training step's points (4 bytes x (3 + 64 features) each, x batch) must fit, or the
+    config is refused naming the keys; never a MemoryError later."""
+    from unittest import mock
+
+    import l2g.params as P
+
+    path = tmp_path_factory.mktemp("p") / "overlay.yaml"
+    budget = {"settings": {"batch12": {"batch_size": batch}, "large": {"points": points}}}
+    sizes = {"render": {"width": width, "height": height}, "model": {"points": points},
+             "train": {"batch_size": batch}, "budget": budget}  # fmt: skip
+    path.write_text(yaml.safe_dump({**MINE, **sizes}))
+    memory = 8 * 2**30
+    fits = width * height * 32 <= memory and points * batch * 4 * 67 <= memory
+    with mock.patch.object(P, "machine_memory", lambda: memory):
+        try:
+            cfg = load_config(ROOT / "params.yaml", path)
+        except ConfigError as err:
+            assert not fits and "needs at least" in str(err) and "8.0 GiB" in str(err), err
+            return
+    assert fits and cfg.render.width == width and cfg.model.points == points
+
+
+PARTS = st.sampled_from(["data", "reports", "profiles", "smoke", "paper", "mine", ".", "..", "x"])
+
+
+@FEW
+@given(
+    data=st.lists(PARTS, min_size=1, max_size=4).map("/".join),
+    slash=st.sampled_from(["", "/", "//"]),
+    dot=st.sampled_from(["", "./"]),
+)
+def test_a_profiles_data_folder_is_its_own_under_data_profiles_or_refused(
+    tmp_path_factory: pytest.TempPathFactory, data: str, slash: str, dot: str
+) -> None:
+    """Whatever paths.data is spelled as (trailing slashes, ./, ..), an accepted profile's
+    folder resolves strictly inside data/profiles/ and neither equals, holds nor sits inside
+    another profile's; else the config is refused naming paths.data."""
+    path = tmp_path_factory.mktemp("p") / "overlay.yaml"
+    given_path = dot + data + slash
+    path.write_text(yaml.safe_dump({**MINE, "paths": {**MINE["paths"], "data": given_path}}))
+    try:
+        cfg = load_config(ROOT / "params.yaml", path)
+    except ConfigError as err:
+        assert "paths.data" in str(err)
+        return
+    folder = (ROOT / cfg.paths.data).resolve()
+    profiles = (ROOT / "data" / "profiles").resolve()
+    assert folder.is_relative_to(profiles) and folder != profiles
+    for other in ("smoke", "cpu-full", "paper", "released"):
+        theirs = (ROOT / load_config(ROOT / "params.yaml", other).paths.data).resolve()
+        assert folder != theirs and theirs not in folder.parents and folder not in theirs.parents
