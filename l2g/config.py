@@ -408,15 +408,9 @@ class EvaluateConfig:
             raise ConfigError("evaluate.calibrate_max_empty must be in [0, 1)")
         if not 0.0 < self.calibrate_step <= 1.0:
             raise ConfigError("evaluate.calibrate_step must be in (0, 1]")
-        if (
-            not self.ks
-            or min(self.ks) < 1
-            or max(self.ks) > 100
-            or len(set(self.ks)) < len(self.ks)
-        ):
-            raise ConfigError(
-                f"evaluate.ks must be distinct percentages in [1, 100], got {self.ks}"
-            )
+        ks = self.ks
+        if not ks or min(ks) < 1 or max(ks) > 100 or len(set(ks)) < len(ks):
+            raise ConfigError(f"evaluate.ks must be distinct percentages in [1, 100], got {ks}")
         if self.sim_per_view < 0 or self.record_views_per_object < 1:
             raise ConfigError(
                 "evaluate.sim_per_view must be >= 0, evaluate.record_views_per_object >= 1"
