@@ -166,11 +166,10 @@ stages:
       - l2g/device.py
       - l2g/distributed.py
       - l2g/training/losses.py
-      - l2g/models/__init__.py   # the modules the trained models run on (not every file in
-      - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
-      - l2g/models/pointnet2.py  # finished runs stale; TRAIN_CODE of l2g/training/train.py
+      - l2g/models/geometry.py   # the modules the trained models run on (not every file in
+      - l2g/models/pointnet2.py  # l2g/models: a model under construction does not make the
+      - l2g/models/l2g_net.py    # finished runs stale; MODEL_CODE of l2g/training/train.py
                                  # is the same list)
-      - l2g/models/l2g_net.py
       - l2g/models/encoders.py
       - l2g/models/gpnet.py
       - l2g/models/gpnet_proposals.py
@@ -236,11 +235,10 @@ stages:
       - l2g/device.py
       - l2g/distributed.py
       - l2g/training/losses.py
-      - l2g/models/__init__.py   # the modules the trained models run on (not every file in
-      - l2g/models/geometry.py   # l2g/models: a model under construction does not make the
-      - l2g/models/pointnet2.py  # finished runs stale; TRAIN_CODE of l2g/training/train.py
+      - l2g/models/geometry.py   # the modules the trained models run on (not every file in
+      - l2g/models/pointnet2.py  # l2g/models: a model under construction does not make the
+      - l2g/models/l2g_net.py    # finished runs stale; MODEL_CODE of l2g/training/train.py
                                  # is the same list)
-      - l2g/models/l2g_net.py
       - l2g/models/encoders.py
       - l2g/models/gpnet.py
       - l2g/models/gpnet_proposals.py
@@ -300,7 +298,6 @@ stages:
       - stages/evaluate.py
       - l2g/evaluation/evaluate.py
       - l2g/tracking/recording.py
-      - l2g/models/__init__.py
       - l2g/models/geometry.py
       - l2g/models/pointnet2.py
       - l2g/models/l2g_net.py
@@ -355,7 +352,6 @@ stages:
       - stages/evaluate.py
       - l2g/evaluation/evaluate.py
       - l2g/tracking/recording.py
-      - l2g/models/__init__.py
       - l2g/models/geometry.py
       - l2g/models/pointnet2.py
       - l2g/models/l2g_net.py
@@ -425,7 +421,6 @@ stages:
       - l2g/distributed.py
       - l2g/training/losses.py
       - l2g/evaluation/evaluate.py
-      - l2g/models/__init__.py
       - l2g/models/geometry.py
       - l2g/models/pointnet2.py
       - l2g/models/l2g_net.py
