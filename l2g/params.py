@@ -214,11 +214,8 @@ def check_paths(
         given, profiles = getattr(config.paths, key), root / key / "profiles"
         written = Path(os.path.normpath(root / given))  # as given, no link followed
         if not written.is_relative_to(profiles) or written == profiles:
-            where = (
-                "writes into the default profile's"
-                if written.is_relative_to(root / key)
-                else ("writes outside the repository's")
-            )
+            inside = written.is_relative_to(root / key)
+            where = "writes into the default profile's" if inside else "writes outside the"
             raise ConfigError(
                 f"{source}: profile '{config.profile}' {where} {key}/ (paths.{key}: {given}); "
                 f"give it a folder of its own under {key}/profiles/, e.g. "
@@ -323,13 +320,17 @@ def check_sizes(config: Config, source: str = "<config>") -> Config:
             ("render.width x render.height", (r.width, r.height), PIXEL_BYTES),
             ("annotate.candidates", (config.annotate.candidates,), CANDIDATE_BYTES),
             ("model.points x train.batch_size", (m.points, t.batch_size), point),
-            ("model.l2g.m x nn x train.batch_size", (m.l2g.m, m.l2g.nn, t.batch_size), point),
             (
-                "train.classifier_grasps x batch_size",
+                "model.l2g.m x model.l2g.nn x train.batch_size",
+                (m.l2g.m, m.l2g.nn, t.batch_size),
+                point,
+            ),
+            (
+                "train.classifier_grasps x train.batch_size",
                 (t.classifier_grasps, t.batch_size),
                 GRASP_BYTES,
             ),
-            ("pretrain.points x batch_size", (p.points, p.batch_size), point),
+            ("pretrain.points x pretrain.batch_size", (p.points, p.batch_size), point),
         ]
         + [  # the budget study's settings train at their own points and batch
             (
@@ -338,7 +339,7 @@ def check_sizes(config: Config, source: str = "<config>") -> Config:
                 point,
             )
             for name, s in config.budget.settings.items()
-        ],  # fmt: skip
+        ],
     )
     return config
 

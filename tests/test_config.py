@@ -142,7 +142,7 @@ MINE = "profile: mine\npaths: {{data: {data}, reports: {reports}}}\n"
         ("data/profiles/smoke", "reports/profiles/mine", r"overlaps the folder .* profile smoke"),
         ("data/profiles/smoke/x", "reports/profiles/mine", r"overlaps .*data/profiles/smoke "),
         ("data/profiles/mine", "reports/profiles/./paper/", r"overlaps .* profile paper"),
-        ("scratch/mine", "reports/profiles/mine", r"outside the repository's data/"),
+        ("scratch/mine", "reports/profiles/mine", r"writes outside the data/"),
     ],
 )
 def test_a_profile_may_not_write_the_defaults_or_another_profiles_folders(
