@@ -1,6 +1,7 @@
 """`l2g-exp ui` and the store it shows: experiments of the model-training kind, a taken port
-refused at once, the server's whole process group stopped, and the dashboard itself driven
-in headless Chromium over a store made here."""
+or one browsers refuse refused at once, no start outside a checkout without a named store, the
+server's whole process group stopped, and the dashboard itself driven in headless Chromium
+with a fresh profile over a store made here: the printed address shows the runs table."""
 
 from __future__ import annotations
 
@@ -19,7 +20,16 @@ from pathlib import Path
 
 import pytest
 
-from l2g.tracking.dashboard import START_TIMEOUT_S, DashboardError, ServerGroup, check_port_free
+from l2g.tracking.dashboard import (
+    BROWSER_BLOCKED_PORTS,
+    START_TIMEOUT_S,
+    WORKFLOW,
+    DashboardError,
+    ServerGroup,
+    check_port_free,
+    first_page,
+    store_uri,
+)
 from l2g.tracking.tracker import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG, Tracker
 
 CHROMIUM = "/usr/bin/chromium"
@@ -124,6 +134,62 @@ def test_ui_on_a_taken_port_fails_at_once_with_one_line(tmp_path: Path):
     assert "--port" in out.stderr and "open http" not in out.stdout
     assert elapsed < 15, f"refusing a taken port took {elapsed:.1f} s"
     assert not (tmp_path / "mlflow.db").exists()  # no server was started
+
+
+def ui_fails(cwd: Path, *args: str, **env: str) -> str:
+    """`l2g-exp ui ARGS` in `cwd`: exit code 2, one line on stderr (returned), no URL."""
+    out = subprocess.run(
+        [l2g_exp(), "ui", *args], cwd=cwd, env={**cli_env(), **env}, capture_output=True,
+        text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 2, out
+    assert out.stderr.count("\n") == 1 and out.stderr.startswith("error: "), out.stderr
+    assert "open http" not in out.stdout
+    return out.stderr
+
+
+def test_ui_outside_a_checkout_without_a_store_is_refused_and_creates_nothing(tmp_path: Path):
+    line = ui_fails(tmp_path, "--port", str(free_port()))
+    assert "not in a checkout" in line and "--store" in line
+    line = ui_fails(tmp_path, "--store", str(tmp_path / "none.db"))
+    assert f"--store {tmp_path / 'none.db'}: no such file" in line
+    line = ui_fails(tmp_path, MLFLOW_TRACKING_URI=f"sqlite:///{tmp_path / 'gone.db'}")
+    assert "gone.db" in line and "no such file" in line
+    assert sorted(tmp_path.iterdir()) == []  # no mlflow.db, no mlartifacts/
+
+
+def test_ui_on_a_port_browsers_refuse_fails_at_once(tmp_path: Path):
+    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    for port in (5060, 5061, 6000):
+        line = ui_fails(tmp_path, "--port", str(port))
+        assert f"--port {port}: browsers refuse that port" in line
+    assert not (tmp_path / "mlflow.db").exists()
+
+
+def test_the_store_is_the_one_named_else_the_checkouts(tmp_path: Path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    repo = tmp_path / "repo"
+    (repo / "sub").mkdir(parents=True)
+    (repo / "dvc.yaml").write_text("stages: {}\n")
+    assert store_uri(None, repo / "sub") == f"sqlite:///{repo.resolve() / 'mlflow.db'}"
+    mine = tmp_path / "mine.db"
+    mine.write_bytes(b"")
+    assert store_uri(mine, tmp_path) == f"sqlite:///{mine.resolve()}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://127.0.0.1:5000")
+    with pytest.raises(DashboardError, match="is a tracking server"):
+        store_uri(None, repo)
+
+
+def test_the_printed_address_opens_the_main_runs_in_the_model_training_view(tmp_path: Path):
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    url = "http://127.0.0.1:5000"
+    uri = f"sqlite:///{repo / 'mlflow.db'}"
+    assert first_page(url, uri) == f"{url}/#/experiments?{WORKFLOW}"  # no store yet
+    tracker = Tracker(uri=uri, root=repo)
+    tracker.experiment_id("ablation")
+    main = tracker.experiment_id("main")
+    assert first_page(url, uri) == f"{url}/#/experiments/{main}/runs?workflowType=machine_learning"
 
 
 def test_check_port_free_accepts_a_free_port_and_names_a_bad_host():
@@ -304,6 +370,7 @@ class RunningUI:
 def test_dashboard_in_headless_chromium(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, browser_ready: None
 ):
+    from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import expect, sync_playwright
 
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
@@ -315,7 +382,8 @@ def test_dashboard_in_headless_chromium(
     try:
         url = ui.wait_for_url()
         print(f"\nl2g-exp ui printed its URL {ui.ready_s:.1f} s after it started")
-        assert url == f"http://127.0.0.1:{ui.port}"
+        base = f"http://127.0.0.1:{ui.port}"
+        assert url == f"{base}/#/experiments/{experiment_id}/runs?{WORKFLOW}"
         assert ui.pgid != os.getpgid(ui.proc.pid)  # the server runs in a group of its own
         members = group_members(ui.pgid)
         assert any("uvicorn" in args for args in members.values()), members
@@ -330,15 +398,27 @@ def test_dashboard_in_headless_chromium(
             try:
                 page = browser.new_page()
                 page.set_default_timeout(20_000)
-                page.goto(f"{url}/#/experiments")
-                expect(page.get_by_role("link", name="main", exact=True)).to_be_visible()
-                # The README's advice: MLflow 3.18 picks its pages by this sidebar switch.
-                page.get_by_text("Model training", exact=True).first.click()
-                page.get_by_role("link", name="main", exact=True).click()
-                runs = f"{url}/#/experiments/{experiment_id}/runs"
+                page.goto(url)  # the address as printed: the runs table comes first
+                runs = f"{base}/#/experiments/{experiment_id}/runs"
                 expect(page).to_have_url(re.compile(re.escape(runs) + r"\?"))
-                page.get_by_role("link", name="dashboard-check").first.click()
-                expect(page).to_have_url(f"{runs}/{run_id}")
+                first_run = page.get_by_role("link", name="dashboard-check").first
+                expect(first_run).to_be_visible(timeout=60_000)  # the runs table, not GenAI's
+                expect(page.get_by_role("heading", name="Runs", exact=True)).to_be_visible()
+                body = page.inner_text("body")
+                assert "Send your first trace" not in body and "Evaluations" not in body, body
+                kept = page.evaluate("Object.keys(localStorage).join(' ')")
+                assert "workflowType" not in kept, kept  # the view came from the address
+                # MLflow 3.18 drops the address's view on the runs table's links: the README's
+                # advice, a page in GenAI's view is put right by the sidebar switch, once
+                first_run.click()
+                expect(page).to_have_url(re.compile(re.escape(f"{runs}/{run_id}")))
+                page.get_by_role("heading", name="Tags").wait_for()
+                if "Evaluations" in page.inner_text("body"):
+                    page.get_by_text("Model training", exact=True).first.click()
+                    expect(first_run).to_be_visible(timeout=30_000)
+                    first_run.click()
+                kept = page.evaluate("localStorage.getItem('mlflow.workflowType') || ''")
+                expect(page).to_have_url(re.compile(re.escape(f"{runs}/{run_id}")))
                 tags = page.get_by_role("heading", name="Tags").locator("xpath=..")
                 expect(tags.get_by_role("status", name="variant")).to_contain_text("browser-check")
                 expect(tags.get_by_role("status", name="model")).to_contain_text("l2g")
@@ -348,6 +428,21 @@ def test_dashboard_in_headless_chromium(
                 expect(page.get_by_text("dashboard-check (train/loss)")).to_be_visible()
                 chart = page.locator(".js-plotly-plot svg.main-svg, canvas").first
                 expect(chart).to_be_visible()
+                page.goto(f"{base}/#/experiments")  # the browser keeps the view from now on
+                page.get_by_role("link", name="main", exact=True).click()
+                expect(page).to_have_url(re.compile(re.escape(runs) + r"\?"))
+                expect(first_run).to_be_visible(timeout=30_000)
+                assert "Send your first trace" not in page.inner_text("body"), kept
+                refused = []  # the ports `l2g-exp ui` refuses: Chromium refuses each of them
+                for port in sorted(BROWSER_BLOCKED_PORTS):
+                    try:
+                        page.goto(f"http://127.0.0.1:{port}/", timeout=5_000)
+                    except PlaywrightError as err:
+                        if "ERR_UNSAFE_PORT" in str(err):
+                            refused.append(port)
+                assert refused == sorted(BROWSER_BLOCKED_PORTS)
+                with pytest.raises(PlaywrightError, match="ERR_CONNECTION_REFUSED"):
+                    page.goto(f"http://127.0.0.1:{free_port()}/", timeout=5_000)  # a usable one
             finally:
                 browser.close()
 

@@ -4,16 +4,26 @@
 job runner with several huey_consumer children. It therefore runs in a session (and process
 group) of its own, so that a Ctrl-C in the terminal reaches only `l2g-exp`, which then stops
 the whole group and waits until none of its processes is left. The URL is printed only once
-the server answers HTTP, and a port already taken is refused before anything starts.
+the server answers HTTP, and a port already taken, or one browsers refuse, is refused before
+anything starts; so is a start outside a checkout when no store is named (MLflow would
+create an empty mlflow.db wherever it was started).
+
+MLflow 3's UI shows GenAI pages (traces, "Evaluations") or model-training pages (runs, model
+metrics) by a workflow type it keeps in the browser (localStorage `mlflow.workflowType`,
+"genai" in a browser that never chose) or reads from the address (`workflowType=` in the
+query), whatever the experiment's kind tag says; the printed address therefore opens the
+`main` experiment's runs with `workflowType=machine_learning`.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import errno
 import os
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -35,13 +45,110 @@ JOB_EXECUTION = "false"
 STOP_GRACE_S = 10.0
 TAIL_LINES = 20  # the server's last output lines shown when it fails to start
 # MLflow 3's UI (3.18 at least) shows an experiment's GenAI or model-training pages by its own
-# sidebar switch, kept in the browser, whatever the experiment's kind tag (tracking.py) says.
-VIEW_HINT = 'pick "Model training" in the sidebar\'s GenAI | Model training switch once'
+# sidebar switch, kept in the browser, whatever the experiment's kind tag (tracking.py) says;
+# the address's `workflowType` query sets it while the address carries it.
+WORKFLOW = "workflowType=machine_learning"
+FIRST_EXPERIMENT = "main"  # the experiment the printed address opens (the main runs)
+VIEW_HINT = (
+    "the address opens the model-training pages; where a page shows GenAI's \"Send your first "
+    'trace", pick "Model training" in the sidebar\'s GenAI | Model training switch (once: the '
+    "browser keeps it)"
+)
+# The ports browsers refuse to fetch from (Chromium's restricted ports, net/base/port_util.cc,
+# as Chromium 156 refuses them with ERR_UNSAFE_PORT; tests/test_dashboard.py checks each in the
+# browser): a dashboard there could not be opened.
+BROWSER_BLOCKED_PORTS = frozenset({
+    1, 7, 9, 11, 13, 15, 17, 19, 20, 21, 22, 23, 25, 37, 42, 43, 53, 69, 77, 79, 87, 95, 101,
+    102, 103, 104, 109, 110, 111, 113, 115, 117, 119, 123, 135, 137, 139, 143, 161, 179, 389,
+    427, 465, 512, 513, 514, 515, 526, 530, 531, 532, 540, 548, 554, 556, 563, 587, 601, 636,
+    989, 990, 993, 995, 1719, 1720, 1723, 2049, 3659, 4045, 5060, 5061, 6000, 6566, 6665, 6666,
+    6667, 6668, 6669, 6697, 10080,
+})  # fmt: skip
 _DIRECT = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # no proxy for loopback
 
 
 class DashboardError(RuntimeError):
     """Why the dashboard could not start, in words a user can act on."""
+
+
+def check_browser_port(port: int, option: str = "--port") -> None:
+    """DashboardError for a port browsers refuse (BROWSER_BLOCKED_PORTS), naming `option`."""
+    if port in BROWSER_BLOCKED_PORTS:
+        raise DashboardError(
+            f"{option} {port}: browsers refuse that port (ERR_UNSAFE_PORT, a port of another "
+            "protocol); choose another, e.g. 5000 or 8080"
+        )
+
+
+def checkout_root(start: Path | None = None) -> Path | None:
+    """The checkout around `start` (default: the working folder): the nearest folder at or
+    above it holding dvc.yaml or .git (DVC's experiment copies: the repository they were
+    copied from); None outside any checkout."""
+    from l2g.paths import repo_root
+
+    here = Path(start or Path.cwd()).resolve()
+    root = repo_root(here)
+    return root if (root / "dvc.yaml").exists() or (root / ".git").exists() else None
+
+
+def store_uri(store: Path | None, start: Path | None = None) -> str:
+    """The SQLite store `l2g-exp ui` serves: --store FILE, else $MLFLOW_TRACKING_URI, else the
+    checkout's mlflow.db. DashboardError outside a checkout with neither (MLflow would create
+    an empty store in the working folder and serve it), for a named store that does not
+    exist, and for a tracking server (its own dashboard)."""
+    from l2g.tracking.tracker import local_store, tracking_uri
+
+    if store is not None:
+        path = Path(store).expanduser().resolve()
+        if not path.is_file():
+            what = "a folder" if path.is_dir() else "no such file"
+            raise DashboardError(f"--store {store}: {what} (an MLflow SQLite store, mlflow.db)")
+        return f"sqlite:///{path}"
+    named = os.environ.get("MLFLOW_TRACKING_URI")
+    if named:
+        db = local_store(named)
+        if db is None:
+            raise DashboardError(
+                f"MLFLOW_TRACKING_URI={named} is a tracking server, which is its own dashboard: "
+                "open it in a browser (`l2g-exp ui` serves a SQLite store; unset the variable "
+                "for the project's own)"
+            )
+        if not db.is_file():
+            raise DashboardError(f"MLFLOW_TRACKING_URI={named}: no such file {db}")
+        return named
+    root = checkout_root(start)
+    if root is None:
+        here = Path(start or Path.cwd()).resolve()
+        raise DashboardError(
+            f"{here}: not in a checkout of the project (no dvc.yaml or .git here or above), so "
+            "there is no store to show; run `l2g-exp ui` in the checkout, or name a store: "
+            "--store PATH/mlflow.db"
+        )
+    return tracking_uri(root)
+
+
+def first_page(url: str, uri: str) -> str:
+    """The address to print: the `main` experiment's runs in the model-training view when the
+    store has that experiment, else the experiments list in that view."""
+    from l2g.tracking.tracker import local_store
+
+    db = local_store(uri)
+    found = None
+    if db is not None and db.is_file():
+        try:
+            with contextlib.closing(
+                sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
+            ) as con:
+                found = con.execute(
+                    "SELECT experiment_id FROM experiments WHERE name = ? AND "
+                    "lifecycle_stage = 'active'",
+                    (FIRST_EXPERIMENT,),
+                ).fetchone()
+        except sqlite3.Error:
+            found = None
+    if found is None:
+        return f"{url}/#/experiments?{WORKFLOW}"
+    return f"{url}/#/experiments/{found[0]}/runs?{WORKFLOW}"
 
 
 def check_port_free(host: str, port: int) -> None:
@@ -73,19 +180,14 @@ def browser_url(host: str, port: int) -> str:
     return f"http://{shown}:{port}"
 
 
-def server_command(root: Path, host: str, port: int) -> list[str]:
-    """`mlflow server` over the store under `root` (or the SQLite file $MLFLOW_TRACKING_URI
-    names), one worker; DashboardError when $MLFLOW_TRACKING_URI is a server already."""
-    from l2g.tracking.tracker import artifact_root, tracking_uri
+def server_command(uri: str, host: str, port: int) -> list[str]:
+    """`mlflow server` over the SQLite store `uri` (its artifacts in mlartifacts/ beside it),
+    one worker."""
+    from l2g.tracking.tracker import artifact_root
 
-    uri = tracking_uri(root)
-    artifacts = artifact_root(root, uri)
+    artifacts = artifact_root(uri=uri)
     if artifacts is None:
-        raise DashboardError(
-            f"MLFLOW_TRACKING_URI={uri} is a tracking server, which is its own dashboard: open "
-            "it in a browser (`l2g-exp ui` serves a SQLite store; unset the variable for the "
-            "project's own)"
-        )
+        raise DashboardError(f"{uri}: not a SQLite store (`l2g-exp ui` serves mlflow.db files)")
     return [
         sys.executable,
         "-m",
@@ -235,14 +337,15 @@ def serve(
     root: Path | None = None,
     timeout: float = START_TIMEOUT_S,
     echo: Callable[[str], None] = _say,
+    store: Path | None = None,
 ) -> int:
-    """Run the dashboard until SIGINT or SIGTERM (then 0) or until the server exits by
-    itself (then its exit code). Raises DashboardError when it cannot start. Call it from
-    the main thread: it installs the two signal handlers for its duration."""
-    from l2g.tracking.tracker import repo_root, tracking_uri
-
-    root = repo_root(root)
-    command = server_command(root, host, port)
+    """Run the dashboard over `store_uri(store, root)` until SIGINT or SIGTERM (then 0) or
+    until the server exits by itself (then its exit code). Raises DashboardError when it
+    cannot start. Call it from the main thread: it installs the two signal handlers for its
+    duration."""
+    check_browser_port(port)
+    uri = store_uri(store, root)
+    command = server_command(uri, host, port)
     check_port_free(host, port)
     url = browser_url(host, port)
     stop = threading.Event()
@@ -257,12 +360,13 @@ def serve(
     env.setdefault("MLFLOW_SERVER_ENABLE_JOB_EXECUTION", JOB_EXECUTION)
     server = ServerGroup(command, env=env)
     try:
-        echo(f"MLflow store {tracking_uri(root)}")
+        echo(f"MLflow store {uri}")
         if server.wait_until_answers(f"{url}/health", timeout, stop):
             server.forward.set()
             ready = time.monotonic() - started
-            echo(f"open {url} in a browser (ready in {ready:.1f} s; Ctrl-C stops it)")
-            echo(f"for the runs, metrics and charts, {VIEW_HINT}")
+            page = first_page(url, uri)
+            echo(f"open {page} in a browser (ready in {ready:.1f} s; Ctrl-C stops it)")
+            echo(VIEW_HINT)
         while not stop.wait(0.2):
             if server.proc.poll() is not None:
                 return server.proc.returncode
