@@ -183,6 +183,32 @@ def test_view_refusals(tmp_path: Path):
         assert f"--grpc-port {port}: the port is in use" in line
 
 
+def test_a_port_browsers_refuse_is_refused(tmp_path: Path):
+    rrd = record_scalars(tmp_path / "train.rrd", [{"step": 0, "loss": 1.0}])
+    line = error_line(view(str(rrd), "--web", "--port", "6000"))
+    assert "--port 6000: browsers refuse that port" in line
+    line = error_line(view(str(rrd), "--web", "--port", "0", "--grpc-port", "5061"))
+    assert "--grpc-port 5061: browsers refuse that port" in line
+
+
+def test_a_recording_cut_short_is_refused_before_any_viewer_starts(tmp_path: Path):
+    """A .rrd a full disk or an unfinished copy cut short: `rerun rrd verify` fails it, so
+    neither viewer shows part of it without a word."""
+    rrd = record_scalars(tmp_path / "train.rrd", [{"step": s, "loss": 1.0} for s in range(50)])
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(rrd.read_bytes()[: 2 * rrd.stat().st_size // 3])
+    for args in (["--web", "--port", "0", "--grpc-port", "0"], []):
+        started = time.monotonic()
+        line = error_line(view(str(cut), *args))
+        assert f"cannot view {cut}: cut.rrd is not a whole Rerun recording" in line, line
+        assert "rerun rrd verify: " in line and "footer" in line, line
+        assert time.monotonic() - started < 30
+    header = tmp_path / "header.rrd"
+    header.write_bytes(rrd.read_bytes()[:20])  # `rerun rrd verify` itself passes this one
+    line = error_line(view(str(header), "--web", "--port", "0", "--grpc-port", "0"))
+    assert "header.rrd is not a whole Rerun recording" in line, line
+
+
 def test_view_without_a_display_suggests_web(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     _, js, _ = make_plan(tmp_path)
     monkeypatch.setattr(sys, "platform", "linux")

@@ -9,14 +9,14 @@ from pathlib import Path
 import typer
 
 from l2g.cli.common import (
-    MODELS,
-    Config,
+    PROFILE_HELP,
     JsonOpt,
     ParamsOpt,
     ProfileDataOpt,
     ProfileOpt,
     WorkersOpt,
     bench_app,
+    check_device,
     check_model,
     device_of,
     fail,
@@ -24,15 +24,22 @@ from l2g.cli.common import (
     roots_of,
     worker_count,
 )
+from l2g.cli.runs import missing_data, profile_flag
 
 
 @bench_app.command("sim")
 def bench_sim(
     workers: int | None = WorkersOpt,
-    candidates: int = typer.Option(1000, min=1, help="Candidates per bench object (8 objects)."),
-    sample: int = typer.Option(3000, min=1, help="Stratified sample for the agreement."),
+    candidates: int = typer.Option(
+        1000, metavar="N", min=1, help="Candidates per bench object (8 objects)."
+    ),
+    sample: int = typer.Option(
+        3000, metavar="N", min=1, help="Stratified sample for the agreement."
+    ),
     no_agreement: bool = typer.Option(
-        False, "--no-agreement", help="Skip the (slow) faithful-mode labels."
+        False,
+        "--no-agreement/--agreement",
+        help="Skip the (slow) faithful-mode labels (default: measure the agreement).",
     ),
     as_json: bool = JsonOpt,
 ) -> None:
@@ -67,7 +74,9 @@ def bench_sim(
 @bench_app.command("annotate")
 def bench_annotate(
     workers: int | None = WorkersOpt,
-    candidates: int = typer.Option(1000, min=9, help="Candidates per bench object (8 objects)."),
+    candidates: int = typer.Option(
+        1000, metavar="N", min=9, help="Candidates per bench object (8 objects)."
+    ),
     as_json: bool = JsonOpt,
 ) -> None:
     """The annotate stage's throughput on the local process pool and on Ray (workers.backend
@@ -89,9 +98,9 @@ def bench_annotate(
 
 @bench_app.command("render")
 def bench_render(
-    views: int = typer.Option(20, min=1, help="Views per bench object."),
-    width: int = typer.Option(640, min=1, help="Image width in pixels."),
-    height: int = typer.Option(480, min=1, help="Image height in pixels."),
+    views: int = typer.Option(20, metavar="N", min=1, help="Views per bench object."),
+    width: int = typer.Option(640, metavar="PX", min=1, help="Image width in pixels."),
+    height: int = typer.Option(480, metavar="PX", min=1, help="Image height in pixels."),
     as_json: bool = JsonOpt,
 ) -> None:
     """ms per view of the ray-casting renderer (target: <= 60 ms at 640 x 480)."""
@@ -108,13 +117,12 @@ def bench_render(
     )
 
 
-def _bench_models(
-    specs: list[str], cfg: Config, data_root: Path, seed: int
-) -> dict[str, Path | None]:
+def _bench_models(specs: list[str], cfg, data_root: Path, seed: int) -> dict[str, Path | None]:
     """--model NAME[=CHECKPOINT] (default: every model of the profile) -> name -> the
     checkpoint to time: the one given, else the run's (`l2g.bench.run_checkpoint`, as
     `l2g-exp evaluate` reads it) when it exists, else None (fresh weights)."""
     from l2g.bench import run_checkpoint
+    from l2g.config import MODELS
 
     models: dict[str, Path | None] = {}
     for spec in specs or [*cfg.train.models, *cfg.train.deco_models]:
@@ -139,23 +147,27 @@ def bench_infer(
     model: list[str] = typer.Option(
         None,
         "--model",
-        help="NAME to time that model, NAME=CHECKPOINT for a given checkpoint (repeatable); "
-        "default: every model of the profile (train.models and train.deco_models). A model "
-        "without a checkpoint is timed from its run's, DATA_ROOT/runs/NAME-SEED/checkpoint.pt, "
-        "when it exists, else with fresh (untrained) weights, said on screen and in the JSON.",
+        metavar="NAME[=CKPT]",
+        help="A model to time, from the checkpoint CKPT if given (repeatable); default: every "
+        "model of the profile (train.models, train.deco_models). Without CKPT, the run's "
+        "checkpoint in the profile's data folder (runs/NAME-SEED/checkpoint.pt) when there is "
+        "one, else fresh (untrained) weights, as the output and the JSON say.",
     ),
-    views: int = typer.Option(5, min=1, help="Views per bench object (8 objects, 640 x 480)."),
-    device: str = typer.Option("cpu", help="cpu | cuda | cuda:N | auto."),
+    views: int = typer.Option(
+        5, metavar="N", min=1, help="Views per bench object (8 objects, 640 x 480)."
+    ),
+    device: str = typer.Option("cpu", metavar="DEVICE", help="cpu | cuda | cuda:N | auto."),
     fresh_proposal_cap: int | None = typer.Option(
         None,
         "--fresh-proposal-cap",
+        metavar="N",
         min=0,
         help="GPNet with fresh weights scores at most this many proposals a cloud (0: every "
         "one of its ~10^5); default: the profile's evaluate.proposal_cap. A trained GPNet "
         "scores every proposal, as the timing stage.",
     ),
     seed: int | None = typer.Option(
-        None, "--seed", min=0, help="The runs' seed (default: the profile's first)."
+        None, "--seed", metavar="N", min=0, help="The runs' seed (default: the profile's first)."
     ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
@@ -164,14 +176,15 @@ def bench_infer(
 ) -> None:
     """Inference time per shape, raw cloud to grasps, on fixed rendered clouds; progress per
     model and cloud on stderr."""
-    from l2g.bench import FRESH, run_checkpoint, timed_as
-    from l2g.bench import bench_infer as run
-
+    check_device(device, "--device")
     cfg = read_config(params, profile)
     data_root, _ = roots_of(cfg, data_root)
     seed = cfg.train.seeds[0] if seed is None else seed
     models = _bench_models(model, cfg, data_root, seed)
     device_of(device, "--device")
+    from l2g.bench import FRESH, run_checkpoint, timed_as
+    from l2g.bench import bench_infer as run
+
     result = run(
         models, cfg, views=views, device=device, fresh_proposal_cap=fresh_proposal_cap,
         progress=True,
@@ -193,18 +206,21 @@ def bench_infer(
         where = run_checkpoint(data_root, "MODEL", seed)
         typer.echo(
             f"fresh weights: {', '.join(fresh)} (no {where}): the network's cost, not a trained "
-            f"model's; train one with `l2g-exp train MODEL --seed {seed}`"
+            f"model's; train one with `l2g-exp train MODEL --seed {seed}{profile_flag(profile)}`"
         )
 
 
 @bench_app.command("step")
 def bench_step(
     model: list[str] = typer.Option(
-        None, "--model", help="Only this model (repeatable); default: every model of the profile."
+        None,
+        "--model",
+        metavar="MODEL",
+        help="Only this model (repeatable); default: every model of the profile.",
     ),
-    steps: int = typer.Option(20, min=1, help="Timed steps (and as many profiled)."),
-    warmup: int = typer.Option(3, min=0, help="Untimed steps first."),
-    top: int = typer.Option(12, min=1, help="Operators listed by self CPU time."),
+    steps: int = typer.Option(20, metavar="N", min=1, help="Timed steps (and as many profiled)."),
+    warmup: int = typer.Option(3, metavar="N", min=0, help="Untimed steps first."),
+    top: int = typer.Option(12, metavar="N", min=1, help="Operators listed by self CPU time."),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
     data_root: Path | None = ProfileDataOpt,
@@ -213,16 +229,20 @@ def bench_step(
     """Where a training step's time goes, per model: batching, forward, backward, optimiser;
     the forward time of each part of the network; the top operators (torch.profiler). On the
     profile's training views (its batch size and cloud)."""
-    from l2g.bench import bench_step as run
-    from l2g.data.dataset import DataSet
-
+    chosen = [check_model(m) for m in model or []]
     cfg = read_config(params, profile)
     data_root, _ = roots_of(cfg, data_root)
-    names = (
-        [check_model(m) for m in model] if model else [*cfg.train.models, *cfg.train.deco_models]
-    )
+    names = chosen or [*cfg.train.models, *cfg.train.deco_models]
+    check_device(cfg.train.device, "train.device")
+    manifest = data_root / "synthetic" / "manifest.json"
+    if not manifest.is_file():
+        fail(missing_data(str(manifest), data_root, profile, params))
+    from l2g.data.dataset import DataSet
+
     DataSet(data_root / "synthetic").read_manifest()
     device_of(cfg.train.device, "train.device")
+    from l2g.bench import bench_step as run
+
     result = run(cfg, names, data_root, steps=steps, warmup=warmup, top=top, progress=True)
     if as_json:
         typer.echo(json.dumps(result))
@@ -245,21 +265,35 @@ def bench_step(
 @bench_app.command("scale")
 def bench_scale(
     params: Path = ParamsOpt,
-    profile: str = typer.Option("paper", "--profile", help="The profile costed (its sizes)."),
+    profile: str = typer.Option(
+        "paper",
+        "--profile",
+        metavar="NAME",
+        help=f"The profile costed (its sizes): {PROFILE_HELP}.",
+    ),
     reports_root: Path = typer.Option(
         Path("reports"),
         "--reports-root",
+        metavar="DIR",
         file_okay=False,
         help="The run whose stage reports give the per-unit costs (reports/data, timing.json).",
     ),
     grasps_per_view: float = typer.Option(
-        100.0, min=1.0, help="Simulated grasps per evaluated view (assumed: not measured)."
+        100.0,
+        metavar="N",
+        min=1.0,
+        help="Simulated grasps per evaluated view (assumed: not measured).",
     ),
     gpu_shapes_per_s: float = typer.Option(
-        3.1, min=0.01, help="Training shapes a second on one GPU (assumed: the authors')."
+        3.1,
+        metavar="X",
+        min=0.01,
+        help="Training shapes a second on one GPU (assumed: the authors').",
     ),
-    workers: list[int] = typer.Option([1, 8, 64], "--workers", min=1, help="Worker cores."),
-    gpus: list[int] = typer.Option([1, 8], "--gpus", min=1, help="GPUs."),
+    workers: list[int] = typer.Option(
+        [1, 8, 64], "--workers", metavar="N", min=1, help="Worker cores."
+    ),
+    gpus: list[int] = typer.Option([1, 8], "--gpus", metavar="N", min=1, help="GPUs."),
 ) -> None:
     """A profile's wall time on paper (l2g/studies/scale.py): its units of work x the per-unit costs
     measured here, over worker cores (objects, rendering, annotation, evaluation) and GPUs

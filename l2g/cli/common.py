@@ -1,6 +1,13 @@
 """What every `l2g-exp` command shares: the command group that turns every error into one
 line, the Typer apps, the options, and the helpers that read a profile, a model, a device and
-the worker count."""
+the worker count.
+
+Nothing here, nor in the command modules, imports more than typer at import time: a command
+checks its options first (most of them through click, before its function runs) and imports
+what its work needs (the config, numpy, torch, MLflow) after, so that a wrong option is
+answered in well under a second. The help is click's plain layout (typer's rich one wraps the
+help text into a narrow column and cuts long words), which keeps every line within 80
+columns and shows each flag as `--flag / --no-flag`."""
 
 from __future__ import annotations
 
@@ -9,14 +16,13 @@ import os
 import re
 import sys
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 import typer
 from typer.core import TyperGroup
 
-from l2g.config import MODELS, Config, ConfigError
-from l2g.params import load_config, profile_path
-from l2g.workers.pool import default_workers, use_backend
+if TYPE_CHECKING:
+    from l2g.config import Config
 
 # the library's errors a user can act on, each naming its file or setting: (module, class)
 USER_ERRORS = (
@@ -90,16 +96,25 @@ class OneLineErrors(TyperGroup):
 
 
 SET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")  # an imported set's folder under data/
+# The profiles in profiles/ beside params.yaml (tests/test_cli.py keeps the list true); the
+# default is params.yaml itself.
+PROFILES = ("smoke", "cpu-full", "paper", "released")
+DEVICE = re.compile(r"auto|cpu|cuda(:[0-9]+)?")  # a device setting, before torch is asked
 app = typer.Typer(
     cls=OneLineErrors,
     help="L2G reproducibility suite: data, training, evaluation, reports.",
     no_args_is_help=True,
     add_completion=False,
+    rich_markup_mode=None,
 )
 data_app = typer.Typer(
-    help="Create grasp data: objects -> render -> annotate.", no_args_is_help=True
+    help="Create grasp data: objects -> render -> annotate.",
+    no_args_is_help=True,
+    rich_markup_mode=None,
 )
-bench_app = typer.Typer(help="Benchmarks that print measured figures.", no_args_is_help=True)
+bench_app = typer.Typer(
+    help="Benchmarks that print measured figures.", no_args_is_help=True, rich_markup_mode=None
+)
 
 
 @app.callback()
@@ -107,6 +122,7 @@ def _global_options(
     ray_address: str | None = typer.Option(
         None,
         "--ray-address",
+        metavar="HOST:PORT",
         help="The Ray cluster to run on where the profile's workers.backend is ray (sets "
         "$RAY_ADDRESS, which Ray reads, for this command and the stages it runs; without "
         "it: $RAY_ADDRESS, else a local Ray with the worker count of CPUs).",
@@ -120,38 +136,60 @@ def _global_options(
 app.add_typer(data_app, name="data")
 app.add_typer(bench_app, name="bench")
 
-ParamsOpt = typer.Option(Path("params.yaml"), "--params", help="The default profile.")
-ProfileOpt = typer.Option(None, "--profile", help="Overlay: a name in profiles/ or a path.")
+
+def flag(name: str, help: str) -> typer.models.OptionInfo:
+    """A boolean option, off by default, shown and accepted as `--name / --no-name`."""
+    return typer.Option(False, f"--{name}/--no-{name}", help=help)
+
+
+ParamsOpt = typer.Option(
+    Path("params.yaml"), "--params", metavar="FILE", help="The default profile's params."
+)
+PROFILE_HELP = (
+    f"A profile over --params: {', '.join(PROFILES)} (profiles/NAME.yaml) or a .yaml path"
+)
+ProfileOpt = typer.Option(None, "--profile", metavar="NAME", help=f"{PROFILE_HELP}.")
 DataRootOpt = typer.Option(
-    Path("data"), "--data-root", file_okay=False, help="Where the data sets live."
+    Path("data"), "--data-root", file_okay=False, metavar="DIR", help="Where the data sets live."
 )
 ProfileDataOpt = typer.Option(
     None,
     "--data-root",
     file_okay=False,
+    metavar="DIR",
     help="Where the data sets live (default: the profile's paths.data).",
 )
 ReportsOpt = typer.Option(
     None,
     "--reports-root",
     file_okay=False,
+    metavar="DIR",
     help="Where reports are written (default: the profile's paths.reports).",
 )
 WorkersOpt = typer.Option(
-    None, "--workers", min=1, help="Worker processes (default: $L2G_WORKERS, else one per core)."
+    None,
+    "--workers",
+    min=1,
+    metavar="N",
+    help="Worker processes (default: $L2G_WORKERS, else one per core).",
 )
-JsonOpt = typer.Option(False, "--json", help="Print one JSON object on stdout.")
+JsonOpt = flag("json", "Print one JSON object on stdout.")
 ModelArg = typer.Argument(
     "l2g",
-    help="The model: l2g, l2g_deco, l2g_deco_scratch, gpnet or gpnet_deco (l2g.config.MODELS).",
+    metavar="MODEL",
+    help="l2g (the default), l2g_deco, l2g_deco_scratch, gpnet or gpnet_deco.",
 )
-SeedOpt = typer.Option(0, "--seed", min=0, help="The training seed.")
+SeedOpt = typer.Option(0, "--seed", min=0, metavar="N", help="The training seed.")
 
 
 def read_config(params: Path, profile: str | None) -> Config:
     """params.yaml with the profile overlaid; a missing or malformed file or a bad key is a
     one-line error naming the file. The command's per-object work then runs on the
     profile's workers.backend."""
+    from l2g.config import ConfigError
+    from l2g.params import load_config, profile_path
+    from l2g.workers.pool import use_backend
+
     if not params.is_file():
         fail(f"--params {params}: {'a directory' if params.is_dir() else 'no such file'}")
     if profile is not None:
@@ -172,13 +210,25 @@ def read_config(params: Path, profile: str | None) -> Config:
 
 def check_model(name: str) -> str:
     """A model's name, checked against l2g.config.MODELS."""
+    from l2g.config import MODELS
+
     if name not in MODELS:
         fail(f"unknown model {name!r}: one of {', '.join(MODELS)}")
     return name
 
 
+def check_device(spec: str, source: str) -> str:
+    """A device setting's form (auto, cpu, cuda or cuda:N), checked without torch; whether
+    this machine has that device is `device_of`'s question."""
+    if not DEVICE.fullmatch(spec):
+        fail(f"{source} {spec}: not a device (auto, cpu, cuda or cuda:N)")
+    return spec
+
+
 def worker_count(workers: int | None) -> int:
     """--workers, else $L2G_WORKERS, else one per core."""
+    from l2g.workers.pool import default_workers
+
     if workers is not None:
         return workers
     try:
@@ -189,6 +239,7 @@ def worker_count(workers: int | None) -> int:
 
 def device_of(spec: str, source: str):  # -> torch.device, torch imported only here
     """The torch device of `spec` (auto | cpu | cuda | cuda:N) from the setting `source`."""
+    check_device(spec, source)
     from l2g.device import resolve_device
 
     try:

@@ -4,12 +4,12 @@ them, importing a user's meshes or the authors' released data, exporting a set, 
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import typer
 
 from l2g.cli.common import (
+    SET_NAME,
     DataRootOpt,
     JsonOpt,
     ParamsOpt,
@@ -19,12 +19,12 @@ from l2g.cli.common import (
     WorkersOpt,
     data_app,
     fail,
+    flag,
     read_config,
     roots_of,
     worker_count,
 )
 
-SET_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")  # an imported set's folder under data/
 RESERVED_FOLDERS = ("runs", "eval", "cache", "pretrain", "profiles")  # data/'s own folders
 
 
@@ -37,13 +37,13 @@ def _data_stage(
     reports_root: Path | None,
     workers: int | None,
 ) -> None:
-    from l2g.data.dataset import DatasetError
-    from l2g.pipeline.data import run_data_stage
-
     if not SET_NAME.fullmatch(set_name):
         fail(f"SET {set_name!r}: a set's folder name under --data-root (letters, digits, - and _)")
     cfg = read_config(params, profile)
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
+    from l2g.data.dataset import DatasetError
+    from l2g.pipeline.data import run_data_stage
+
     try:
         report = run_data_stage(
             stage,
@@ -106,10 +106,12 @@ def check_new_set_name(name: str) -> None:
 
 @data_app.command("import")
 def data_import(
-    mesh_dir: Path = typer.Argument(..., help="A directory of .obj/.stl/.ply meshes."),
-    name: str = typer.Option(..., "--name", help="The set's name: data/NAME/."),
+    mesh_dir: Path = typer.Argument(
+        ..., metavar="DIR", help="A directory of .obj/.stl/.ply meshes."
+    ),
+    name: str = typer.Option(..., "--name", metavar="NAME", help="The set's name: data/NAME/."),
     scale: float | None = typer.Option(
-        None, "--scale", help="Multiply vertices by this (e.g. 0.001 for mm)."
+        None, "--scale", metavar="X", help="Multiply vertices by this (e.g. 0.001 for mm)."
     ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
@@ -119,10 +121,6 @@ def data_import(
 ) -> None:
     """Import your meshes as a set (resting poses as for the external set); then run
     `l2g-exp data render NAME` and `l2g-exp data annotate NAME`."""
-    from l2g.io import write_json
-    from l2g.pipeline.common import skipped_line
-    from l2g.pipeline.objects import import_meshes
-
     check_new_set_name(name)
     if scale is not None and not scale > 0:
         fail(f"--scale {scale}: must be > 0 (0.001 for meshes in millimetres)")
@@ -131,6 +129,10 @@ def data_import(
         fail(f"{mesh_dir}: not a directory ({what}); pass the folder of your meshes")
     cfg = read_config(params, profile)
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
+    from l2g.io import write_json
+    from l2g.pipeline.common import skipped_line
+    from l2g.pipeline.objects import import_meshes
+
     try:
         report = import_meshes(
             mesh_dir, data_root / name, cfg.objects.external, scale, worker_count(workers)
@@ -143,15 +145,23 @@ def data_import(
     )
     for skip in report["skipped"]:
         typer.echo(f"  skipped {skipped_line(skip)}")
+    if not report["objects"]:
+        fail(
+            f"{mesh_dir}: no object imported, every mesh was skipped (the reasons above and in "
+            f"{reports_root / 'data' / f'objects-{name}.json'}); nothing to render"
+        )
 
 
 @data_app.command("import-released")
 def data_import_released(
-    path: Path = typer.Argument(..., help="A released data folder (ShapeNetSem-8, YCB-8, ...)."),
-    name: str = typer.Option(..., "--name", help="The set's name: data/NAME/."),
+    path: Path = typer.Argument(
+        ..., metavar="DIR", help="A released data folder (ShapeNetSem-8, YCB-8, ...)."
+    ),
+    name: str = typer.Option(..., "--name", metavar="NAME", help="The set's name: data/NAME/."),
     resolution: int = typer.Option(
         224,
         "--resolution",
+        metavar="PX",
         min=0,
         help="Depth maps resized to this square, as the authors' "
         "loader (224); 0 keeps each map's own size.",
@@ -159,14 +169,13 @@ def data_import_released(
     val_share: float = typer.Option(
         0.1,
         "--val-share",
+        metavar="X",
         min=0.0,
         max=0.5,
         help="Share of the training list held out as validation objects (the release has none).",
     ),
-    test_only: bool = typer.Option(
-        False,
-        "--test-only",
-        help="Every listed shape a test object (a set only tested on: YCB-76).",
+    test_only: bool = flag(
+        "test-only", "Every listed shape a test object (a set only tested on: YCB-76)."
     ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
@@ -176,12 +185,12 @@ def data_import_released(
     """Read the released benchmark's layout (l2g/data/released.py) into a set of the suite:
     depth back-projected as the authors' loader, candidates and labels, URDFs and meshes.
     Then `l2g-exp score` or the evaluate stage run on it like any set."""
-    from l2g.data.released import ReleasedError, import_released
-    from l2g.io import write_json
-
     check_new_set_name(name)
     cfg = read_config(params, profile)
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
+    from l2g.data.released import ReleasedError, import_released
+    from l2g.io import write_json
+
     try:
         report = import_released(path, data_root / name, resolution, val_share, test_only)
     except ReleasedError as err:
@@ -193,27 +202,34 @@ def data_import_released(
     )
     for skip in report["skipped"]:
         typer.echo(f"  skipped {skip['id']}: {skip['reason']}")
+    if not report["objects"]:
+        fail(
+            f"{path}: no shape imported, every listed one was skipped (the reasons above and in "
+            f"{reports_root / 'data' / f'objects-{name}.json'})"
+        )
 
 
 @data_app.command("export-released")
 def data_export_released(
     set_name: str = typer.Argument(..., metavar="SET", help="A set of the suite."),
-    path: Path = typer.Argument(..., help="The folder to write the released layout into."),
+    path: Path = typer.Argument(
+        ..., metavar="DIR", help="The folder to write the released layout into."
+    ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
     data_root: Path | None = ProfileDataOpt,
 ) -> None:
     """Write a set in the released benchmark's layout (depth maps, CameraInfo, candidates
     with the simulator's +15 mm offset, labels, URDFs, split lists), for the authors' code."""
-    from l2g.data.dataset import DatasetError
-    from l2g.data.released import ReleasedError, export_released
-
     if not SET_NAME.fullmatch(set_name):
         fail(f"SET {set_name!r}: a set's folder name under --data-root")
     if path.exists() and any(path.iterdir()):
         fail(f"{path}: not empty; export into a new folder")
     cfg = read_config(params, profile)
     data_root, _ = roots_of(cfg, data_root)
+    from l2g.data.dataset import DatasetError
+    from l2g.data.released import ReleasedError, export_released
+
     try:
         report = export_released(data_root / set_name, path)
     except (ReleasedError, DatasetError) as err:

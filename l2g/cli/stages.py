@@ -9,7 +9,7 @@ from pathlib import Path
 import typer
 
 from l2g.cli.common import (
-    MODELS,
+    SET_NAME,
     JsonOpt,
     ModelArg,
     ParamsOpt,
@@ -19,14 +19,16 @@ from l2g.cli.common import (
     SeedOpt,
     WorkersOpt,
     app,
+    check_device,
     check_model,
     device_of,
     fail,
+    flag,
     read_config,
     roots_of,
     worker_count,
 )
-from l2g.cli.data import SET_NAME
+from l2g.cli.runs import missing_data
 
 
 @app.command("train")
@@ -40,6 +42,7 @@ def train_cmd(
     nproc: int = typer.Option(
         1,
         "--nproc",
+        metavar="N",
         min=1,
         help="Processes of a data-parallel run (torchrun, DDP): train.batch_size is split "
         "over them, so it must be a multiple of it.",
@@ -48,17 +51,20 @@ def train_cmd(
     """Train a model (the DVC stage train@MODEL-SEED); resumes an interrupted run."""
     import os
 
-    from l2g.data.dataset import DataSet
-    from l2g.distributed import launch, process_group
-    from l2g.paths import pretrained_path
-    from l2g.pipeline.models import train_stage
-
     model = check_model(model)
     cfg = read_config(params, profile)
     if cfg.train.batch_size % nproc:
         fail(f"train.batch_size {cfg.train.batch_size} does not split over --nproc {nproc}")
+    check_device(cfg.train.device, "train.device")
+    from l2g.config import MODELS
+    from l2g.data.dataset import DataSet
+    from l2g.paths import pretrained_path
+
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
     DataSet(data_root / "synthetic").read_manifest()  # before the run's folder is made
+    from l2g.distributed import launch, process_group
+    from l2g.pipeline.models import train_stage
+
     if MODELS[model][2] == "pretrained":
         from l2g.training.pretrain import deco_config, load_pretrained
 
@@ -81,17 +87,24 @@ def train_cmd(
 @app.command("budget")
 def budget_cmd(
     models: list[str] = typer.Option(
-        [], "--model", help="Only this model (repeatable; default: budget.models)."
+        [], "--model", metavar="MODEL", help="Only this model (repeatable; default: budget.models)."
     ),
     settings: list[str] = typer.Option(
-        [], "--setting", help="Only this setting of budget.settings (repeatable; default: all)."
+        [],
+        "--setting",
+        metavar="NAME",
+        help="Only this setting of budget.settings (repeatable; default: all).",
     ),
     seconds: float | None = typer.Option(
-        None, "--seconds", min=0.001, help="Training seconds per run (default: budget.seconds)."
+        None,
+        "--seconds",
+        metavar="S",
+        min=0.001,
+        help="Training seconds per run (default: budget.seconds).",
     ),
-    force: bool = typer.Option(False, "--force", help="Run again what has finished."),
-    report_only: bool = typer.Option(
-        False, "--report-only", help="Only rewrite budget.md and the PNGs from finished runs."
+    force: bool = flag("force", "Run again what has finished."),
+    report_only: bool = flag(
+        "report-only", "Only rewrite budget.md and the PNGs from finished runs."
     ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
@@ -104,16 +117,21 @@ def budget_cmd(
     <reports>/budget.md and one PNG per model. Finished runs are kept and reused."""
     import dataclasses
 
+    chosen = [check_model(m) for m in models]
+    cfg = read_config(params, profile)
+    if seconds is not None:
+        cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, seconds=seconds))
+    check_device(cfg.train.device, "train.device")
+    unknown = sorted(set(settings) - set(cfg.budget.settings))
+    if unknown:
+        fail(f"--setting {unknown[0]}: not in budget.settings ({', '.join(cfg.budget.settings)})")
     from l2g.data.dataset import DataSet
     from l2g.paths import project_root
     from l2g.studies.budget import budget_run, runs, write_report
     from l2g.tracking.tracker import Tracker, git_commit
 
-    cfg = read_config(params, profile)
-    if seconds is not None:
-        cfg = dataclasses.replace(cfg, budget=dataclasses.replace(cfg.budget, seconds=seconds))
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
-    todo = runs(cfg, [check_model(m) for m in models], settings)
+    todo = runs(cfg, chosen, settings)
     if not report_only:
         DataSet(data_root / "synthetic").read_manifest()
         device_of(cfg.train.device, "train.device")
@@ -151,14 +169,12 @@ def evaluate_cmd(
     workers: int | None = WorkersOpt,
 ) -> None:
     """Evaluate a trained model on both test sets (the DVC stage evaluate@MODEL-SEED)."""
-    from l2g.bench import run_checkpoint
-    from l2g.data.dataset import DataSet
-    from l2g.pipeline.common import TEST_SETS
-    from l2g.pipeline.models import evaluate_stage
-
     model = check_model(model)
     cfg = read_config(params, profile)
+    check_device(cfg.train.device, "train.device")
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
+    from l2g.bench import run_checkpoint
+
     checkpoint = run_checkpoint(data_root, model, seed)
     if not checkpoint.is_file():
         overlay = "" if profile is None else f" --profile {profile}"
@@ -166,9 +182,14 @@ def evaluate_cmd(
             f"{checkpoint}: no checkpoint of {model} seed {seed}; train it first: "
             f"`l2g-exp train {model} --seed {seed}{overlay}`"
         )
+    from l2g.data.dataset import DataSet
+    from l2g.pipeline.common import TEST_SETS
+
     for test_set in TEST_SETS:  # both, before minutes are spent on the first
         DataSet(data_root / test_set).read_manifest()
     device_of(cfg.train.device, "train.device")
+    from l2g.pipeline.models import evaluate_stage
+
     out = evaluate_stage(cfg, model, seed, data_root, reports_root, worker_count(workers))
     for test_set, s in out.items():
         typer.echo(f"{test_set}: sim success {s['sim_success']}, rule success {s['rule_success']}")
@@ -177,13 +198,22 @@ def evaluate_cmd(
 @app.command("score")
 def score_cmd(
     predictions: Path = typer.Argument(
-        ..., help="A folder of <object>_v<view>.npz files: centres, quaternions_wxyz, scores."
+        ...,
+        metavar="DIR",
+        help="A folder of <object>_v<view>.npz files: centres, quaternions_wxyz, scores.",
     ),
-    name: str = typer.Option(..., "--name", help="The method's name: its row in the tables."),
+    name: str = typer.Option(
+        ..., "--name", metavar="NAME", help="The method's name: its row in the tables."
+    ),
     set_name: str = typer.Option(
-        "synthetic", "--set", help="The set whose views they are (synthetic, external, yours)."
+        "synthetic",
+        "--set",
+        metavar="SET",
+        help="The set whose views they are (synthetic, external, yours).",
     ),
-    split: str = typer.Option("test", "--split", help="The set's split: test (or val)."),
+    split: str = typer.Option(
+        "test", "--split", metavar="SPLIT", help="The set's split: test (or val)."
+    ),
     params: Path = ParamsOpt,
     profile: str | None = ProfileOpt,
     data_root: Path | None = ProfileDataOpt,
@@ -198,12 +228,6 @@ def score_cmd(
     from dataclasses import asdict
 
     from l2g.config import MODELS
-    from l2g.data.dataset import DatasetError
-    from l2g.evaluation.score import ScoreError, score_set
-    from l2g.io import write_json
-    from l2g.paths import project_root
-    from l2g.pipeline.models import _flat_metrics
-    from l2g.tracking.tracker import Tracker, ended, git_commit
 
     if not SET_NAME.fullmatch(name) or name.split("-")[0].split(".")[0] in MODELS:
         fail(
@@ -216,6 +240,13 @@ def score_cmd(
         fail(f"--split {split!r}: test or val")
     cfg = read_config(params, profile)
     data_root, reports_root = roots_of(cfg, data_root, reports_root)
+    from l2g.data.dataset import DatasetError
+    from l2g.evaluation.score import ScoreError, score_set
+    from l2g.io import write_json
+    from l2g.paths import project_root
+    from l2g.pipeline.models import _flat_metrics
+    from l2g.tracking.tracker import Tracker, ended, git_commit
+
     ecfg = cfg.evaluate
     try:
         summary, rows = score_set(
@@ -254,6 +285,7 @@ def score_cmd(
 def validate_cmd(
     checkpoint: Path = typer.Argument(
         ...,
+        metavar="CHECKPOINT",
         exists=True,
         dir_okay=False,
         help="A checkpoint.pt of any model.",
@@ -267,17 +299,20 @@ def validate_cmd(
     """Evaluate a checkpoint on the synthetic set's validation objects, as the evaluate stage
     does the test objects (the profile's evaluate settings): for comparing budgets and
     settings without touching a test object. Writes nothing."""
+    cfg = read_config(params, profile)
+    data_root, _ = roots_of(cfg, data_root)
+    device = device_of(cfg.train.device, "train.device")
     from l2g.data.dataset import DatasetError
     from l2g.device import denormals_flushed
     from l2g.evaluation.evaluate import evaluate_set, load_predictor
 
-    cfg = read_config(params, profile)
-    data_root, _ = roots_of(cfg, data_root)
     ecfg = cfg.evaluate
-    device = device_of(cfg.train.device, "train.device")
+    manifest = data_root / "synthetic" / "manifest.json"
     with denormals_flushed():
         try:
             predictor, payload = load_predictor(checkpoint, None, ecfg, device)
+            if not manifest.is_file():  # the checkpoint loads: where are its objects?
+                fail(missing_data(str(manifest), data_root, profile, params, checkpoint))
             summary, _, _ = evaluate_set(
                 predictor, data_root, "synthetic", ecfg, cfg.train.visible_radius,
                 worker_count(workers), split="val",

@@ -37,6 +37,7 @@ import rerun as rr
 
 from l2g.data.cloud_io import CloudError, read_cloud, transform_points
 from l2g.grasp import matrix_to_quat_wxyz, top_count
+from l2g.tracking.dashboard import BROWSER_BLOCKED_PORTS
 from l2g.tracking.recording import (
     CLOUD_COLOUR,
     CLOUD_RADIUS,
@@ -47,6 +48,7 @@ from l2g.tracking.recording import (
     gripper_strips,
     last_message,
     open_viewer,
+    verify_rrd,
 )
 
 WEB_HOST = "127.0.0.1"  # the only interface the web viewer listens on
@@ -276,6 +278,22 @@ def recording_to_view(path: str | Path, folder: str | Path) -> Path:
     )
 
 
+def checked(rrd: Path, source: str | Path) -> Path:
+    """`rrd` once `rerun rrd verify` passes it and it holds a recording (a file cut short by
+    a full disk or a copy still under way fails: the viewer would show part of it without a
+    word); RecordingError, one line naming `source`, otherwise."""
+    try:
+        verify_rrd(rrd)
+    except RecordingError as err:
+        lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+        reason = next((line for line in lines[1:] if not line.startswith("Error")), lines[-1])
+        raise RecordingError(
+            f"cannot view {source}: {Path(rrd).name} is not a whole Rerun recording "
+            f"(rerun rrd verify: {reason.strip(chr(34))})"
+        ) from None
+    return rrd
+
+
 def open_native(path: str | Path) -> Path:
     """Open a .rrd, or predict's .json (built into a recording in a new temporary folder, left
     for the viewer to read), in the native viewer (`l2g.tracking.recording.open_viewer`);
@@ -283,7 +301,7 @@ def open_native(path: str | Path) -> Path:
     path = Path(path)
     if path.suffix.lower() != ".json" or not path.is_file():
         rrd = recording_to_view(path, path.parent)  # a .rrd, else the reason it is refused
-        open_viewer(rrd)
+        open_viewer(checked(rrd, path))
         return rrd
     folder = Path(tempfile.mkdtemp(prefix="l2g-view-"))
     try:
@@ -322,12 +340,23 @@ def _port_taken(port: int) -> bool:
     return False
 
 
-def check_ports(web_port: int, grpc_port: int) -> tuple[int, int]:
-    """The two ports to serve on: 0 becomes a free port; ValueError for a port out of range,
-    the same port twice or a port in use, naming the option to change."""
+def check_port_numbers(web_port: int, grpc_port: int) -> None:
+    """ValueError, naming the option, for a port out of range or one browsers refuse (the page
+    and the recording's stream are both fetched by the browser)."""
     for option, port in (("--port", web_port), ("--grpc-port", grpc_port)):
         if not 0 <= port <= 65535:
             raise ValueError(f"{option} {port}: a port is a number in 1-65535 (0: any free one)")
+        if port in BROWSER_BLOCKED_PORTS:
+            raise ValueError(
+                f"{option} {port}: browsers refuse that port (ERR_UNSAFE_PORT); choose another, "
+                "or 0 for any free one"
+            )
+
+
+def check_ports(web_port: int, grpc_port: int) -> tuple[int, int]:
+    """The two ports to serve on: 0 becomes a free port; ValueError for a port out of range,
+    the same port twice or a port in use, naming the option to change."""
+    check_port_numbers(web_port, grpc_port)
     if web_port and web_port == grpc_port:
         raise ValueError(f"--port and --grpc-port are both {web_port}; they need two ports")
     ports = []
@@ -414,7 +443,8 @@ def serve_web(
     on_ready: Callable[[str, int, int], None] = lambda url, web, grpc: print(url),
 ) -> None:
     """Serve Rerun's web viewer with a .rrd, or predict's .json (`recording_to_view`, built in a
-    temporary folder removed at the end), on 127.0.0.1 until Ctrl-C or SIGTERM.
+    temporary folder removed at the end), on 127.0.0.1 until Ctrl-C or SIGTERM, once the
+    recording is verified whole (`checked`).
 
     Runs `rerun RRD --serve-web --bind 127.0.0.1` on web_port (the page) and grpc_port (the
     recording), 0 for free ones (`check_ports`); calls on_ready(viewer_url(web_port,
@@ -429,7 +459,8 @@ def serve_web(
     try:
         web_port, grpc_port = check_ports(web_port, grpc_port)
         with tempfile.TemporaryDirectory(prefix="l2g-view-") as folder:
-            _serve(recording_to_view(path, folder), web_port, grpc_port, on_ready)
+            rrd = checked(recording_to_view(path, folder), path)
+            _serve(rrd, web_port, grpc_port, on_ready)
     except (KeyboardInterrupt, _Stop):
         pass
     finally:
