@@ -1,4 +1,6 @@
-"""The MLflow store under concurrency and a run's end status (l2g.tracking.tracker)."""
+"""The MLflow store under concurrency, a run's end status and its provenance: the commit tag says
+"+changes" only for a change of code, never for the params DVC writes (l2g.tracking.tracker),
+also in a profile's runs made from a pristine clone."""
 
 from __future__ import annotations
 
@@ -12,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from l2g.tracking.tracker import MetricWindow, Tracker, ended
+from l2g.tracking.tracker import MetricWindow, Tracker, ended, git_commit, params_file_hash
+from tests.conftest import SMOKE_REPORTS, run
 
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 
@@ -95,3 +98,62 @@ def test_the_metric_window_survives_a_checkpoint() -> None:
     window.add({"loss": 3.0, "acc": 0.5})
     again = MetricWindow.from_state(window.state())
     assert again.flush() == window.flush() == {"loss": 2.0, "acc": 0.5}
+
+
+# --- provenance ------------------------------------------------------------------------------
+
+
+def _git(repo: Path, *args: str) -> str:
+    return run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], repo).stdout.strip()
+
+
+def test_the_commit_tag_says_changes_for_code_only(tmp_path: Path) -> None:
+    repo = tmp_path / "repo"
+    (repo / "l2g").mkdir(parents=True)
+    (repo / "reports").mkdir()
+    for name, text in {
+        "l2g/a.py": "x = 1\n",
+        "params.yaml": "train:\n  steps: 800\n",
+        "dvc.lock": "schema: '2.0'\n",
+        "reports/tables.md": "old\n",
+    }.items():
+        (repo / name).write_text(text)  # fmt: skip
+    _git(repo, "init", "-q")
+    _git(repo, "add", "-A")
+    _git(repo, "commit", "-qm", "c")
+    head = _git(repo, "rev-parse", "--short", "HEAD")
+    assert git_commit(repo) == head
+    before = params_file_hash(repo)
+    (repo / "params.yaml").write_text("train:\n  steps: 12\n")  # what `dvc exp run -S` does
+    (repo / "dvc.lock").write_text("schema: '2.0'\nstages: {}\n")
+    (repo / "reports" / "tables.md").write_text("new\n")
+    assert git_commit(repo) == head and git_commit(repo / "l2g") == head
+    assert params_file_hash(repo / "l2g") != before  # the params are recorded as params
+    tracker = Tracker(uri=f"sqlite:///{tmp_path / 'mlflow.db'}", root=repo)
+    tags = tracker.client.get_run(tracker.start("main", "r", {})).data.tags
+    assert tags["git_commit"] == head and tags["params_yaml_hash"] == params_file_hash(repo)
+    (repo / "l2g" / "a.py").write_text("x = 2\n")  # a change of code
+    assert git_commit(repo) == f"{head}+changes" == git_commit(repo / "l2g")
+    assert git_commit(tmp_path) == "unknown"
+
+
+def test_a_profile_run_from_a_pristine_clone_is_tagged_with_its_commit(smoke_repo: Path) -> None:
+    """The smoke chain ran by `l2g-exp repro --profile smoke` (its params.yaml rewritten by
+    `dvc exp run` for the run): every MLflow run, tables.md and claims.md name the clone's
+    commit without "+changes", and the params each run read are recorded by their hash."""
+    from mlflow.tracking import MlflowClient
+
+    head = _git(smoke_repo, "rev-parse", "--short", "HEAD")
+    client = MlflowClient(tracking_uri=f"sqlite:///{smoke_repo / 'mlflow.db'}")
+    runs = [r for e in client.search_experiments() for r in client.search_runs([e.experiment_id])]
+    assert len(runs) >= 20
+    assert {r.data.tags["git_commit"] for r in runs} == {head}
+    kept = (smoke_repo / SMOKE_REPORTS / "params.yaml").read_bytes()  # the experiment's params
+    import hashlib
+
+    assert {r.data.tags["params_yaml_hash"] for r in runs} == {
+        hashlib.sha256(kept).hexdigest()[:12]
+    }
+    for name in ("tables.md", "claims.md"):
+        text = (smoke_repo / SMOKE_REPORTS / name).read_text()
+        assert f"commit `{head}`" in text and "+changes" not in text, name

@@ -91,9 +91,16 @@ def artifact_root(root: str | Path | None = None, uri: str | None = None) -> Pat
     return None if db is None else db.parent / "mlartifacts"
 
 
+# What DVC and the pipeline write into a checkout, which is not a change of its code: the
+# results (reports/, the workspace's dvc.lock) and params.yaml, which `dvc exp run -S` rewrites
+# for every experiment (a profile run included) and puts back after it. A run's params are
+# recorded as its params (and `params_yaml_hash`), not as "+changes".
+NOT_CODE = ("reports", "dvc.lock", "params.yaml")
+
+
 def git_commit(cwd: str | Path | None = None) -> str:
-    """The short commit of the repository at cwd, "+changes" when tracked files outside the
-    pipeline's outputs (reports/, dvc.lock) differ from it; "unknown" outside git."""
+    """The short commit of the repository at cwd, "+changes" when tracked files other than
+    NOT_CODE differ from it; "unknown" outside git."""
     cwd = Path(cwd or Path.cwd())
     try:
         head = subprocess.run(
@@ -104,8 +111,8 @@ def git_commit(cwd: str | Path | None = None) -> str:
             check=True,
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!reports"]
-            + [":!dvc.lock"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ":(top)"]
+            + [f":(top,exclude){path}" for path in NOT_CODE],
             cwd=cwd,
             capture_output=True,
             text=True,
@@ -114,6 +121,16 @@ def git_commit(cwd: str | Path | None = None) -> str:
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("+changes" if dirty else "")
+
+
+def params_file_hash(root: str | Path | None = None) -> str:
+    """A short hash of the params.yaml a run read (the repository root's: the one `dvc exp
+    run` rewrites for an experiment), "-" where there is none."""
+    path = repo_root(root) / "params.yaml"
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+    except OSError:
+        return "-"
 
 
 def params_hash(params: Mapping[str, Any]) -> str:
@@ -181,11 +198,13 @@ class Tracker:
         run_id: str | None = None,
     ) -> str:
         """A new run (or the existing `run_id`, reopened) with tags and flattened params;
-        returns its id. Tags always include git_commit and dvc_exp_name."""
+        returns its id. Tags always include git_commit (the code's commit), params_yaml_hash
+        (the params.yaml the run read) and dvc_exp_name."""
         from mlflow.entities import Param, RunTag
 
         all_tags = {
             "git_commit": git_commit(self.root),
+            "params_yaml_hash": params_file_hash(self.root),
             "dvc_exp_name": os.environ.get("DVC_EXP_NAME", ""),
             **{k: str(v) for k, v in tags.items()},
         }
