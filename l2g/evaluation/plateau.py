@@ -8,7 +8,9 @@ views without a grasp counted as zero, at the authors' score threshold (the budg
 headline figure, `l2g.studies.budget`). The run is on its plateau when the last quarter changed that
 figure by at most FLAT points. The points are kept beside the checkpoint
 (data/runs/<run>/plateau.json) as they are made, so an interrupted run that resumes past
-its three-quarter point keeps it.
+its three-quarter point keeps it. That file is part of the run's DVC output and holds the
+same bytes for the same run; the points' wall-clock seconds (the training's and the
+evaluation's own, TIMES) go to a sidecar outside the output, data/runs/<run>.plateau.json.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from l2g.config import Config, EvaluateConfig, ModelConfig
 from l2g.io import write_json
 
 K = "10"  # the headline's k: success among the top 10% of a view's grasps
+TIMES = ("seconds", "evaluation_seconds")  # a point's wall-clock figures: in the sidecar
 FLAT = 0.03  # the plateau test: the last quarter changes validation success@10 by at most this
 
 
@@ -71,6 +74,15 @@ def last_quarter_change(curve: list[dict[str, Any]]) -> float | None:
     return end["success_zero"][K] - at[-1]["success_zero"][K]
 
 
+def _read(path: Path) -> dict[str, Any]:
+    """A JSON object from `path`; {} when it is missing or not one."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
 def check_steps(steps: int, checkpoint_every: int) -> tuple[int, ...]:
     """The steps a run of `steps` is evaluated at: the last checkpoint at or before three
     quarters of them (none when the first checkpoint comes later) and the last step."""
@@ -90,17 +102,24 @@ class PlateauCheck:
         self.steps = check_steps(config.train.steps, config.train.checkpoint_every)
         self.curve = self._kept()
 
+    @property
+    def sidecar(self) -> Path:
+        """The points' times, beside the run's folder (outside DVC's output):
+        data/runs/<run>.plateau.json for data/runs/<run>/plateau.json."""
+        return self.path.parent.with_name(f"{self.path.parent.name}.plateau.json")
+
     def _kept(self) -> list[dict[str, Any]]:
-        """The points an earlier, interrupted attempt of this run wrote (its steps only)."""
-        if not self.path.is_file():
-            return []
-        try:
-            kept = json.loads(self.path.read_text())
-        except ValueError:
-            return []
+        """The points an earlier, interrupted attempt of this run wrote (its steps only),
+        with their times where the sidecar still has them."""
+        kept, times = (_read(path) for path in (self.path, self.sidecar))
         if kept.get("steps") != list(self.steps):
             return []
-        return [p for p in kept.get("curve", []) if p.get("step") in self.steps]
+        by_step = {t.get("step"): t for t in times.get("curve", []) if isinstance(t, dict)}
+        return [
+            {**p, **{k: by_step[p["step"]][k] for k in TIMES if k in by_step.get(p["step"], {})}}
+            for p in kept.get("curve", [])
+            if isinstance(p, dict) and p.get("step") in self.steps
+        ]
 
     def __call__(self, step: int, seconds: float, net: Any) -> None:
         if step not in self.steps:
@@ -111,7 +130,11 @@ class PlateauCheck:
             self.device, self.data_root, self.workers,
         )  # fmt: skip
         self.curve = [p for p in self.curve if p["step"] < step] + [point]
-        write_json(self.path, {"steps": list(self.steps), "curve": self.curve})
+        steps = list(self.steps)
+        times = [{"step": p["step"], **{k: p[k] for k in TIMES if k in p}} for p in self.curve]
+        write_json(self.sidecar, {"steps": steps, "curve": times})
+        points = [{k: v for k, v in p.items() if k not in TIMES} for p in self.curve]
+        write_json(self.path, {"steps": steps, "curve": points})
 
     def summary(self) -> dict[str, Any]:
         """The training report's block: the points, the last quarter's change and whether
