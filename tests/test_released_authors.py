@@ -18,6 +18,7 @@ from l2g.data.released import (
     AUTHORS_SIZE,
     CAMERA_DTYPE,
     FAR,
+    ReleasedError,
     export_released,
     import_released,
     nearest_resize,
@@ -195,6 +196,37 @@ def test_split_lists_are_read_in_both_forms_and_written_with_bare_ids(tmp_path: 
     assert lists == {"train": "box002\n", "val": "box000\n", "test": "box001\n"}
     with open(tmp_path / "out" / "test_set.csv") as f:  # the evaluator's read_test_shapes
         assert [row[0] for row in csv.reader(f, delimiter=",")] == ["box001"]
+
+
+@pytest.mark.parametrize("line", ["../../../../etc/passwd.obj", "/etc/passwd", "a/b"])
+def test_a_split_list_naming_a_path_is_refused_with_its_line(tmp_path: Path, line: str):
+    """A split list holds shape ids; a path there (climbing out, absolute) is never read."""
+    root = tmp_path / "rel"
+    authors_urdf(root, "box000", box())
+    authors_views(root, "box000", box())
+    _annotations(root, "box000", np.random.default_rng(1))
+    (root / "test_set.csv").write_text(f"box000\n{line}\n")
+    with pytest.raises(ReleasedError, match=r"test_set\.csv:2: .* is not a shape id"):
+        import_released(root, tmp_path / "data" / "sn8")
+    assert not (tmp_path / "data" / "sn8").exists()
+
+
+def test_a_urdf_mesh_linked_outside_the_release_is_refused(tmp_path: Path):
+    """A mesh inside the release that is a link to a file outside it is not copied."""
+    root = tmp_path / "rel"
+    for shape in ("box000", "box001"):
+        authors_urdf(root, shape, box())
+        authors_views(root, shape, box())
+        _annotations(root, shape, np.random.default_rng(1))
+    secret = tmp_path / "secret.obj"
+    box().export(secret)
+    (root / "processed" / "box001.obj").unlink()
+    (root / "processed" / "box001.obj").symlink_to(secret)
+    (root / "test_set.csv").write_text("box000\nbox001\n")
+    report = import_released(root, tmp_path / "data" / "sn8")
+    assert [s["id"] for s in report["skipped"]] == ["box001"]
+    assert "is outside the released folder" in report["skipped"][0]["reason"]
+    assert not list((tmp_path / "data" / "sn8" / "urdf").glob("box001*"))
 
 
 # ---------------------------------------------------------------------------- orientation

@@ -38,7 +38,6 @@ which the export writes back (so export -> import -> export keeps the bytes).
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import xml.etree.ElementTree as ET
@@ -202,6 +201,9 @@ def depth_map(
 # ----------------------------------------------------------------------------- import
 
 
+SHAPE_ID = re.compile(r"[A-Za-z0-9_-]+")  # the ids the releases list (GPNet's hashes, YCB names)
+
+
 def _split_lists(root: Path) -> dict[str, str]:
     """id -> split from the <split>_set.csv files (train and test; val if written here):
     bare ids or "<id>.<ext>", read to the first '.' as the authors' loaders do."""
@@ -210,8 +212,13 @@ def _split_lists(root: Path) -> dict[str, str]:
         path = root / f"{name}_set.csv"
         if not path.is_file():
             continue
-        for line in path.read_text().splitlines():
+        for number, line in enumerate(path.read_text().splitlines(), 1):
             shape = line.strip().split(".")[0]
+            if line.strip() and not SHAPE_ID.fullmatch(shape):
+                raise ReleasedError(
+                    f"{path}:{number}: {line.strip()!r} is not a shape id (letters, digits, "
+                    "'_' and '-', optionally .<ext>): a path is never read from a split list"
+                )
             if shape:
                 splits[shape] = name
     if not splits:
@@ -242,11 +249,11 @@ def _copy_urdf(src: Path, release: Path, dest_root: Path, shape: str) -> Path:
     meshes = urdf_meshes(tree)
     if not meshes:
         raise ReleasedError(f"{src}: names no mesh")
-    root = Path(os.path.normpath(release.absolute()))
+    root = release.resolve()
     names = list(dict.fromkeys(m.get("filename", "") for m in meshes))
-    sources = [Path(os.path.normpath(src.parent.absolute() / name)) for name in names]
+    sources = [(src.parent / name).resolve() for name in names]  # links followed
     for name, source in zip(names, sources, strict=True):
-        if not source.is_relative_to(root):
+        if Path(name).is_absolute() or not source.is_relative_to(root):
             raise ReleasedError(f"{src}: mesh {name!r} is outside the released folder {release}")
         if not source.is_file():
             raise ReleasedError(f"{src}: mesh {name!r} is not a file ({source})")
