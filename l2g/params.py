@@ -23,6 +23,7 @@ from typing import Any, Literal, ParamSpec, TypeVar, get_args, get_origin
 import yaml
 
 from l2g.config import Config, ConfigError, ModelConfig, PathsConfig
+from l2g.errors import is_user_error
 from l2g.io import write_bytes
 from l2g.paths import OutsideError, in_experiment_copy
 
@@ -380,9 +381,10 @@ def _experiment_params_put_back(params: Path) -> str:
 
 
 def one_line_errors(main: Callable[P, R]) -> Callable[P, R]:
-    """A stage's entry point whose ConfigError (a bad params value, a diverged training) or
-    refused write (l2g.paths.OutsideError) ends the process with `error: ...` as one line on
-    stderr and exit code 2, not a traceback in DVC's log."""
+    """A stage's entry point whose ConfigError (a bad params value, a diverged training),
+    refused write (l2g.paths.OutsideError) or other error a user can act on (a malformed data
+    file: l2g.errors.USER_ERRORS) ends the process with `error: ...` as one line on stderr and
+    exit code 2, not a traceback in DVC's log."""
 
     @functools.wraps(main)
     def run(*args: P.args, **kwargs: P.kwargs) -> R:
@@ -391,6 +393,11 @@ def one_line_errors(main: Callable[P, R]) -> Callable[P, R]:
         except (ConfigError, OutsideError) as err:
             text = str(err) if isinstance(err, ConfigError) else f"{err.filename}: {err.strerror}"
             print("error: " + " ".join(text.split()), file=sys.stderr)
+            raise SystemExit(2) from None
+        except Exception as err:
+            if not is_user_error(err):
+                raise
+            print("error: " + " ".join(str(err).split()), file=sys.stderr)
             raise SystemExit(2) from None
 
     return run

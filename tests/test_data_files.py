@@ -131,3 +131,20 @@ def test_render_and_annotate_refuse_a_released_set(tmp_path: Path, stage: str) -
     with pytest.raises(DatasetError, match="imported from the released layout"):
         run(cfg, ds.root, workers=1, progress=False)
     assert np.array_equal(read_npz(path)["points"], arrays["points"])
+
+
+def test_a_stage_answers_a_malformed_data_file_with_one_line(tmp_path: Path, capsys) -> None:
+    """The DVC stages' entry points (l2g.params.one_line_errors) treat the errors a user can
+    act on (l2g.errors.USER_ERRORS) as the CLI does: `error: ...`, exit 2, no traceback."""
+    from l2g.params import one_line_errors
+
+    arrays = grasps()
+    arrays["success"] = arrays["success"][:-1]
+    path = write(tmp_path, "grasps", arrays)
+    with pytest.raises(SystemExit) as stopped:
+        one_line_errors(lambda: read_npz(path))()
+    err = capsys.readouterr().err
+    assert stopped.value.code == 2 and err.startswith("error: ") and err.count("\n") == 1
+    assert "obj.npz: success has 4 rows" in err
+    with pytest.raises(ZeroDivisionError):  # a bug stays a traceback
+        one_line_errors(lambda: 1 / 0)()

@@ -14,26 +14,16 @@ from __future__ import annotations
 import importlib
 import os
 import re
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
 
 import typer
 from typer.core import TyperGroup
 
+from l2g.errors import is_user_error  # the error classes by name: imports nothing else
+
 if TYPE_CHECKING:
     from l2g.config import Config
-
-# the library's errors a user can act on, each naming its file or setting: (module, class)
-USER_ERRORS = (
-    ("l2g.config", "ConfigError"),
-    ("l2g.data.dataset", "DatasetError"),
-    ("l2g.training.checkpoints", "CheckpointError"),
-    ("l2g.data.cloud_io", "CloudError"),
-    ("l2g.tracking.recording", "RecordingError"),
-    ("l2g.data.objects.checks", "MeshError"),
-    ("l2g.workers.ray_backend", "BackendError"),
-)
 
 
 def one_line(text: object) -> str:
@@ -52,16 +42,6 @@ def fail(message: str) -> NoReturn:
 _click_errors = importlib.import_module(typer.BadParameter.__module__)
 UsageError = _click_errors.UsageError
 NoArgsIsHelp = getattr(_click_errors, "NoArgsIsHelpError", ())  # click >= 8.2: a bare group
-
-
-def is_user_error(err: BaseException) -> bool:
-    """Whether `err` is one of USER_ERRORS (a module not imported raised none of them, so
-    checking costs no import)."""
-    return any(
-        isinstance(err, getattr(sys.modules[module], name))
-        for module, name in USER_ERRORS
-        if module in sys.modules
-    )
 
 
 class OneLineErrors(TyperGroup):
