@@ -57,10 +57,11 @@ model:                # l2g/models; the paper's sizes are in profiles/paper.yaml
     variant: full     # the sampling ablation's variants are the ablation study's (studies.ablation)
   gpnet:              # GPNet's heads and sampling (l2g/models/gpnet.py)
     region_width: 64  # local-region network and heads (paper scale: 128)
-    train_proposals: 1000  # per training view, half positive (authors: 4000)
-    grasp_samples: 500     # annotated grasps per view for the grasp classifier (authors: 2000)
-    positive_share: 0.5
-    grasp_positive_share: 0.5
+    train_proposals: 1000  # per training view (authors: 4000), positive_share of them
+    positive_share: 0.5    # antipodal-positive, success_share of those at a successful
+    success_share: 0.5     # pair (authors: 0.5, 0.5: 1000 / 1000 / 2000)
+    grasp_samples: 500     # annotated grasps per view for the grasp classifier (authors: 1000)
+    grasp_positive_share: 0.5  # (authors: 0.3)
     angle_weight: 0.01
   deco:               # the +DeCo models' encoder (l2g/models/deco.py)
     width_factor: 0.5 # 64-d point / 576-d global features, as PointNet++ here (paper: 1.0)

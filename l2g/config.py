@@ -210,23 +210,30 @@ class DeCoModelConfig:
 class GPNetModelConfig:
     """GPNet's heads and sampling (l2g/models/gpnet.py; REFERENCE.md, "GPNet details").
 
-    region_width: the local-region network's and heads' width (128 at the paper's scale).
-    train_proposals / grasp_samples: proposals (half positive) and annotated grasps (half
-    successful) per training view (the authors' 4000 and 2000). How many proposals are
-    scored at test is evaluate.proposal_cap (evaluation) and every one in the timing stage."""
+    region_width: the region networks' and heads' width (128 at the paper's scale).
+    train_proposals: proposals per training view, positive_share of them antipodal-positive
+    and success_share of those at a successful pair (the authors' 4000, 0.5, 0.5: 1000 /
+    1000 / 2000); grasp_samples: annotated grasps per view for the grasp classifier,
+    grasp_positive_share of them successful (the authors' 1000 and 0.3). How many
+    proposals are scored at test is evaluate.proposal_cap (evaluation) and every one in the
+    timing stage."""
 
     region_width: int = 64
     train_proposals: int = 1000
     grasp_samples: int = 500
     positive_share: float = 0.5
+    success_share: float = 0.5
     grasp_positive_share: float = 0.5
     angle_weight: float = 0.01
 
     def __post_init__(self) -> None:
         if min(self.region_width, self.train_proposals, self.grasp_samples) < 1:
             raise ConfigError("model.gpnet: region_width, train_proposals, grasp_samples >= 1")
-        if not (0 <= self.positive_share <= 1 and 0 <= self.grasp_positive_share <= 1):
-            raise ConfigError("model.gpnet: positive_share, grasp_positive_share in [0, 1]")
+        shares = (self.positive_share, self.success_share, self.grasp_positive_share)
+        if not all(0 <= s <= 1 for s in shares):
+            raise ConfigError(
+                "model.gpnet: positive_share, success_share, grasp_positive_share in [0, 1]"
+            )
         if self.angle_weight < 0:
             raise ConfigError("model.gpnet: angle_weight >= 0")
 

@@ -29,8 +29,9 @@ model:                # the authors' network on the whole view, batch 1, ~98k st
     neighbour_xyz: false  # the authors' heads see encoder features only
   gpnet:
     region_width: 128
-    train_proposals: 4000
-    grasp_samples: 2000
+    train_proposals: 4000   # the authors' code: 1000 / 1000 / 2000 strata
+    grasp_samples: 1000     # the authors' sample_num and --posi_ratio
+    grasp_positive_share: 0.3
   deco:
     width_factor: 1.0
     finetune: true    # the paper fine-tunes the pretrained encoder

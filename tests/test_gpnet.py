@@ -100,36 +100,6 @@ def test_local_region_weights_distance_by_direction() -> None:
     assert index.tolist() == [[0, 1]] and valid.all()
 
 
-def test_proposal_labels_offsets_and_pitches() -> None:
-    # one contact pair 60 mm wide along x, centre at 50 mm height; two positive pitches
-    c1 = torch.tensor([0.03, 0.0, 0.05], dtype=D)
-    c2 = torch.tensor([-0.03, 0.0, 0.05], dtype=D)
-    pos_c1 = torch.stack([c1, c1, c2, c2])  # both contact orders
-    pos_c2 = torch.stack([c2, c2, c1, c1])
-    pos_cos = torch.tensor([0.0, 0.4, -0.0, -0.4], dtype=D)
-    cloud = torch.stack(
-        [c1 + torch.tensor([0.001, 0.0, 0.0], dtype=D), torch.tensor([0.0, 0.05, 0.1], dtype=D)]
-    )
-    cells = torch.tensor([255, 999])
-    grid = torch.as_tensor(GP.grid_centres(), dtype=D)
-    props = GP.Proposals(
-        contact=torch.tensor([0, 0, 1]), cell=cells[[0, 1, 0]], centre=grid[cells[[0, 1, 0]]]
-    )
-    t = GP.proposal_targets(cloud, props, pos_c1, pos_c2, pos_cos)
-    centre = 0.5 * (c1 + c2)
-    near = torch.linalg.vector_norm(grid[255] - centre).item()
-    assert near <= GP.CELL_RADIUS  # cell 255 is (0.011, 0.011, 0.055)
-    assert t.positive.tolist() == [True, False, False]  # far cell; point without a contact
-    torch.testing.assert_close(t.offset[0], (grid[255] - centre) / GP.CELL_RADIUS)
-    assert (t.offset[1:] == 0).all()
-    assert sorted(t.cos[0][t.cos_mask[0]].tolist()) == [0.0, 0.4]
-    assert not t.cos_mask[1:].any()
-    # the proposal's grasp with its target offset is the annotated grasp
-    g_centre, g_c2 = GP.grasp_from_proposal(c1, grid[255], t.offset[0])
-    torch.testing.assert_close(g_centre, centre)
-    torch.testing.assert_close(g_c2, c2)
-
-
 def test_nms_distance_angle_and_finger_swap() -> None:
     contacts = np.array(
         [
@@ -190,24 +160,23 @@ BOX = (np.array([-0.02, -0.02, 0.0]), np.array([0.02, 0.02, 0.05]))
 
 
 def annotations(cloud: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Positives: the 64 facing pairs of the even rows (two pitches for pair 0); classifier
-    grasps: those 64 (success), 64 skewed pairs (failure) and 5 successes whose first contact
-    is 2 cm off the cloud (not visible)."""
+    """The annotated grasps of the two-face cloud as entries in both contact orders:
+    candidates 0-63 the facing pairs of the even rows (successful), 64-127 skewed pairs
+    (failed), 128-132 successes 2 cm off the cloud (given to no point). The +x contact of
+    every pair lies 1 mm outside its face point, so each grasp goes to its -x face point."""
     g = torch.Generator().manual_seed(3)
     rows = torch.arange(0, 128, 2)
-    pos_c1 = torch.cat([cloud[rows], cloud[:1]])
-    pos_c2 = torch.cat([cloud[rows + 128], cloud[128:129]])
-    pos_cos = torch.rand(65, generator=g) * 2 - 1
-    skew = (rows + 5) % 128 + 128
-    far = cloud[:5] + torch.tensor([0.02, 0.0, 0.0])
+    out = torch.tensor([0.001, 0.0, 0.0])
+    plus = torch.cat([cloud[rows], cloud[rows], cloud[:5] + 0.02]) + out
+    minus = torch.cat([cloud[rows + 128], cloud[(rows + 5) % 128 + 128], cloud[128:133] - 0.02])
+    cos = torch.rand(133, generator=g) * 2 - 1
+    label = torch.cat([torch.ones(64), torch.zeros(64), torch.ones(5)]).bool()
     return {
-        "pos_c1": pos_c1,
-        "pos_c2": pos_c2,
-        "pos_cos": pos_cos,
-        "grasp_c1": torch.cat([cloud[rows], cloud[rows], far]),
-        "grasp_c2": torch.cat([cloud[rows + 128], cloud[skew], cloud[128:133]]),
-        "grasp_cos": torch.rand(133, generator=g) * 2 - 1,
-        "grasp_label": torch.cat([torch.ones(64), torch.zeros(64), torch.ones(5)]),
+        "c1": torch.cat([plus, minus]),
+        "c2": torch.cat([minus, plus]),
+        "cos": torch.cat([cos, -cos]),
+        "label": torch.cat([label, label]),
+        "candidate": torch.cat([torch.arange(133), torch.arange(133)]),
     }
 
 
@@ -216,12 +185,13 @@ def exact_cdist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def view_targets(
-    cfg: GP.GPNetConfig, seed: int = 0, cloud: torch.Tensor | None = None, n_pos: int = 65
+    cfg: GP.GPNetConfig, seed: int = 0, cloud: torch.Tensor | None = None, n: int = 133
 ) -> GT.GPNetTargets:
+    """The training draw of the two-face view with its first n annotated candidates."""
     cloud = two_faces() if cloud is None else cloud
     ann = annotations(cloud)
-    for k in ("pos_c1", "pos_c2", "pos_cos"):
-        ann[k] = ann[k][:n_pos]
+    keep = ann["candidate"] < n
+    ann = {k: v[keep] for k, v in ann.items()}
     gen = torch.Generator().manual_seed(seed)
     return GT.training_targets(cloud, *BOX, **ann, cfg=cfg, generator=gen)
 
@@ -229,11 +199,18 @@ def view_targets(
 def test_config_validation() -> None:
     with pytest.raises(ValueError, match="positive_share"):
         GP.GPNetConfig(positive_share=1.5)
+    with pytest.raises(ValueError, match="success_share"):
+        GP.GPNetConfig(success_share=-0.1)
     with pytest.raises(ValueError, match="proposal_cap"):
         GP.GPNetConfig(proposal_cap=-1)
     with pytest.raises(ValueError, match="encoder"):
         GP.GPNetConfig(encoder="pointnet2")  # type: ignore[arg-type]
-    assert GP.GPNetConfig().train_proposals == 4000 and GP.GPNetConfig().max_width == 0.085
+    authors = GP.GPNetConfig()
+    assert (authors.train_proposals, authors.positive_share, authors.success_share) == (
+        4000, 0.5, 0.5
+    )  # fmt: skip
+    assert (authors.grasp_samples, authors.grasp_positive_share) == (1000, 0.3)
+    assert authors.proposal_cap == 0 and authors.max_width == 0.085
 
 
 def test_training_targets_sample_proposals_and_grasps() -> None:
@@ -242,9 +219,10 @@ def test_training_targets_sample_proposals_and_grasps() -> None:
     t = view_targets(cfg)
     p = len(t.proposals)
     assert p == cfg.train_proposals < t.n_candidates
-    assert 100 <= t.n_positive_candidates  # enough positives for half of the 200
-    assert int(t.targets.positive.sum()) == 100
-    # the sampled proposals are real (point, cell) pairs closer than 75 mm, with regions
+    # 100 positive (50 at successful pairs, 50 at the skewed failed ones), 100 negative
+    assert int(t.targets.positive.sum()) == 100 and int(t.targets.success.sum()) == 50
+    # proposals only at the points the annotated grasps went to: the -x face's
+    assert (cloud[t.proposals.contact][:, 0] < 0).all()
     grid = torch.as_tensor(GP.grid_centres(), dtype=torch.float32)
     torch.testing.assert_close(t.proposals.centre, grid[t.proposals.cell])
     assert (
@@ -253,18 +231,17 @@ def test_training_targets_sample_proposals_and_grasps() -> None:
     assert t.region_index.shape == t.region_valid.shape == (p, GP.LOCAL_POINTS)
     own = (t.region_index == t.proposals.contact[:, None]) & t.region_valid
     assert own.any(1).all()  # each contact lies in its own region
-    # each positive's target offset leads back to an annotated grasp at its contact (either
-    # contact order: both faces hold positive contacts)
-    pos = t.targets.positive
-    c = cloud[t.proposals.contact[pos]]
-    centre, c2 = GP.grasp_from_proposal(c, t.proposals.centre[pos], t.targets.offset[pos])
-    assert (c[:, 0] > 0).any() and (c[:, 0] < 0).any()
-    torch.testing.assert_close(c2[:, 0], -c[:, 0])
+    # each successful positive's target offset leads back to an annotated successful centre;
+    # mirrored, its contact lands 1 mm inside the +x contact (the cloud point is 1 mm in)
+    good = t.targets.success
+    c = cloud[t.proposals.contact[good]]
+    centre, c2 = GP.grasp_from_proposal(c, t.proposals.centre[good], t.targets.offset[good])
     ann = annotations(cloud)
-    ann_centre = 0.5 * (ann["pos_c1"] + ann["pos_c2"])
+    ok = ann["label"][:64]
+    ann_centre = 0.5 * (ann["c1"][:64][ok] + ann["c2"][:64][ok])
     assert (exact_cdist(centre, ann_centre).amin(1) < 1e-6).all()
-    torch.testing.assert_close(centre[:, 0], torch.zeros(len(c)), atol=1e-6, rtol=0)
-    assert (t.targets.cos_mask[pos].sum(1) >= 1).all() and not t.targets.cos_mask[~pos].any()
+    torch.testing.assert_close(c2[:, 0], torch.full((len(c),), 0.021), atol=1e-6, rtol=0)
+    assert (t.targets.cos_mask[good].sum(1) >= 1).all() and not t.targets.cos_mask[~good].any()
     # deterministic from the generator, different with another seed
     again = view_targets(cfg)
     assert torch.equal(again.proposals.contact, t.proposals.contact)
@@ -273,36 +250,35 @@ def test_training_targets_sample_proposals_and_grasps() -> None:
     assert not torch.equal(other.proposals.cell, t.proposals.cell)
 
 
-def test_training_targets_rest_negative_when_positives_are_few() -> None:
-    t = view_targets(tiny_cfg(), n_pos=1)  # one annotated pair: a handful of positives
+def test_training_targets_fill_thin_strata_with_repeats() -> None:
+    t = view_targets(tiny_cfg(), n=1)  # one annotated pair: a handful of positives
     assert len(t.proposals) == 200 and 0 < t.n_positive_candidates < 100
-    assert int(t.targets.positive.sum()) == t.n_positive_candidates
-    every = view_targets(tiny_cfg(train_proposals=10_000))  # more than there are
-    assert len(every.proposals) == every.n_candidates
+    # every positive is at the successful pair: its 100 draws repeat them
+    assert int(t.targets.positive.sum()) == 100 == int(t.targets.success.sum())
+    assert len(set(t.proposals.cell[t.targets.positive].tolist())) == t.n_positive_candidates
 
 
-def test_grasp_samples_map_to_nearest_point_and_cell() -> None:
+def test_grasp_samples_sit_at_their_own_centres() -> None:
     cloud = two_faces()
     ann = annotations(cloud)
-    t = view_targets(tiny_cfg(grasp_samples=40))
-    s = len(t.grasp)
-    assert s == 40 and int(t.grasp_label.sum()) == 20  # half successful
-    # the five invisible successes are never sampled: every contact is a cloud point at 0 mm
-    # of an annotated first contact, and the cell the grid cell nearest the grasp centre
-    c = cloud[t.grasp.contact]
-    match = exact_cdist(c, ann["grasp_c1"]) < 1e-7  # (S, R)
-    assert match.any(1).all() and not match[:, 128:].any()
-    grid = torch.as_tensor(GP.grid_centres(), dtype=torch.float32)
-    centre = t.grasp.centre - t.grasp_offset * GP.CELL_RADIUS
-    assert (torch.linalg.vector_norm(t.grasp_offset, dim=-1) <= 0.5 + 1e-6).all()
-    torch.testing.assert_close(exact_cdist(centre, grid).argmin(1), t.grasp.cell)
-    # the recovered centre is the annotated one, with the annotated cosine and label
-    ann_centre = 0.5 * (ann["grasp_c1"] + ann["grasp_c2"])
-    r = (exact_cdist(centre, ann_centre) + exact_cdist(c, ann["grasp_c1"])).argmin(1)
-    torch.testing.assert_close(cloud[t.grasp.contact], ann["grasp_c1"][r])
-    torch.testing.assert_close(t.grasp_cos, ann["grasp_cos"][r])
-    torch.testing.assert_close(t.grasp_label, ann["grasp_label"][r])
-    assert t.grasp_index.shape == (s, GP.LOCAL_POINTS)
+    t = view_targets(tiny_cfg(grasp_samples=40, grasp_positive_share=0.3))
+    s = len(t.grasp_contact)
+    assert s == 40 and int(t.grasp_label.sum()) == 12
+    # the contact is the point the grasp was given to (its -x contact's, at 0 mm), the
+    # centre the annotated one, the cosine the one relative to that order; the off-cloud
+    # successes are never drawn
+    c = cloud[t.grasp_contact]
+    centre = 0.5 * (ann["c1"] + ann["c2"])
+    match = (exact_cdist(c, ann["c1"]) < 1e-7) & (exact_cdist(t.grasp_centre, centre) < 1e-7)
+    r = match.float().argmax(1)
+    assert match.any(1).all() and (ann["candidate"][r] < 128).all()
+    assert (c[:, 0] < 0).all()
+    torch.testing.assert_close(t.grasp_cos, ann["cos"][r])
+    torch.testing.assert_close(t.grasp_label, ann["label"][r].float())
+    # the region is taken along the grasp's own axis: the same as a proposal there
+    index, valid = GP.local_regions(cloud, GP.Proposals(t.grasp_contact, t.grasp_contact,
+                                                        t.grasp_centre))  # fmt: skip
+    assert torch.equal(index, t.grasp_index) and torch.equal(valid, t.grasp_valid)
 
 
 def tiny_batch(cfg: GP.GPNetConfig) -> tuple[torch.Tensor, GT.GPNetBatch]:
@@ -327,6 +303,7 @@ def test_collate_pads_with_masks() -> None:
     assert 1 <= width < GP.LOCAL_POINTS and batch.region_valid[..., -1].any()
     assert batch.proposal_mask.sum(1).tolist() == [200, 150]
     assert not batch.positive[1, 150:].any() and not batch.region_valid[1, 150:].any()
+    assert not batch.success[1, 150:].any()
     assert batch.grasp_mask.sum(1).tolist() == [40, 40] and batch.cos.shape == (2, 200, 9)
 
 
@@ -340,12 +317,13 @@ def test_region_network_equals_the_direct_point_network() -> None:
     valid[..., 0] = True
     contact = cloud[:, :4]
     centre = contact + 0.03
-    fast = net(net.point_terms(feats, cloud), contact, centre, index, valid)
+    added = torch.randn(2, 4, 7)
+    fast = net(net.point_terms(feats, cloud), contact, centre, index, valid, added)
     b = torch.arange(2)[:, None, None]
     rel = (cloud[b, index] - contact[:, :, None]) / GP.LOCAL_DISTANCE
     cell = ((centre - contact) / GP.PROPOSAL_DISTANCE)[:, :, None].expand_as(rel)
-    h = torch.relu(net.feature(feats[b, index]) + net.point(rel) + net.cell(cell))
-    slow = h.masked_fill(~valid[..., None], float("-inf")).amax(2)
+    h = net.feature(feats[b, index]) + net.point(rel) + net.cell(cell) + added[:, :, None]
+    slow = torch.relu(h).masked_fill(~valid[..., None], float("-inf")).amax(2)
     torch.testing.assert_close(fast, slow)
     # small chunks give the same maxima
     terms = net.point_terms(feats, cloud)
@@ -366,7 +344,7 @@ def test_forward_train_loss_shapes_and_encoded_path() -> None:
     assert torch.isfinite(total)
     assert set(parts) == {
         "antipodal", "grasp", "angle", "offset", "antipodal_acc", "antipodal_recall",
-        "grasp_acc", "positive_share",
+        "antipodal_precision", "grasp_acc", "positive_share",
     }  # fmt: skip
     assert all(not v.requires_grad for v in parts.values())
     total.backward()
@@ -379,6 +357,21 @@ def test_forward_train_loss_shapes_and_encoded_path() -> None:
         plain = net.forward_train(cloud_n, batch)
     for k in plain:
         torch.testing.assert_close(again[k], plain[k])
+
+
+def test_the_grasp_classifier_reads_the_grasps_own_centre_and_cosine() -> None:
+    cfg = tiny_cfg()
+    net = tiny_net(cfg)
+    cloud_n, batch = tiny_batch(cfg)
+    with torch.no_grad():
+        base = net.forward_train(cloud_n, batch)["grasp_logits"]
+        moved = replace(batch, grasp_centre=batch.grasp_centre + 0.01)
+        turned = replace(batch, grasp_cos=-batch.grasp_cos)
+        assert not torch.allclose(net.forward_train(cloud_n, moved)["grasp_logits"], base)
+        assert not torch.allclose(net.forward_train(cloud_n, turned)["grasp_logits"], base)
+        # the proposals' heads do not see the classifier's samples
+        other = net.forward_train(cloud_n, moved)
+        torch.testing.assert_close(other["offset"], net.forward_train(cloud_n, batch)["offset"])
 
 
 def test_a_few_steps_lower_the_loss() -> None:
@@ -398,16 +391,25 @@ def test_a_few_steps_lower_the_loss() -> None:
     assert parts["antipodal_acc"] > 0.7
 
 
-def confident_net(cfg: GP.GPNetConfig, grasp_bias: float = 5.0) -> G.GPNet:
-    """A net that accepts every proposal and regresses offset 0, cos 0: each grasp is its
-    contact mirrored through its cell centre."""
+def confident_net(
+    cfg: GP.GPNetConfig, grasp_bias: float = 5.0, offset: float = 0.0, keep_grasp: bool = False
+) -> G.GPNet:
+    """A net that accepts every proposal and regresses offset `offset` (each axis), cos 0:
+    each grasp is its contact mirrored through its cell centre moved by -offset * radius.
+    keep_grasp: the grasp classifier keeps its random weights (its bias raised by
+    grasp_bias), else it scores every grasp sigmoid(grasp_bias)."""
     net = tiny_net(cfg)
     with torch.no_grad():
-        for head, bias in ((net.antipodal, 5.0), (net.grasp, grasp_bias)):
+        net.antipodal[-1].weight.zero_()
+        net.antipodal[-1].bias.fill_(5.0)
+        if keep_grasp:
+            net.grasp[-1].bias.add_(grasp_bias)
+        else:
+            net.grasp[-1].weight.zero_()
+            net.grasp[-1].bias.fill_(grasp_bias)
+        for head, bias in ((net.offset, math.atanh(offset)), (net.angle, 0.0)):
             head[-1].weight.zero_()
             head[-1].bias.fill_(bias)
-        net.pose[-1].weight.zero_()
-        net.pose[-1].bias.zero_()
     return net
 
 
@@ -435,6 +437,29 @@ def test_predict_sorted_filtered_nms_and_mirrored() -> None:
     # deterministic given the generator
     again = net.predict(cloud, torch.Generator().manual_seed(0))
     torch.testing.assert_close(again["c1"], c1)
+
+
+def test_predict_scores_the_decoded_grasp_on_its_own_region() -> None:
+    cfg = tiny_cfg()
+    cloud = two_faces()
+    net = confident_net(cfg, grasp_bias=1.0, offset=0.2, keep_grasp=True)
+    pred = net.predict(cloud, torch.Generator().manual_seed(0))
+    c1, c2, cos, scores = pred["c1"], pred["c2"], pred["cos"], pred["scores"]
+    assert len(scores) > 1
+    contact = exact_cdist(c1, cloud).argmin(1)
+    decoded = 0.5 * (c1 + c2)  # cell centre - 0.2 * radius on each axis
+    grid = torch.as_tensor(GP.grid_centres(), dtype=torch.float32)
+    cell = decoded + 0.2 * GP.CELL_RADIUS
+    assert (exact_cdist(cell, grid).amin(1) < 1e-6).all()
+    # the scores are the classifier's of the decoded grasp (its region and centre), not of
+    # the proposal's cell
+    torch.testing.assert_close(net.score_grasps(cloud, contact, decoded, cos), scores)
+    at_cell = net.score_grasps(cloud, contact, cell, cos)
+    assert (at_cell - scores).abs().max() > 1e-4
+    # and the decoded region differs from the cell's where the axis turns
+    grasps = GP.Proposals(contact, contact, decoded)
+    cells = GP.Proposals(contact, contact, cell)
+    assert not torch.equal(GP.local_regions(cloud, grasps)[0], GP.local_regions(cloud, cells)[0])
 
 
 def test_predict_cap_and_score_filter() -> None:

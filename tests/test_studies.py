@@ -145,7 +145,8 @@ def test_precomputation_cache_reuses_views_and_recomputes_changed_ones(tmp_path:
         empty = np.zeros((0, 3), np.float32)
         return EX.ViewExample(obj, view, rng.random((64, 3), dtype=np.float32), empty, empty,
                              empty, np.zeros(0, np.float32), empty, empty,
-                             np.zeros(0, np.float32), np.zeros(0, bool))  # fmt: skip
+                             np.zeros(0, np.float32), np.zeros(0, bool),
+                             np.zeros(0, np.int64))  # fmt: skip
 
     calls: list[int] = []
 

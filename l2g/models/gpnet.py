@@ -1,4 +1,6 @@
-"""GPNet's grasp proposals (REFERENCE.md, "GPNet details (code)"), in metres, table frame.
+"""GPNet's grasp proposals (REFERENCE.md, "GPNet details (code)"), in metres, table frame;
+the authors' code (Gorilla-Lab-SCUT/GPNet at a1ce427, trained with --tanh --grid) is the
+reference where it and the paper differ.
 
 GPNet proposes a grasp for each pair of a cloud point (the contact) and a cell of a fixed
 grid whose centre lies near it: the grasp's centre is the cell centre moved by a regressed
@@ -12,23 +14,33 @@ cosine (relative to the order contact -> second contact, as L2G's regressor; see
   cell padded to one cell), more than 400 -> 400 drawn at random, otherwise 50 cells outside
   the box added; at test those inside the cloud's bounding box (padded the same way), at most
   400 drawn at random. Seeded by the caller's generator.
-- Proposals: every (cloud point, cell) pair closer than 0.075 m, none dropped; a cap is the
-  caller's parameter (`cap_proposals`), reported by it.
+- Contacts at training: each annotated grasp is given to the cloud point nearest its nearer
+  contact, within 3.5 mm (`assign_contacts`); proposals are formed at those points only,
+  as the authors'. At test every cloud point is a contact.
+- Proposals: every (contact, cell) pair closer than 0.075 m (the authors' test-time
+  --grid_th; at training they pair every cell with every annotated contact, but a cell
+  farther than 0.075 m is never proposed at test, so it is not trained on here).
 - Local region of a proposal (contact c, cell g): the first 100 cloud points p (in cloud
   order) with |p - c| (1 + |cos angle(c - g, p - c)|) < 0.011 m.
-- Labels: a proposal is positive when g lies within the cell radius of the centre of a
-  positive annotated grasp whose first contact is c (within the visibility distance, 3.5 mm);
-  its offset target is (g - centre) / radius for the nearest such centre, its angle targets
-  the cosines of every positive pitch of that contact pair (the loss takes the minimum).
+- Labels (tools/proposal.py:331-371): a proposal is antipodal-positive when g lies within the
+  cell radius of the centre of an annotated pair at its contact, successful or not; its
+  pose targets (offset (g - centre) / radius, the pair's successful pitches) count only
+  where the pair succeeded. Each step draws train_proposals of a view's proposals: a quarter
+  at successful pairs, a quarter at failed ones, half negative (the authors' 1000 / 1000 /
+  2000 of 4000), and grasp_samples annotated grasps, 30% successful, for the classifier.
 - NMS at inference: greedily by score, a grasp suppresses the lower-scored ones whose centre
   is within 0.04 m and whose rotation is within 60 degrees (both finger orders).
 
 The network (`GPNet`, `GPNetConfig`): the shared encoder on the cloud in the normalised frame
 (`l2g.models.geometry.NORMALISE`), a max-pooled point network over each proposal's local region
-(`RegionNetwork`), and three heads: antipodal classifier, pose head (offset, cosine), grasp
-classifier. Training data per view: `training_targets`, batched by `collate_targets`; the loss
-`gpnet_loss`; inference `GPNet.predict`. Geometry stays in metres throughout; the conversion
-to the normalised frame happens only at the encoder's input.
+(`RegionNetwork`) with features of the absolute cell centre added (the authors' gridFeat),
+the antipodal classifier and the pose head on it, and the grasp classifier on its own region
+network over the region at the grasp's own centre, with features of that absolute centre and
+the cosine added (the authors' gridAngleFeat): at training the annotated grasp's, at test
+the decoded one's, so that it scores the grasp that will be executed. Training data per
+view: `training_targets`, batched by `collate_targets`; the loss `gpnet_loss`; inference
+`GPNet.predict`. Geometry stays in metres throughout; the conversion to the normalised frame
+happens only at the network's inputs.
 """
 
 from __future__ import annotations
@@ -53,6 +65,7 @@ from l2g.models.gpnet_proposals import (
     PROPOSAL_DISTANCE,
     REGION_CHUNK,
     GPNetConfig,
+    Proposals,
     cap_proposals,
     grasp_from_proposal,
     local_regions,
@@ -94,16 +107,19 @@ def region_max(
 
 
 class RegionNetwork(nn.Module):
-    """The local-region feature of proposals (contact c, cell centre g), metres:
-    max over the region's points j of ReLU(W_f f_j + W_p (p_j - c) / LOCAL_DISTANCE
-    + W_g (g - c) / PROPOSAL_DISTANCE + b), f_j the encoder's features of point p_j.
+    """The local-region feature of proposals (contact c, centre g: a cell's or a grasp's),
+    metres: max over the region's points j of
+    ReLU(W_f f_j + W_p (p_j - c) / LOCAL_DISTANCE + W_g (g - c) / PROPOSAL_DISTANCE + a + b),
+    f_j the encoder's features of point p_j and a (width,) a feature of the proposal added to
+    every point (the authors add their gridFeat / gridAngleFeat to each region point's
+    feature).
 
     A point network with one hidden layer shared by the region's points, max-pooled (the
     relative coordinates scaled to about [-1, 1]: regions span 11 mm, cells lie within 75 mm).
     Computed exactly in the cheap form max_j ReLU(a_j + e) = ReLU(max_j a_j + e) (ReLU is
     monotone) with a_j = W_f f_j + W_p p_j / LOCAL_DISTANCE once per cloud point
-    (`point_terms`) and e = W_g (g - c) / PROPOSAL_DISTANCE - W_p c / LOCAL_DISTANCE + b once
-    per proposal, so no (proposal, region point, width) tensor is differentiated."""
+    (`point_terms`) and e = W_g (g - c) / PROPOSAL_DISTANCE - W_p c / LOCAL_DISTANCE + a + b
+    once per proposal, so no (proposal, region point, width) tensor is differentiated."""
 
     def __init__(self, point_dim: int, width: int) -> None:
         super().__init__()
@@ -116,13 +132,21 @@ class RegionNetwork(nn.Module):
         return self.feature(features) + self.point(cloud_m / LOCAL_DISTANCE)
 
     def forward(
-        self, terms: Tensor, contact_m: Tensor, centre_m: Tensor, index: Tensor, valid: Tensor
+        self,
+        terms: Tensor,
+        contact_m: Tensor,
+        centre_m: Tensor,
+        index: Tensor,
+        valid: Tensor,
+        added: Tensor | None = None,
     ) -> Tensor:
         """terms: (B, N, width) from `point_terms`; contact_m, centre_m: (B, P, 3); index,
-        valid: (B, P, k) the regions -> (B, P, width)."""
+        valid: (B, P, k) the regions; added: (B, P, width) or None -> (B, P, width)."""
         e = self.cell((centre_m - contact_m) / PROPOSAL_DISTANCE) - self.point(
             contact_m / LOCAL_DISTANCE
         )
+        if added is not None:
+            e = e + added
         return torch.relu(region_max(terms, index, valid) + e)
 
 
@@ -136,15 +160,20 @@ def _mlp(dims: list[int]) -> nn.Sequential:
 
 
 class GPNet(nn.Module):
-    """Encoder + local-region network + antipodal classifier, pose head and grasp classifier.
+    """Encoder + the proposals' region network, antipodal classifier and pose head + the
+    grasp classifier's region network and head.
 
     The encoder sees the cloud in L2G's normalised frame (`l2g.models.geometry.NORMALISE`);
-    all proposal geometry (regions, offsets, widths, NMS) is in metres, table frame. A
-    proposal's feature z = ReLU(W [region feature, contact's encoder feature] + b)
-    (cfg.region_width); the heads on z: antipodal logit (width -> width -> 1), pose
-    (width -> width -> 4: the centre offset in cell radii, tanh, and the pitch cosine
-    relative to the order contact -> second contact, tanh), grasp logit ([z, offset, cos]
-    -> width -> width -> 1). Hidden layers ReLU; the global feature is not used.
+    all proposal geometry (regions, offsets, widths, NMS) is in metres, table frame.
+    A proposal's feature z = ReLU(W [region feature, contact's encoder feature] + b)
+    (cfg.region_width), its region feature with cell_feature(g) added (g the absolute cell
+    centre, normalised frame; the authors' gridFeat); on z the antipodal logit
+    (width -> width -> 1) and the pose head's two branches: the centre offset in cell radii
+    (width -> width -> 3, tanh) and the pitch cosine relative to the order contact -> second
+    contact (width -> width -> 1, tanh). A grasp (contact c, centre x, cosine) is scored on
+    the region at (c, x) by its own region network, with grasp_feature([x, cos]) added (the
+    authors' gridAngleFeat), and its own trunk and head (width -> width -> 1). Hidden layers
+    ReLU; the global feature is not used.
     """
 
     def __init__(self, cfg: GPNetConfig | None = None) -> None:
@@ -153,10 +182,15 @@ class GPNet(nn.Module):
         c, h = cfg.encoder.point_dim, cfg.region_width
         self.encoder = build_encoder(cfg.encoder)
         self.region = RegionNetwork(c, h)
+        self.cell_feature = _mlp([3, h, h])
         self.trunk = nn.Sequential(nn.Linear(h + c, h), nn.ReLU())
         self.antipodal = _mlp([h, h, 1])
-        self.pose = _mlp([h, h, 4])
-        self.grasp = _mlp([h + 4, h, h, 1])
+        self.offset = _mlp([h, h, 3])
+        self.angle = _mlp([h, h, 1])
+        self.grasp_region = RegionNetwork(c, h)
+        self.grasp_feature = _mlp([4, h, h])
+        self.grasp_trunk = nn.Sequential(nn.Linear(h + c, h), nn.ReLU())
+        self.grasp = _mlp([h, h, 1])
 
     def _proposal_features(
         self,
@@ -168,18 +202,35 @@ class GPNet(nn.Module):
         index: Tensor,
         valid: Tensor,
     ) -> Tensor:
-        """(B, P, region_width) features z of the proposals contact (B, P) long, centre
+        """(B, P, region_width) features z of the proposals contact (B, P) long, cell centre
         (B, P, 3) m with regions index, valid (B, P, k)."""
         contact_m = gather_points(cloud_m, contact)
-        region = self.region(terms, contact_m, centre, index, valid)
+        added = self.cell_feature(normalise_points(centre))
+        region = self.region(terms, contact_m, centre, index, valid, added)
         return self.trunk(torch.cat([region, gather_points(features, contact)], dim=-1))
 
     def _pose(self, z: Tensor) -> tuple[Tensor, Tensor]:
-        out = torch.tanh(self.pose(z))
-        return out[..., :3], out[..., 3]
+        return torch.tanh(self.offset(z)), torch.tanh(self.angle(z))[..., 0]
 
-    def _grasp_logits(self, z: Tensor, offset: Tensor, cos: Tensor) -> Tensor:
-        return self.grasp(torch.cat([z, offset, cos[..., None]], dim=-1))[..., 0]
+    def _grasp_logits(
+        self,
+        features: Tensor,
+        terms: Tensor,
+        cloud_m: Tensor,
+        contact: Tensor,
+        centre: Tensor,
+        cos: Tensor,
+        index: Tensor,
+        valid: Tensor,
+    ) -> Tensor:
+        """(B, G) logits of the grasps (contact (B, G) long, centre (B, G, 3) m, cos (B, G))
+        on their regions index, valid (B, G, k) at their own centres; terms: the grasp
+        region network's `point_terms`."""
+        contact_m = gather_points(cloud_m, contact)
+        added = self.grasp_feature(torch.cat([normalise_points(centre), cos[..., None]], -1))
+        region = self.grasp_region(terms, contact_m, centre, index, valid, added)
+        z = self.grasp_trunk(torch.cat([region, gather_points(features, contact)], dim=-1))
+        return self.grasp(z)[..., 0]
 
     def forward_train(
         self,
@@ -193,17 +244,16 @@ class GPNet(nn.Module):
         (point features (B, N, C), global feature) computed beforehand, e.g. by a frozen
         encoder under no_grad (then self.encoder is not run). Returns antipodal_logits (B, P),
         offset (B, P, 3), cos (B, P) per padded proposal and grasp_logits (B, S) per padded
-        grasp sample (scored with its annotated offset and cosine)."""
+        grasp sample (the annotated grasp scored on the region at its own centre)."""
         if cloud_n.dim() != 3 or cloud_n.shape[-1] != 3:
             raise ValueError(
                 f"GPNet: the cloud must have shape (B, N, 3), got {tuple(cloud_n.shape)}"
             )
         features, _ = self.encoder(cloud_n, indices) if encoded is None else encoded
         cloud_m = denormalise_points(cloud_n)
-        terms = self.region.point_terms(features, cloud_m)
         z = self._proposal_features(
             features,
-            terms,
+            self.region.point_terms(features, cloud_m),
             cloud_m,
             batch.contact,
             batch.centre,
@@ -211,12 +261,13 @@ class GPNet(nn.Module):
             batch.region_valid,
         )
         offset, cos = self._pose(z)
-        zg = self._proposal_features(
+        grasp_logits = self._grasp_logits(
             features,
-            terms,
+            self.grasp_region.point_terms(features, cloud_m),
             cloud_m,
             batch.grasp_contact,
             batch.grasp_centre,
+            batch.grasp_cos,
             batch.grasp_index,
             batch.grasp_valid,
         )
@@ -224,21 +275,58 @@ class GPNet(nn.Module):
             "antipodal_logits": self.antipodal(z)[..., 0],
             "offset": offset,
             "cos": cos,
-            "grasp_logits": self._grasp_logits(zg, batch.grasp_offset, batch.grasp_cos),
+            "grasp_logits": grasp_logits,
         }
+
+    @torch.no_grad()
+    def score_grasps(self, cloud_m: Tensor, contact: Tensor, centre: Tensor, cos: Tensor) -> Tensor:
+        """The grasp classifier's probabilities of grasps on one cloud_m (N, 3), metres:
+        contact (G,) long cloud indices, centre (G, 3) m, cos (G,) relative to the order
+        contact -> second contact; each scored on the region at its own centre."""
+        cloud_b = cloud_m[None]
+        features, _ = self.encoder(normalise_points(cloud_b))
+        terms = self.grasp_region.point_terms(features, cloud_b)
+        regions = region_candidates(cloud_m)
+        return self._score_decoded(features, terms, cloud_m, regions, contact, centre, cos)
+
+    def _score_decoded(
+        self,
+        features: Tensor,
+        terms: Tensor,
+        cloud_m: Tensor,
+        regions: Tensor,
+        contact: Tensor,
+        centre: Tensor,
+        cos: Tensor,
+    ) -> Tensor:
+        grasps = Proposals(contact, torch.zeros_like(contact), centre)
+        index, valid = trim_regions(*local_regions(cloud_m, grasps, candidates=regions))
+        logits = self._grasp_logits(
+            features,
+            terms,
+            cloud_m[None],
+            contact[None],
+            centre[None],
+            cos[None],
+            index[None],
+            valid[None],
+        )
+        return torch.sigmoid(logits[0])
 
     @torch.no_grad()
     def predict(
         self, cloud_m: Tensor, generator: torch.Generator, cap: int | None = None
     ) -> dict[str, Tensor | int]:
-        """GPNet's inference on one cloud_m: (N, 3), metres, table frame.
+        """GPNet's inference on one cloud_m: (N, 3), metres, table frame
+        (lib/gpnet.py:314-419, test.py).
 
         Cells `test_cells` (seeded by the generator), every proposal of `make_proposals`
         unless cap (default cfg.proposal_cap) > 0 draws at most that many (`cap_proposals`).
         In chunks of PREDICT_CHUNK proposals: regions, antipodal probability >= score_min
         kept, the pose head's grasp (`grasp_from_proposal`: centre = g - offset * radius,
-        c2 = 2 centre - c1), scored by the grasp classifier. Kept: score >= score_min, width
-        < max_width, centre z > 0; then `nms` on the canonical poses.
+        c2 = 2 centre - c1), scored by the grasp classifier on the region at that decoded
+        centre. Kept: score >= score_min, width < max_width, centre z > 0; then `nms` on the
+        canonical poses.
 
         Returns c1, c2 (G, 3) m, cos (G,) relative to the order c1 -> c2 (as `L2GNet.predict`;
         `l2g.grasp.ordered_to_canonical_cos` gives the dataset's), scores (G,) the grasp
@@ -254,6 +342,7 @@ class GPNet(nn.Module):
         cloud_b = cloud_m[None]
         features, _ = self.encoder(normalise_points(cloud_b))
         terms = self.region.point_terms(features, cloud_b)
+        grasp_terms = self.grasp_region.point_terms(features, cloud_b)
         regions = region_candidates(cloud_m)
         parts: list[list[Tensor]] = []
         for start in range(0, len(proposals), PREDICT_CHUNK):
@@ -271,10 +360,14 @@ class GPNet(nn.Module):
             antipodal = torch.sigmoid(self.antipodal(z)[..., 0])
             keep = antipodal >= cfg.score_min
             z, sub, antipodal = z[keep], sub.subset(keep), antipodal[keep]
+            if not len(sub):
+                continue
             offset, cos = self._pose(z)
             c1 = cloud_m[sub.contact]
             centre, c2 = grasp_from_proposal(c1, sub.centre, offset)
-            scores = torch.sigmoid(self._grasp_logits(z, offset, cos))
+            scores = self._score_decoded(
+                features, grasp_terms, cloud_m, regions, sub.contact, centre, cos
+            )
             width = torch.linalg.vector_norm(c2 - c1, dim=-1)
             ok = (scores >= cfg.score_min) & (width < cfg.max_width) & (centre[:, 2] > 0)
             parts.append([t[ok] for t in (c1, c2, cos, scores, antipodal)])
@@ -311,45 +404,56 @@ def _accuracy(logits: Tensor, labels: Tensor, mask: Tensor) -> Tensor:
     return ((logits[mask] >= 0) == labels[mask].bool()).float().mean()
 
 
+def angle_loss(cos: Tensor, targets: Tensor, mask: Tensor, epsilon: float = 0.01) -> Tensor:
+    """The authors' multi-angle loss (loss.py) of predicted cosines cos (...,) against up to
+    A annotated ones targets (..., A) with mask (..., A), M = mask.sum(-1) >= 1:
+    (1 - epsilon (M + 1) / M) min_a (cos - t_a)^2 + (epsilon / M) sum_a (cos - t_a)^2, the
+    minimum and the sum over the real targets. -> (...,)."""
+    diff = (cos[..., None] - targets) ** 2
+    m = mask.sum(-1).clamp_min(1).to(diff.dtype)
+    nearest = diff.masked_fill(~mask, float("inf")).amin(-1)
+    nearest = torch.where(mask.any(-1), nearest, torch.zeros_like(nearest))
+    rest = (diff * mask).sum(-1)
+    return (1.0 - epsilon * (m + 1.0) / m) * nearest + (epsilon / m) * rest
+
+
 def gpnet_loss(
     out: dict[str, Tensor],
     batch: GPNetBatch,
     angle_weight: float = 0.01,
     ranks: Ranks | None = None,
 ) -> tuple[Tensor, dict[str, Tensor]]:
-    """GPNet's loss of `GPNet.forward_train` output on its batch (REFERENCE.md):
-    BCE(antipodal, every sampled proposal) + BCE(grasp classifier, every grasp sample)
-    + angle_weight * angle + offset, with on the positive proposals
-    angle = mean of min over the proposal's annotated cosines of (cos - cos+)^2, and
-    offset = mean of w * |offset - offset+|^2 / 3 where the weight w is the antipodal
-    probability, detached: "score-weighted" read as the authors' weighting of the pose error
-    by the proposal's predicted score, so that proposals the classifier already rejects pull
-    less on the pose head (the mean is over positives, not over the weights). Pass the net's
+    """GPNet's loss of `GPNet.forward_train` output on its batch, the authors' (train.py:
+    223-236): BCE(antipodal, every sampled proposal) + BCE(grasp classifier, every grasp
+    sample) + angle_weight * angle + offset, where over the proposals at a successful pair
+    (the ground-truth score, 1 there and 0 elsewhere) offset = the mean of the squared error
+    SUMMED over x, y, z (in cell radii) and angle = the mean of `angle_loss`. Pass the net's
     cfg.angle_weight as angle_weight (the default is the authors' 0.01).
 
     Returns (total, parts) with parts (detached) antipodal, grasp, angle, offset (the loss
-    terms), antipodal_acc, antipodal_recall (positives predicted positive), grasp_acc and
-    positive_share (of the sampled proposals); a term without entries is 0 (an accuracy NaN).
+    terms), antipodal_acc, antipodal_recall (positives predicted positive),
+    antipodal_precision (predicted positives that are), grasp_acc and positive_share (of the
+    sampled proposals); a term without entries is 0 (a statistic NaN).
 
     ranks: a data-parallel step's processes (`l2g.distributed`). Each term and statistic is a
-    mean over a number of entries that varies by view (real or positive proposals, grasp
-    samples); each process's is weighted by its share of the entries of all processes, so
-    that the mean over processes is the mean over the whole batch.
+    mean over a number of entries that varies by view (real, positive or successful
+    proposals, grasp samples); each process's is weighted by its share of the entries of all
+    processes, so that the mean over processes is the mean over the whole batch.
     """
     logits = out["antipodal_logits"]
     real = batch.proposal_mask
-    pos = batch.positive & real
-    n_real, n_pos, n_grasp = real.sum(), pos.sum(), batch.grasp_mask.sum()
+    pos, good = batch.positive & real, batch.success & real
+    said = (logits >= 0) & real
+    n_real, n_pos, n_good = real.sum(), pos.sum(), good.sum()
+    n_grasp = batch.grasp_mask.sum()
     antipodal = rank_part(_masked_bce(logits, batch.positive, real), n_real, ranks)
     grasp = _masked_bce(out["grasp_logits"], batch.grasp_label, batch.grasp_mask)
     grasp = rank_part(grasp, n_grasp, ranks)
-    err = (out["cos"][..., None] - batch.cos) ** 2
-    err = err.masked_fill(~batch.cos_mask, float("inf")).amin(-1)  # (B, P)
-    weight = torch.sigmoid(logits).detach()
-    mse = ((out["offset"] - batch.offset) ** 2).mean(-1)
     zero = logits.sum() * 0.0
-    angle = rank_part(err[pos].mean() if pos.any() else zero, n_pos, ranks)
-    offset = rank_part((weight * mse)[pos].mean() if pos.any() else zero, n_pos, ranks)
+    err = angle_loss(out["cos"], batch.cos, batch.cos_mask)
+    sq = ((out["offset"] - batch.offset) ** 2).sum(-1)
+    angle = rank_part(err[good].mean() if good.any() else zero, n_good, ranks)
+    offset = rank_part(sq[good].mean() if good.any() else zero, n_good, ranks)
     total = antipodal + grasp + angle_weight * angle + offset
     parts = {
         "antipodal": antipodal,
@@ -358,6 +462,9 @@ def gpnet_loss(
         "offset": offset,
         "antipodal_acc": rank_part(_accuracy(logits, batch.positive, real), n_real, ranks),
         "antipodal_recall": rank_part(_accuracy(logits, batch.positive, pos), n_pos, ranks),
+        "antipodal_precision": rank_part(
+            _accuracy(logits, batch.positive, said), said.sum(), ranks
+        ),
         "grasp_acc": rank_part(
             _accuracy(out["grasp_logits"], batch.grasp_label, batch.grasp_mask), n_grasp, ranks
         ),

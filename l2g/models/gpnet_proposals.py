@@ -114,14 +114,49 @@ class Proposals:
 
 
 def make_proposals(
-    cloud: Tensor, cells: Tensor, max_distance: float = PROPOSAL_DISTANCE
+    cloud: Tensor,
+    cells: Tensor,
+    max_distance: float = PROPOSAL_DISTANCE,
+    contacts: Tensor | None = None,
 ) -> Proposals:
     """Every (point, cell) pair of cloud (N, 3) and the cells (C,) long closer than
-    max_distance, ordered by point then cell. Nothing is dropped."""
+    max_distance, ordered by point then cell; contacts (M,) long: only those points (the
+    annotated contacts of a training view), else every point. Nothing is dropped."""
     grid = torch.as_tensor(grid_centres(), dtype=cloud.dtype, device=cloud.device)[cells]
-    near = torch.cdist(cloud, grid) < max_distance  # (N, C)
+    points = cloud if contacts is None else cloud[contacts]
+    near = torch.cdist(points, grid) < max_distance  # (M, C)
     point, cell = near.nonzero(as_tuple=True)
+    if contacts is not None:
+        point = contacts[point]
     return Proposals(point, cells[cell], grid[cell])
+
+
+def assign_contacts(
+    cloud: Tensor, c1: Tensor, candidate: Tensor, visible: float = 0.0035
+) -> tuple[Tensor, Tensor]:
+    """Each annotated grasp given to one cloud point, as the authors' loader
+    (tools/proposal.py:196-283): the point nearest to whichever of its two contacts has the
+    nearer cloud point, when that is within `visible` (m); not every point within it.
+
+    c1 (Q, 3): the first contact of each entry, an annotated grasp in one contact order
+    (both orders of a grasp may be entries); candidate (Q,) long: the grasp of each entry.
+    Returns (entries (K,) long, the chosen entry of each assigned grasp, ascending; points
+    (K,) long, its cloud point)."""
+    if len(c1) == 0 or len(cloud) == 0:
+        empty = torch.zeros(0, dtype=torch.long, device=c1.device)
+        return empty, empty.clone()
+    gap, point = torch.cdist(c1, cloud).min(1)
+    gap = gap.masked_fill(gap > visible, float("inf"))
+    n = int(candidate.max().item()) + 1
+    best = torch.full((n,), float("inf"), dtype=gap.dtype, device=c1.device)
+    best.scatter_reduce_(0, candidate, gap, "amin")
+    chosen = torch.isfinite(gap) & (gap == best[candidate])
+    # a tie between a grasp's two orders: its first entry
+    rows = chosen.nonzero()[:, 0]
+    first = torch.full((n,), len(c1), dtype=torch.long, device=c1.device)
+    first.scatter_reduce_(0, candidate[rows], rows, "amin")
+    entries = first[first < len(c1)].sort().values
+    return entries, point[entries]
 
 
 def cap_proposals(proposals: Proposals, cap: int, generator: torch.Generator) -> Proposals:
@@ -196,73 +231,112 @@ def trim_regions(index: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
 
 
 @dataclass
+class PairTable:
+    """The annotated contact pairs of one view, each on the cloud point its grasps were
+    assigned to (`assign_contacts`): point (R,) long, centre (R, 3) m, success (R,) bool (any
+    of the pair's pitches succeeded), cos (R, A) the order-relative cosines of its first A
+    successful pitches, cos_mask (R, A) which are real."""
+
+    point: Tensor
+    centre: Tensor
+    success: Tensor
+    cos: Tensor
+    cos_mask: Tensor
+
+    def __len__(self) -> int:
+        return int(self.point.shape[0])
+
+
+def pair_table(
+    point: Tensor, c1: Tensor, c2: Tensor, cos: Tensor, label: Tensor, max_angles: int = 9
+) -> PairTable:
+    """The pairs of K assigned annotated grasps: point (K,) long, the cloud point each was
+    given to; c1 (K, 3) its contact at that point, c2 (K, 3) the other, cos (K,) its cosine
+    relative to the order c1 -> c2, label (K,) bool its success. Grasps with the same two
+    contacts (in that order) are the pitches of one pair; a pair's cosines are those of its
+    first max_angles successful pitches in annotation order (the authors keep at most 9
+    grasps a contact and take the positive ones' angles, tools/proposal.py:196-283)."""
+    k = len(point)
+    if k == 0:
+        empty = c1.new_zeros(0, max_angles)
+        return PairTable(point[:0], c1[:0], label[:0].bool(), empty, empty.bool())
+    _, pair = torch.unique(torch.cat([c1, c2], 1), dim=0, return_inverse=True)
+    n_pairs = int(pair.max().item()) + 1
+    first = torch.full((n_pairs,), k, dtype=torch.long, device=point.device)
+    first.scatter_reduce_(0, pair, torch.arange(k, device=point.device), "amin")
+    label = label.bool()
+    success = torch.zeros(n_pairs, dtype=torch.bool, device=point.device)
+    success[pair[label]] = True
+    # the successful pitches of each pair in annotation order: rank among them
+    good = label.nonzero()[:, 0]
+    order = torch.sort(pair[good], stable=True).indices
+    sorted_pair = pair[good][order]
+    rank = torch.arange(len(good), device=point.device) - torch.searchsorted(
+        sorted_pair, sorted_pair, right=False
+    )
+    take = rank < max_angles
+    table_cos = cos.new_zeros(n_pairs, max_angles)
+    mask = torch.zeros(n_pairs, max_angles, dtype=torch.bool, device=point.device)
+    table_cos[sorted_pair[take], rank[take]] = cos[good][order][take]
+    mask[sorted_pair[take], rank[take]] = True
+    return PairTable(
+        point=point[first],
+        centre=0.5 * (c1[first] + c2[first]),
+        success=success,
+        cos=table_cos,
+        cos_mask=mask,
+    )
+
+
+@dataclass
 class ProposalTargets:
-    """Labels of P proposals: positive (P,) bool; offset (P, 3) (g - centre) / radius of the
-    nearest matching positive (zero where negative); cos (P, A) the order-relative cosines of
-    every positive pitch of that contact pair, cos_mask (P, A) which are real."""
+    """Labels of P proposals (tools/proposal.py:331-371). positive (P,) bool: the antipodal
+    label, the cell lies within the cell radius of the centre of an annotated pair at the
+    proposal's contact, successful or not; success (P,) bool: one such pair succeeded (the
+    authors' gt score, the weight of the pose losses); offset (P, 3) (g - centre) / radius
+    of the matched pair (the nearest successful one, else the nearest; zero where negative);
+    cos (P, A), cos_mask (P, A) the successful pitches of that pair (none unless success)."""
 
     positive: Tensor
+    success: Tensor
     offset: Tensor
     cos: Tensor
     cos_mask: Tensor
 
 
-def pair_pitches(
-    pos_c1: Tensor, pos_c2: Tensor, pos_cos: Tensor, max_angles: int = 9
-) -> tuple[Tensor, Tensor, Tensor]:
-    """The annotated pitches of each ordered contact pair: pair (Q,) long, the pair of each
-    annotation (equal contacts, in that order), and per pair cos (R, max_angles), mask (R,
-    max_angles) its first max_angles cosines in annotation order."""
-    q = len(pos_c1)
-    if q == 0:
-        empty = pos_cos.new_zeros(0, max_angles)
-        return torch.zeros(0, dtype=torch.long, device=pos_c1.device), empty, empty.bool()
-    _, pair = torch.unique(torch.cat([pos_c1, pos_c2], 1), dim=0, return_inverse=True)
-    order = torch.sort(pair, stable=True).indices
-    sorted_pair = pair[order]
-    first = torch.searchsorted(sorted_pair, sorted_pair, right=False)
-    rank = torch.arange(q, device=pair.device) - first
-    take = rank < max_angles
-    n_pairs = int(pair.max().item()) + 1
-    cos = pos_cos.new_zeros(n_pairs, max_angles)
-    mask = torch.zeros(n_pairs, max_angles, dtype=torch.bool, device=pos_c1.device)
-    cos[sorted_pair[take], rank[take]] = pos_cos[order[take]]
-    mask[sorted_pair[take], rank[take]] = True
-    return pair, cos, mask
-
-
 def proposal_targets(
-    cloud: Tensor,
-    proposals: Proposals,
-    pos_c1: Tensor,
-    pos_c2: Tensor,
-    pos_cos: Tensor,
-    visible: float = 0.0035,
-    radius: float = CELL_RADIUS,
-    max_angles: int = 9,
-    pitches: tuple[Tensor, Tensor, Tensor] | None = None,
+    proposals: Proposals, table: PairTable, radius: float = CELL_RADIUS
 ) -> ProposalTargets:
-    """Labels and targets of the proposals of cloud (N, 3) from the positive annotations
-    pos_c1, pos_c2 (Q, 3), pos_cos (Q,) (order-relative cosines; pass both contact orders,
-    the second with the cosine negated). Metres. pitches: their `pair_pitches` (computed
-    here when not given)."""
-    pair, pair_cos, pair_mask = pitches or pair_pitches(pos_c1, pos_c2, pos_cos, max_angles)
-    contact = cloud[proposals.contact]  # (P, 3)
-    centre = 0.5 * (pos_c1 + pos_c2)  # (Q, 3)
-    at_contact = torch.cdist(contact, pos_c1) <= visible  # (P, Q)
-    gap = torch.cdist(proposals.centre, centre)  # (P, Q)
-    match = at_contact & (gap <= radius)
-    positive = match.any(1)
-    best = gap.masked_fill(~match, float("inf")).argmin(1)  # (P,)
-    offset = (proposals.centre - centre[best]) / radius
+    """Labels and targets of the proposals against the view's annotated pairs (metres). Only
+    the pairs at a proposal's own contact point can match it (at most a few a point), so each
+    proposal is compared with those alone. A proposal is positive when its cell centre is
+    strictly within `radius` of the pair's centre (the authors' `<`)."""
+    p, a = len(proposals), table.cos.shape[1]
+    device = proposals.centre.device
+    order = torch.sort(table.point, stable=True).indices
+    sorted_point = table.point[order]
+    start = torch.searchsorted(sorted_point, proposals.contact, right=False)
+    end = torch.searchsorted(sorted_point, proposals.contact, right=True)
+    width = int((end - start).max().item()) if p and len(table) else 0
+    if width == 0:
+        zero = torch.zeros(p, dtype=torch.bool, device=device)
+        offset = proposals.centre.new_zeros(p, 3)
+        cos = table.cos.new_zeros(p, a)
+        return ProposalTargets(zero, zero.clone(), offset, cos, cos.bool())
+    slots = start[:, None] + torch.arange(width, device=device)  # (P, W)
+    real = slots < end[:, None]
+    cand = order[slots.clamp(max=len(table) - 1)]  # (P, W) pair indices
+    gap = torch.linalg.vector_norm(proposals.centre[:, None] - table.centre[cand], dim=-1)
+    match = real & (gap < radius)
+    good = match & table.success[cand]
+    # the nearest successful pair, else the nearest: a failed pair is ranked past any gap
+    key = gap + (~table.success[cand]).to(gap.dtype) * (2.0 * radius)
+    best = cand.gather(1, key.masked_fill(~match, float("inf")).argmin(1, keepdim=True))[:, 0]
+    positive, success = match.any(1), good.any(1)
+    offset = (proposals.centre - table.centre[best]) / radius
     offset = torch.where(positive[:, None], offset, torch.zeros_like(offset))
-    if len(pair):  # the pitches of the matched pair: positives with the same two contacts
-        cos = torch.where(positive[:, None], pair_cos[pair[best]], 0.0)
-        cos_mask = pair_mask[pair[best]] & positive[:, None]
-    else:
-        cos = pos_cos.new_zeros(len(positive), max_angles)
-        cos_mask = torch.zeros(len(positive), max_angles, dtype=torch.bool, device=cloud.device)
-    return ProposalTargets(positive, offset, cos, cos_mask)
+    cos = torch.where(success[:, None], table.cos[best], torch.zeros_like(table.cos[best]))
+    return ProposalTargets(positive, success, offset, cos, table.cos_mask[best] & success[:, None])
 
 
 def grasp_from_proposal(
@@ -327,30 +401,33 @@ PREDICT_CHUNK = 16384  # proposals per step of `GPNet.predict`
 
 @dataclass(frozen=True)
 class GPNetConfig:
-    """GPNet hyper-parameters; defaults are the authors' (REFERENCE.md, "GPNet details").
+    """GPNet hyper-parameters; defaults are the authors' code's (REFERENCE.md, "GPNet details").
 
     encoder: the point-cloud encoder (PointNet2Config, the authors'; or DeCoConfig).
-    region_width: the width of the local-region network (one hidden layer shared by every
+    region_width: the width of the local-region networks (one hidden layer shared by every
     region point, max-pooled; `RegionNetwork`) and of the heads' hidden layers. 128 is the
     authors' per-point feature width, the natural size for a feature that summarises them.
     train_proposals: proposals sampled per training view (4000), positive_share of them
-    positive where there are enough (0.5). grasp_samples: annotated grasps per view for the
-    grasp classifier (2000), grasp_positive_share of them successful where there are enough
-    (0.5). angle_weight: weight of the pitch loss (0.01). score_min: the threshold on both the
-    antipodal and the grasp classifier's probabilities at inference (0.5). max_width: the
-    gripper's opening (m); wider predicted grasps are dropped. proposal_cap: at most this many
-    proposals scored at inference, drawn at random (0: every proposal, the authors'); the
-    predictions report how many were dropped. nms_distance (m) and nms_angle (rad): the NMS
-    thresholds. visible: the distance (m) within which an annotated contact counts as a
-    cloud point (labels, grasp-classifier samples).
+    antipodal-positive (0.5) and success_share of those at a successful pair (0.5): the
+    authors' 1000 / 1000 / 2000 (tools/proposal.py:571-624). grasp_samples: annotated grasps
+    per view for the grasp classifier (1000), grasp_positive_share of them successful (0.3;
+    the authors' sample_num and --posi_ratio). A stratum with fewer entries than its share is
+    taken whole and filled with repeats, as the authors'. angle_weight: weight of the pitch
+    loss (0.01). score_min: the threshold on both the antipodal and the grasp classifier's
+    probabilities at inference (0.5). max_width: the gripper's opening (m); wider predicted
+    grasps are dropped. proposal_cap: at most this many proposals scored at inference, drawn
+    at random (0: every proposal, the authors'); the predictions report how many were
+    dropped. nms_distance (m) and nms_angle (rad): the NMS thresholds. visible: the distance
+    (m) within which an annotated contact is given to its nearest cloud point.
     """
 
     encoder: EncoderSpec = field(default_factory=PointNet2Config)
     region_width: int = 128
     train_proposals: int = 4000
     positive_share: float = 0.5
-    grasp_samples: int = 2000
-    grasp_positive_share: float = 0.5
+    success_share: float = 0.5
+    grasp_samples: int = 1000
+    grasp_positive_share: float = 0.3
     angle_weight: float = 0.01
     score_min: float = 0.5
     max_width: float = MAX_WIDTH
@@ -368,7 +445,7 @@ class GPNetConfig:
         for name in ("region_width", "train_proposals", "grasp_samples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"GPNetConfig.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("positive_share", "grasp_positive_share", "score_min"):
+        for name in ("positive_share", "success_share", "grasp_positive_share", "score_min"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"GPNetConfig.{name} must be in [0, 1], got {getattr(self, name)}")
         if self.proposal_cap < 0:

@@ -31,7 +31,9 @@ _SCALE = np.asarray(NORMALISE, dtype=np.float32)
 @dataclass
 class ViewExample:
     """One training view, normalised frame. cloud (N, 3); targets (T, 3); pos_c1, pos_c2
-    (P, 3), pos_cos (P,); cls_c1, cls_c2 (Q, 3), cls_cos (Q,), cls_label (Q,) bool."""
+    (P, 3), pos_cos (P,); cls_c1, cls_c2 (Q, 3), cls_cos (Q,), cls_label (Q,) bool;
+    cls_candidate (Q,) int64: the annotated candidate each classifier entry is (an entry per
+    visible contact order, so a candidate may be two)."""
 
     obj_id: str
     view: int
@@ -44,6 +46,7 @@ class ViewExample:
     cls_c2: np.ndarray
     cls_cos: np.ndarray
     cls_label: np.ndarray
+    cls_candidate: np.ndarray
     indices: PointNet2Indices | None = None
     tree: cKDTree | None = None
     encoded: tuple[Tensor, Tensor] | None = None  # a frozen encoder's output, batch 1
@@ -90,6 +93,7 @@ def view_example(
         cls_c2=c2 / _SCALE,
         cls_cos=cos,
         cls_label=label,
+        cls_candidate=first.astype(np.int64),
     )
 
 
@@ -285,19 +289,7 @@ def gpnet_collate(
     for ex in batch:
         if ex.gpnet is None:
             raise ValueError(f"{ex.obj_id} view {ex.view}: GPNet's proposals were not prepared")
-        cloud_m = torch.from_numpy(ex.cloud) * scale
-        views.append(
-            sample_targets(
-                cloud_m,
-                ex.gpnet,
-                torch.from_numpy(ex.cls_c1) * scale,
-                torch.from_numpy(ex.cls_c2) * scale,
-                torch.from_numpy(ex.cls_cos),
-                torch.from_numpy(ex.cls_label),
-                cfg,
-                generator,
-            )
-        )
+        views.append(sample_targets(torch.from_numpy(ex.cloud) * scale, ex.gpnet, cfg, generator))
 
     batch, views = batch[part], views[part]
 

@@ -25,10 +25,10 @@ resumed from a checkpoint continues exactly as if never stopped. Adam (lr 1e-4, 
 1e-4) with the lr halved every `lr_halve_every` steps; the projection temperature t has its
 own learning rate `t_lr` (constant), so that sigma reaches its floor inside a short CPU run.
 
-GPNet (`l2g.models.gpnet`) trains on the same views: each view's proposals are formed and
-labelled once (its training cells drawn from the view's seed), and each step draws
-`model.gpnet.train_proposals` of them (half positive) and `grasp_samples` of the view's
-annotated grasps (the classifier pool above, half successful) with generators seeded by
+GPNet (`l2g.models.gpnet`) trains on the same views: each view's classifier grasps are given
+to their nearest cloud points and its proposals formed and labelled once (its training cells
+drawn from the view's seed), and each step draws `model.gpnet.train_proposals` of them (the
+authors' strata) and `grasp_samples` of the assigned grasps with generators seeded by
 (seed, step), as the classifier draws.
 
 Encoders (`l2g.config.MODELS`). l2g uses PointNet++; l2g_deco the DeCo encoder initialised from
@@ -286,7 +286,7 @@ def _precompute(
                 ),
             },
             lambda todo: precompute_gpnet(todo, net.cfg, seed),
-            lambda ex: (ex.box, ex.pos_c1, ex.pos_c2, ex.pos_cos),
+            lambda ex: (ex.box, ex.cls_c1, ex.cls_c2, ex.cls_cos, ex.cls_label, ex.cls_candidate),
         )
         proposal_seconds = time.perf_counter() - proposal_tick
     return feature_seconds, proposal_seconds
