@@ -221,8 +221,10 @@ def test_training_targets_sample_proposals_and_grasps() -> None:
     assert p == cfg.train_proposals < t.n_candidates
     # 100 positive (50 at successful pairs, 50 at the skewed failed ones), 100 negative
     assert int(t.targets.positive.sum()) == 100 and int(t.targets.success.sum()) == 50
-    # proposals only at the points the annotated grasps went to: the -x face's
-    assert (cloud[t.proposals.contact][:, 0] < 0).all()
+    # positives only at the points the annotated grasps went to (the -x face's), negatives
+    # at every point
+    x = cloud[t.proposals.contact][:, 0]
+    assert (x[t.targets.positive] < 0).all() and (x[~t.targets.positive] > 0).any()
     grid = torch.as_tensor(GP.grid_centres(), dtype=torch.float32)
     torch.testing.assert_close(t.proposals.centre, grid[t.proposals.cell])
     assert (

@@ -15,8 +15,13 @@ cosine (relative to the order contact -> second contact, as L2G's regressor; see
   the box added; at test those inside the cloud's bounding box (padded the same way), at most
   400 drawn at random. Seeded by the caller's generator.
 - Contacts at training: each annotated grasp is given to the cloud point nearest its nearer
-  contact, within 3.5 mm (`assign_contacts`); proposals are formed at those points only,
-  as the authors'. At test every cloud point is a contact.
+  contact, within 3.5 mm (`assign_contacts`). Proposals are formed at every cloud point, as
+  at test; a point without an annotated grasp gives negatives. (A deviation: the authors
+  form them at the annotated points only, which on their ~10^5 candidates a shape leaves
+  out the points without an antipodal grasp; on this suite's few thousand it leaves out
+  most of the surface, and the antipodal head, never shown it, accepts proposals there:
+  on three memorised views of a box, 69% of the top half of the decoded grasps succeeded
+  against 94% with every point, tests/test_overfit.py.)
 - Proposals: every (contact, cell) pair closer than 0.075 m (the authors' test-time
   --grid_th; at training they pair every cell with every annotated contact, but a cell
   farther than 0.075 m is never proposed at test, so it is not trained on here).
@@ -315,7 +320,11 @@ class GPNet(nn.Module):
 
     @torch.no_grad()
     def predict(
-        self, cloud_m: Tensor, generator: torch.Generator, cap: int | None = None
+        self,
+        cloud_m: Tensor,
+        generator: torch.Generator,
+        cap: int | None = None,
+        suppress: bool = True,
     ) -> dict[str, Tensor | int]:
         """GPNet's inference on one cloud_m: (N, 3), metres, table frame
         (lib/gpnet.py:314-419, test.py).
@@ -326,7 +335,7 @@ class GPNet(nn.Module):
         kept, the pose head's grasp (`grasp_from_proposal`: centre = g - offset * radius,
         c2 = 2 centre - c1), scored by the grasp classifier on the region at that decoded
         centre. Kept: score >= score_min, width < max_width, centre z > 0; then `nms` on the
-        canonical poses.
+        canonical poses (suppress False: every kept grasp, sorted by score; diagnostics).
 
         Returns c1, c2 (G, 3) m, cos (G,) relative to the order c1 -> c2 (as `L2GNet.predict`;
         `l2g.grasp.ordered_to_canonical_cos` gives the dataset's), scores (G,) the grasp
@@ -379,7 +388,10 @@ class GPNet(nn.Module):
         centre, quat, _ = contacts_to_pose_torch(
             c1, c2, ordered_to_canonical_cos_torch(c1, c2, cos)
         )
-        keep = nms(centre, quat, scores, cfg.nms_distance, cfg.nms_angle)
+        if suppress:
+            keep = nms(centre, quat, scores, cfg.nms_distance, cfg.nms_angle)
+        else:
+            keep = scores.argsort(descending=True, stable=True)
         return {
             "c1": c1[keep],
             "c2": c2[keep],

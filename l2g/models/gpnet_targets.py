@@ -59,7 +59,7 @@ def draw_stratum(pool: Tensor, quota: int, generator: torch.Generator) -> Tensor
 @dataclass
 class ViewCandidates:
     """What one training view offers GPNet, computed once per view (metres, indices into the
-    view's cloud). candidates: every proposal (annotated contact point, cell within reach);
+    view's cloud). candidates: every proposal (cloud point, cell within reach);
     positive, success (P,) bool their labels (`ProposalTargets`); positive_index (Q,) long
     the positive ones, positive_targets their ProposalTargets (a negative's are 0).
     grasp_point (K,) long, grasp_centre (K, 3), grasp_cos (K,) (order-relative to the
@@ -121,7 +121,7 @@ def view_candidates(
     label = label.bool()
     table = pair_table(point, c1[entries], c2[entries], cos[entries], label[entries], MAX_ANGLES)
     cells = torch.as_tensor(training_cells(low, high, rng), device=device)
-    proposals = make_proposals(cloud_m, cells, contacts=torch.unique(table.point))
+    proposals = make_proposals(cloud_m, cells)
     labels = proposal_targets(proposals, table)
     index = labels.positive.nonzero()[:, 0]
     return ViewCandidates(
@@ -251,9 +251,10 @@ def training_targets(
 
     Each grasp goes to the cloud point nearest its nearer contact, within cfg.visible
     (`assign_contacts`), with that contact as its first; the grasps of one contact pair
-    are the pitches of one pair (`pair_table`). Proposals: `training_cells` (box) and the
-    assigned contact points (`make_proposals`), labelled by `proposal_targets` (antipodal
-    positive near any annotated pair at the contact, successful or not). The grasp
+    are the pitches of one pair (`pair_table`). Proposals: `training_cells` (box) and every
+    cloud point (`make_proposals`; l2g/models/gpnet.py says why not the assigned points
+    only), labelled by `proposal_targets` (antipodal positive near any annotated pair at the
+    contact, successful or not; a point without one gives negatives). The grasp
     classifier's pool: the assigned grasps, each on its point at its own centre, with its
     own pitch and outcome (the authors give a point's first centre and pitch the label "any
     of the pair's pitches succeeded")."""
