@@ -137,6 +137,7 @@ stages:
     deps:
       - stages/train.py
       - l2g/training/train.py
+      - l2g/training/diagnostics.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/training/examples.py
@@ -203,6 +204,7 @@ stages:
     deps:
       - stages/train.py
       - l2g/training/train.py
+      - l2g/training/diagnostics.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/training/examples.py
@@ -284,6 +286,7 @@ stages:
       - l2g/grasp.py
       - l2g/data/dataset.py
       - l2g/training/train.py
+      - l2g/training/diagnostics.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/training/examples.py
@@ -335,6 +338,7 @@ stages:
       - l2g/grasp.py
       - l2g/data/dataset.py
       - l2g/training/train.py
+      - l2g/training/diagnostics.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/training/examples.py
@@ -376,6 +380,7 @@ stages:
       - stages/study.py
       - l2g/studies/runs.py
       - l2g/training/train.py
+      - l2g/training/diagnostics.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/pipeline/studies.py

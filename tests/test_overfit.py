@@ -13,6 +13,7 @@ import pytest
 import torch
 
 import l2g.training.checkpoints as CK
+import l2g.training.diagnostics as DG
 import l2g.training.train as T
 from l2g.config import (
     Config,
@@ -115,6 +116,13 @@ def test_memorises_three_views(one_object: Path, tmp_path: Path, model: str) -> 
     result = T.train(cfg, model, 0, one_object, tmp_path / model, progress=False)
     rate = decoded_success(result.checkpoint, one_object)
     assert rate >= 0.8, (model, rate, result.history[-1])
+    # the training diagnostics (the val split is the same object) are in the report, with
+    # the memorised pose head a few millimetres off (GPNet 3.5, L2G 4.4 mm median here)
+    val = result.report["val"]
+    wanted = {k for k in DG.DIAGNOSTICS if "antipodal" not in k or model == "gpnet"}
+    assert wanted <= set(val), sorted(wanted - set(val))
+    assert val["val_offset_mm_median"] < 6.0
+    assert result.report["diagnostics"][-1][0] == TRAIN.steps
 
 
 def test_the_check_fails_an_untrained_model(one_object: Path, tmp_path: Path) -> None:

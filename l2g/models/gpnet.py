@@ -284,6 +284,36 @@ class GPNet(nn.Module):
         }
 
     @torch.no_grad()
+    def proposal_outputs(
+        self, cloud_m: Tensor, proposals: Proposals, encoded: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """The antipodal probabilities (P,), offsets (P, 3) and cosines (P,) of proposals on
+        one cloud_m (N, 3), metres; encoded: its encoder's point features (1, N, C) when
+        computed beforehand (a frozen encoder's)."""
+        cloud_b = cloud_m[None]
+        features = self.encoder(normalise_points(cloud_b))[0] if encoded is None else encoded
+        terms = self.region.point_terms(features, cloud_b)
+        regions = region_candidates(cloud_m)
+        parts = []
+        for start in range(0, len(proposals), PREDICT_CHUNK):
+            sub = proposals.subset(slice(start, start + PREDICT_CHUNK))
+            index, valid = trim_regions(*local_regions(cloud_m, sub, candidates=regions))
+            z = self._proposal_features(
+                features,
+                terms,
+                cloud_b,
+                sub.contact[None],
+                sub.centre[None],
+                index[None],
+                valid[None],
+            )[0]
+            parts.append((torch.sigmoid(self.antipodal(z)[..., 0]), *self._pose(z)))
+        if not parts:
+            return cloud_m.new_zeros(0), cloud_m.new_zeros(0, 3), cloud_m.new_zeros(0)
+        antipodal, offset, cos = (torch.cat(t) for t in zip(*parts, strict=True))
+        return antipodal, offset, cos
+
+    @torch.no_grad()
     def score_grasps(self, cloud_m: Tensor, contact: Tensor, centre: Tensor, cos: Tensor) -> Tensor:
         """The grasp classifier's probabilities of grasps on one cloud_m (N, 3), metres:
         contact (G,) long cloud indices, centre (G, 3) m, cos (G,) relative to the order

@@ -112,6 +112,26 @@ def regression_loss(
     height between its contacts, which turns the authors' loss into a near-constant pi / 2
     on most grasps of boxes and cylinders.
     """
+    centre, quat, gt_centre, gt_quat = match_positives(
+        pred_c1, pred_c2, pred_cos, pos_c1, pos_c2, pos_cos, pos_mask
+    )
+    l_centre = torch.linalg.vector_norm(centre - gt_centre, dim=-1).mean()
+    l_quat = torch.minimum(quat_angle(quat, gt_quat), quat_angle(quat, finger_swap_torch(gt_quat)))
+    return l_centre, l_quat.mean()
+
+
+def match_positives(
+    pred_c1: Tensor,
+    pred_c2: Tensor,
+    pred_cos: Tensor,
+    pos_c1: Tensor,
+    pos_c2: Tensor,
+    pos_cos: Tensor,
+    pos_mask: Tensor | None = None,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """`regression_loss`'s match of each predicted grasp to a positive annotation (inputs as
+    there, in any one frame): (centre (B, M, 3), quat (B, M, 4)) of the predictions and
+    (centre, quat) of the matched positives, the poses of `contacts_to_pose_torch`."""
     if pos_mask is None:
         pos_mask = torch.ones(pos_c1.shape[:2], dtype=torch.bool, device=pos_c1.device)
     if not pos_mask.any(-1).all():
@@ -135,10 +155,7 @@ def regression_loss(
     match = dot.masked_fill(~tied, -1.0).argmax(-1)  # (B, M)
     batch = torch.arange(match.shape[0], device=match.device)[:, None]
     gt_centre = 0.5 * (first[batch, match] + second[batch, match])
-    gt_quat = all_quat[batch, match]
-    l_centre = torch.linalg.vector_norm(centre - gt_centre, dim=-1).mean()
-    l_quat = torch.minimum(quat_angle(quat, gt_quat), quat_angle(quat, finger_swap_torch(gt_quat)))
-    return l_centre, l_quat.mean()
+    return centre, quat, gt_centre, all_quat[batch, match]
 
 
 def prediction_labels(

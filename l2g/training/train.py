@@ -74,6 +74,7 @@ from l2g.training.checkpoints import (
     load_checkpoint,
     save_checkpoint,
 )
+from l2g.training.diagnostics import pose_diagnostics, training_report
 from l2g.training.examples import ViewExample, batch_schedule, load_examples, make_batch
 from l2g.training.losses import l2g_loss
 from l2g.training.precompute import (
@@ -100,6 +101,7 @@ MODEL_CODE = (
 DECO_CODE = ("models/deco.py", "training/pretrain.py")
 TRAIN_CODE = (
     "training/train.py",
+    "training/diagnostics.py",
     "training/examples.py",
     "training/precompute.py",
     "training/build.py",
@@ -320,6 +322,7 @@ class _Run:
     window: MetricWindow = dataclasses.field(default_factory=MetricWindow)
     ranks: Ranks = Ranks()  # the data-parallel processes (l2g/distributed.py)
     step_net: torch.nn.Module | None = None  # runs net.forward_train (DDP over it: several)
+    val_root: Path | None = None  # the validation objects' set (`pose_diagnostics`)
 
     def save(self) -> None:
         save_checkpoint(
@@ -437,6 +440,7 @@ def _log(run: _Run, val_objs: list, device: torch.device, tracker: Any | None) -
     row["step"] = run.step
     if (run.step % tc.checkpoint_every == 0 or run.step == tc.steps) and run.ranks.main:
         row.update(validate(run.net, val_objs, tc, device))
+        row.update(pose_diagnostics(run.net, val_objs, run.val_root, device))
     run.history.append(row)
     if tracker is not None:
         tracker.log_metrics(run.run_id, {k: v for k, v in row.items() if k != "step"}, run.step)
@@ -516,6 +520,7 @@ def train(
     run.resume()
     net.to(device)
     run.ranks, run.step_net = ranks, distributed.data_parallel(net, ranks)
+    run.val_root = root
 
     boxes, radius = not isinstance(net, L2GNet), tc.visible_radius
     train_objs, dropped = load_examples(
@@ -561,40 +566,3 @@ def train(
         if tracker is not None:
             tracker.log_artifact(run.run_id, run.path, "checkpoint")
     return TrainResult(run.path, report, run.history, run.run_id)
-
-
-def training_report(
-    name: str,
-    seed: int,
-    cfg: Config,
-    history: list[dict[str, float]],
-    seconds: float,
-    train_objs: Sequence[Sequence[ViewExample]],
-    dropped: int,
-    val_dropped: int,
-) -> dict[str, Any]:
-    """The training metrics file: final losses, validation, sigma over training, timing."""
-    last = history[-1] if history else {}
-    floor = cfg.model.l2g.sigma_floor
-    at_floor = next(
-        (r["step"] for r in history if r.get("sigma", floor + 1) <= floor * (1 + 1e-6)), None
-    )
-    val = [r for r in history if "val_loss" in r]
-    return {
-        "model": name,
-        "seed": seed,
-        "profile": cfg.profile,
-        "steps": cfg.train.steps,
-        "batch_size": cfg.train.batch_size,
-        "points": cfg.model.points,
-        "train_objects": len(train_objs),
-        "train_views": sum(len(v) for v in train_objs),
-        "views_left_out": {"train": dropped, "val": val_dropped},
-        "seconds": round(seconds, 1),
-        "seconds_per_step": round(seconds / max(1, cfg.train.steps), 4),
-        "final": {k: v for k, v in last.items() if k != "step" and not k.startswith("val_")},
-        "val": {k: v for k, v in (val[-1] if val else {}).items() if k.startswith("val_")},
-        "val_loss": [[r["step"], r["val_loss"]] for r in val],
-        "sigma": [[r["step"], r["sigma"]] for r in history if "sigma" in r],
-        "sigma_floor_step": at_floor,
-    }
