@@ -157,6 +157,7 @@ stages:
     deps:
       - stages/train.py
       - l2g/training/train.py
+      - l2g/training/diagnostics.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/training/examples.py
@@ -226,6 +227,7 @@ stages:
     deps:
       - stages/train.py
       - l2g/training/train.py
+      - l2g/training/diagnostics.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/training/examples.py
@@ -308,6 +310,7 @@ stages:
       - l2g/grasp.py
       - l2g/data/dataset.py
       - l2g/training/train.py
+      - l2g/training/diagnostics.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/training/examples.py
@@ -363,6 +366,7 @@ stages:
       - l2g/grasp.py
       - l2g/data/dataset.py
       - l2g/training/train.py
+      - l2g/training/diagnostics.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/training/examples.py
@@ -410,6 +414,7 @@ stages:
       - stages/study.py
       - l2g/studies/runs.py
       - l2g/training/train.py
+      - l2g/training/diagnostics.py
       - l2g/pipeline/common.py
       - l2g/pipeline/models.py
       - l2g/pipeline/studies.py
