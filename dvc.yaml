@@ -335,6 +335,7 @@ stages:
       - ${paths.data}/external/urdf
     params:
       - evaluate
+      - train.visible_radius   # a contact's visibility in the metrics (evaluate_set)
     outs:
       - ${paths.data}/eval/${item.model}-${item.seed}
       - ${paths.reports}/recordings/${item.model}-${item.seed}-synthetic.rrd:
@@ -390,6 +391,7 @@ stages:
       - ${paths.data}/external/urdf
     params:
       - evaluate
+      - train.visible_radius   # a contact's visibility in the metrics (evaluate_set)
     outs:
       - ${paths.data}/eval/${item.model}-${item.seed}
       - ${paths.reports}/recordings/${item.model}-${item.seed}-synthetic.rrd:
@@ -620,9 +622,18 @@ stages:
       - ${paths.data}/eval
       - ${paths.data}/external/views
       - ${paths.data}/external/manifest.json
-    params:
+    params:    # the runs it reads (l2g.pipeline.studies.profile_runs) and the k levels
       - profile
       - evaluate.ks
+      - train.models
+      - train.deco_models
+      - train.seeds
+      - studies.ablation
+      - studies.models
+      - studies.m
+      - studies.nn
+      - studies.fraction_models
+      - studies.fractions
     outs:
       - ${paths.reports}/tables.md:
           cache: false
@@ -634,6 +645,10 @@ stages:
           cache: false
       - ${paths.reports}/recordings/qualitative-external.rrd:
           cache: false
-    metrics:   # the headline figures only (l2g.report.tables.headline): per main model and test set,
-      - ${paths.reports}/headline.json:   # success and coverage at each k, views without a
-          cache: false                    # grasp, grasps per view, inference ms
+    metrics:   # the headline figures only (l2g.report.tables.headline): per main model, its
+               # simulation success@10 (%) on the procedural test set. One path for every
+               # profile (l2g.pipeline.main.DVC_METRICS; the profile's own copy is in its
+               # reports folder), so `dvc exp show` lines a profile's experiment up with the
+               # default; `l2g-exp repro --profile` keeps the workspace's as it was.
+      - reports/headline.json:
+          cache: false

@@ -67,8 +67,7 @@ def test_smoke_repro_in_a_clone_leaves_the_default_untouched(smoke_run: SmokeRun
     assert "train.steps=12" not in (repo / "params.yaml").read_text()
     assert str(repo / SMOKE_REPORTS / "tables.md") in smoke_run.output
     head = json.loads((repo / SMOKE_REPORTS / "headline.json").read_text())
-    models = {"l2g", "gpnet", "l2g_deco", "gpnet_deco"}
-    assert set(head) == {"synthetic", "external"} and set(head["external"]) == models
+    assert set(head) == {"l2g", "gpnet", "l2g_deco", "gpnet_deco"}  # DVC's metrics, small
     shown = run(["dvc", "metrics", "show", "--json"], repo).stdout
     assert len(shown) < 20_000
 

@@ -89,9 +89,6 @@ def test_a_calibrated_run_shows_its_threshold_and_the_authors_figures_beside() -
     assert "At the authors' score threshold, 0.5" in text
     assert "| L2G | 60.0 | 60.0 | 60.0 | 60.0 |" in text and "| 0 | 3.0 | 0.30 |" in text
     assert "| L2G | 90.0 | 90.0 | 90.0 | 90.0 |" in text and "| 5 | 1.0 |" in text
-    head = report.headline(runs)["synthetic"]["l2g"]
-    assert head["score_min"] == 0.3 and head["success@10_authors"] == 0.9
-    assert head["empty_views_authors"] == 5
 
 
 def test_the_studies_table_lists_every_study_run() -> None:
@@ -231,14 +228,12 @@ def test_the_profile_runs_are_its_stages_runs() -> None:
 
 
 def test_headline_holds_the_main_runs_figures_only() -> None:
-    head = report.headline(RUNS)
-    assert set(head) == {"synthetic"} and set(head["synthetic"]) == {"l2g", "gpnet"}
-    row = head["synthetic"]["l2g"]  # main runs only: no study run; the mean of seeds 0, 1
-    assert row["success@10"] == pytest.approx(0.7) and row["coverage@100"] == pytest.approx(0.7)
-    assert row["empty_views"] == 0 and row["grasps_per_view"] == 3.0 and row["ms"] == 20.0
-    assert set(row) == {*(f"{b}@{k}" for b in ("success", "coverage") for k in KS),
-                        "empty_views", "grasps_per_view", "ms", "score_min", "success@10_authors",
-                        "empty_views_authors"}  # fmt: skip
+    """DVC's metrics: one figure a main model, its success@10 (%) on the procedural test
+    set, the mean of its seeds; no study run, no external set."""
+    external = {**metrics("l2g", 0.1), "test_set": "external-test"}
+    empty = {**metrics("gpnet_deco", 0.0), "sim_success": dict.fromkeys(KS)}  # no grasp at all
+    head = report.headline([*RUNS, external, empty])
+    assert head == {"l2g": 70.0, "gpnet": 50.0, "gpnet_deco": None}
 
 
 def test_the_deco_control_has_its_own_row_after_the_trained_deco_model() -> None:

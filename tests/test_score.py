@@ -67,7 +67,10 @@ def test_the_score_command_writes_a_table_row_and_an_mlflow_run(smoke_repo: Path
     assert metrics["views_without_grasps"] >= 1
     rows = report.table_rows([metrics])
     assert any(r["model"] == "my_method" and r["metric"] == "sim_success" for r in rows)
-    assert report.headline([metrics])["synthetic"]["my_method"]["ms"] is None
+    at_10 = metrics["sim_success"]["10"]
+    assert report.headline([metrics]) == {
+        "my_method": None if at_10 is None else round(100 * at_10, 1)
+    }
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     exp = client.get_experiment_by_name("main")
     found = [r for r in client.search_runs([exp.experiment_id])

@@ -3,6 +3,11 @@ pretrain_deco.py, timing.py, report.py): `python stages/<stage>.py [MODEL SEED]`
 
 from __future__ import annotations
 
+# dvc.yaml's metrics: one file at one path for every profile (each profile's headline is also
+# in its own reports folder), so that `dvc exp show` lines up a profile's experiment with the
+# default's; `l2g-exp repro --profile` puts the workspace's back after the experiment.
+DVC_METRICS = "reports/headline.json"
+
 
 def model_stage_main(stage: str, argv: list[str]) -> None:
     """Entry point of the DVC model stages: `python stages/<stage>.py MODEL SEED` (train,
@@ -18,9 +23,15 @@ def model_stage_main(stage: str, argv: list[str]) -> None:
     # Each family's module imported where it runs: a stage process holds only the code it runs
     # (tests/test_stage_deps.py checks that against the stage's deps in dvc.yaml).
     if stage == "report":
+        from pathlib import Path
+
+        from l2g.io import write_bytes
         from l2g.pipeline.studies import report_stage
 
         report_stage(config, reports, data)
+        own = Path(reports) / "headline.json"
+        if own.resolve() != Path(DVC_METRICS).resolve():
+            write_bytes(Path(DVC_METRICS), own.read_bytes())
         return
     if stage == "timing":
         from l2g.pipeline.studies import timing_stage

@@ -130,36 +130,22 @@ def read_results(
     )
 
 
-HEADLINE = (("sim_success", "success"), ("coverage", "coverage"))  # block, name in headline
+HEADLINE_SET, HEADLINE_K = "synthetic-test", "10"  # Table I's set and first column
 
 
-def headline(metrics: Sequence[dict[str, Any]]) -> dict[str, Any]:
+def headline(metrics: Sequence[dict[str, Any]]) -> dict[str, float | None]:
     """The figures DVC tracks as metrics (reports/headline.json, what `dvc metrics show` and
-    `dvc exp show` print): per test set (synthetic, external) and main model, the mean over
-    seeds of simulation success@k and coverage@k at each k, views without a grasp
-    (`empty_views`), grasps kept per view, the median inference ms, the score threshold
-    (`score_min`: L2G's calibrated) and success@10 and empty views at the authors' 0.5
-    (`..._authors`). Per-object and per-view figures stay in reports/metrics/."""
-    out: dict[str, Any] = {}
-    main = main_runs(metrics)
-    for test_set in sorted({m["test_set"] for m in main}, key=lambda t: t != "synthetic-test"):
-        for model in model_order({m["model"] for m in main if m["test_set"] == test_set}):
-            runs = [m for m in main if m["model"] == model and m["test_set"] == test_set]
-            row: dict[str, Any] = {}
-            for block, name in HEADLINE:
-                for k in runs[0][block]:
-                    row[f"{name}@{k}"] = mean_std([r[block].get(k) for r in runs])[0]
-            row["empty_views"] = mean_std([r["views_without_grasps"] for r in runs])[0]
-            row["score_min"] = mean_std([r.get("score_min", 0.5) for r in runs])[0]
-            authors = [variant_block(r, "authors_threshold") for r in runs]
-            row["success@10_authors"] = mean_std([a["sim_success"].get("10") for a in authors])[0]
-            row["empty_views_authors"] = mean_std([a["views_without_grasps"] for a in authors])[0]
-            row["grasps_per_view"] = mean_std([r["grasps_per_view"]["mean"] for r in runs])[0]
-            row["ms"] = mean_std([(r["inference_ms"] or {}).get("median") for r in runs])[0]
-            short = test_set.removesuffix("-test")
-            out.setdefault(short, {})[model] = {
-                k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()
-            }
+    `dvc exp show` print, one column a model): per main model (or scored method), its
+    simulation success@10 in percent on the procedural test set, views without a grasp left
+    out (Table I's first column), the mean over seeds; None where every view was left out.
+    The rest (the external set, every k, coverage, empty views, the authors' threshold,
+    timing) is in tables.csv and reports/metrics/."""
+    main = [m for m in main_runs(metrics) if m["test_set"] == HEADLINE_SET]
+    out: dict[str, float | None] = {}
+    for model in model_order({m["model"] for m in main}):
+        runs = [m for m in main if m["model"] == model]
+        value = mean_std([r["sim_success"].get(HEADLINE_K) for r in runs])[0]
+        out[model] = None if value is None else round(100 * value, 1)
     return out
 
 
