@@ -8,6 +8,14 @@ the workspace's params.yaml and dvc.lock; here they are kept with the profile's 
 (reports/profiles/<name>/params.yaml, dvc.lock) and the workspace's own are put back, so a
 profile run leaves the default's files as they were (`git status` shows only the profile's
 folder). The kept lock is the next run's starting point: finished stages are not run again.
+DVC's metrics file has one path for every profile (reports/headline.json, so that `dvc exp
+show` lines the experiments up); it is swapped the same way, the profile's own copy being
+reports/profiles/<name>/headline.json.
+
+On a profile's first run DVC's checkout warns once per cached output that its lock has no
+entry for ("No file hash info found for ... It won't be created."): the stages make them.
+Those lines are replaced by one that says so (`DvcWarnings`); every other line of DVC's and
+the stages' output passes as it is.
 """
 
 from __future__ import annotations
@@ -16,10 +24,12 @@ import contextlib
 import fcntl
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import yaml
@@ -27,6 +37,7 @@ import yaml
 from l2g.config import Config, ConfigError
 from l2g.io import write_bytes
 from l2g.params import load_config, read_profile
+from l2g.pipeline.main import DVC_METRICS
 from l2g.tracking.tracker import local_store, tracking_uri
 
 DEFAULT = "default"
@@ -118,7 +129,10 @@ def where_results_are(root: Path, reports: Path | None = None) -> list[str]:
     if local_store(store) is None:
         lines.append(f"dashboard:  {store} (MLFLOW_TRACKING_URI)")
     else:
-        lines.append(f"dashboard:  l2g-exp ui, then http://127.0.0.1:5000 (store {store})")
+        lines.append(f"dashboard:  l2g-exp ui (prints the address of the runs; store {store})")
+    lines.append(
+        "DVC:        dvc exp show --drop '.*[./]' (success@10 per model, each experiment a row)"
+    )
     return lines
 
 
@@ -141,18 +155,22 @@ def _one_at_a_time(root: Path) -> Iterator[None]:
 @contextlib.contextmanager
 def profile_workspace(params: Path, profile: str) -> Iterator[Path]:
     """The workspace set up for a profile's experiment and put back afterwards, whatever
-    happens in between (an error, Ctrl-C): the profile's own kept dvc.lock in place (none on
-    its first run), then its params.yaml and dvc.lock kept in its results folder and the
-    workspace's restored byte for byte. Yields the results folder."""
+    happens in between (an error, Ctrl-C): the profile's own kept dvc.lock and metrics file
+    in place (none on its first run), then its params.yaml and dvc.lock kept in its results
+    folder and the workspace's params.yaml, dvc.lock and metrics file restored byte for
+    byte. Yields the results folder."""
     params = Path(params).resolve()
     root = params.parent
     results = results_folder(params, profile)
-    lock = root / "dvc.lock"
+    lock, metrics = root / "dvc.lock", root / DVC_METRICS
     with _one_at_a_time(root):
-        saved = {path: path.read_bytes() if path.is_file() else None for path in (lock, params)}
-        kept = results / "dvc.lock"
+        shared = (lock, params, metrics)
+        saved = {path: path.read_bytes() if path.is_file() else None for path in shared}
+        kept, own = results / "dvc.lock", results / "headline.json"
         if kept.is_file():
             write_bytes(lock, kept.read_bytes())
+            if own.is_file():  # the metrics file as the kept lock recorded it
+                write_bytes(metrics, own.read_bytes())
         elif lock.exists():
             lock.unlink()
         try:
@@ -190,5 +208,78 @@ def run_profile(params: Path, profile: str) -> tuple[int, Path]:
     if profile == DEFAULT:
         return subprocess.call(cmd, env=env, cwd=params.parent), results_folder(params, profile)
     with profile_workspace(params, profile) as results:
-        code = subprocess.call(cmd, env=env, cwd=params.parent)
+        proc = subprocess.Popen(cmd, env=env, cwd=params.parent, stderr=subprocess.PIPE)
+        warnings = DvcWarnings(profile, _write_stderr)
+        reader = threading.Thread(target=warnings.pump, args=(proc.stderr,), daemon=True)
+        reader.start()
+        try:
+            code = proc.wait()
+        finally:
+            reader.join(timeout=10)
     return code, results
+
+
+def _write_stderr(data: bytes) -> None:
+    sys.stderr.flush()
+    sys.stderr.buffer.write(data)
+    sys.stderr.buffer.flush()
+
+
+class DvcWarnings:
+    """The stderr of `dvc exp run` passed on as it comes (the stages' progress bars too), but
+    for DVC's "No file hash info found for '<output>'. It won't be created." lines: outputs
+    the profile's lock has no entry for yet (its first run), which DVC's checkout cannot
+    restore and the stages then make. They are counted and said once, in one line."""
+
+    LINE = re.compile(
+        rb"^(?:\x1b\[[0-9;]*m)*WARNING(?:\x1b\[[0-9;]*m)*: No file hash info found for '.*'\. "
+        rb"It won't be created\.\s*$"
+    )
+    HOLD = 4096  # bytes of a line that may be one of those kept back until its end
+
+    def __init__(self, profile: str, write: Callable[[bytes], None]) -> None:
+        self.profile, self.write = profile, write
+        self.count, self._said, self._buffer = 0, 0, b""
+
+    def pump(self, stream) -> None:
+        """Read `stream` (a pipe) until it closes, passing it on."""
+        while True:
+            data = os.read(stream.fileno(), 65536)
+            if not data:
+                break
+            self.feed(data)
+        self.close()
+
+    def feed(self, data: bytes) -> None:
+        self._buffer += data
+        while self._buffer:
+            maybe = self._buffer[:1] in (b"W", b"\x1b")  # how those lines start
+            end = self._buffer.find(b"\n")
+            if maybe and end < 0 and len(self._buffer) < self.HOLD:
+                return  # wait for the end of the line
+            if maybe and end >= 0 and self.LINE.match(self._buffer[: end + 1]):
+                self.count += 1
+                self._buffer = self._buffer[end + 1 :]
+                continue
+            self._summary()
+            cuts = [i for i in (self._buffer.find(b"\n"), self._buffer.find(b"\r")) if i >= 0]
+            cut = min(cuts) + 1 if cuts else len(self._buffer)
+            self.write(self._buffer[:cut])
+            self._buffer = self._buffer[cut:]
+
+    def close(self) -> None:
+        if self._buffer:
+            self.write(self._buffer)
+            self._buffer = b""
+        self._summary()
+
+    def _summary(self) -> None:
+        if self.count > self._said:
+            n = self.count - self._said
+            self.write(
+                f"DVC: {n} outputs of profile {self.profile} have no entry in its lock yet "
+                "(stages it has not run), so its checkout had nothing to restore for them "
+                '("No file hash info found ... It won\'t be created."); the stages make '
+                "them\n".encode()
+            )
+            self._said = self.count

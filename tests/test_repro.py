@@ -1,6 +1,7 @@
-"""`l2g-exp repro --profile`: a profile's experiment swaps in its own dvc.lock and puts the
-workspace's params.yaml and dvc.lock back, whatever happens; profiles have folders of
-their own."""
+"""`l2g-exp repro --profile`: a profile's experiment swaps in its own dvc.lock and metrics file
+and puts the workspace's params.yaml, dvc.lock and metrics file back, whatever happens; DVC's
+warnings about outputs not in the lock yet become one line; profiles have folders of their
+own."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 
 from l2g.config import ConfigError
 from l2g.params import load_config
-from l2g.repro import profile_workspace, results_folder
+from l2g.repro import DvcWarnings, profile_workspace, results_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -55,6 +56,51 @@ def test_the_workspace_is_put_back_and_the_profiles_lock_kept(tmp_path: Path) ->
     with profile_workspace(params, "smoke"):  # the next run starts from the kept lock
         assert "smoke: {}" in (tmp_path / "dvc.lock").read_text()
     assert {p: p.read_bytes() for p in original} == original
+
+
+def test_the_shared_metrics_file_is_the_profiles_during_its_run_only(tmp_path: Path) -> None:
+    """reports/headline.json, DVC's metrics for every profile: the default's outside a
+    profile's run; inside it, the profile's own copy once it has one (what its kept lock
+    recorded), so DVC finds its report stage unchanged."""
+    params = workspace(tmp_path)
+    metrics = tmp_path / "reports" / "headline.json"
+    metrics.parent.mkdir()
+    metrics.write_text('{"l2g": 79.9}')
+    with profile_workspace(params, "smoke") as results:
+        assert metrics.read_text() == '{"l2g": 79.9}'  # a first run: the stage will write it
+        metrics.write_text('{"l2g": 0.0}')  # the report stage, in the experiment
+        (results / "headline.json").parent.mkdir(parents=True)
+        (results / "headline.json").write_text('{"l2g": 0.0}')
+        (tmp_path / "dvc.lock").write_text("schema: '2.0'\nstages: {smoke: {}}\n")
+    assert metrics.read_text() == '{"l2g": 79.9}'
+    with profile_workspace(params, "smoke"):
+        assert metrics.read_text() == '{"l2g": 0.0}'
+    assert metrics.read_text() == '{"l2g": 79.9}'
+
+
+def test_dvcs_warnings_of_outputs_not_in_the_lock_become_one_line() -> None:
+    out: list[bytes] = []
+    warnings = DvcWarnings("smoke", out.append)
+    lines = b"".join(
+        f"WARNING: No file hash info found for '/r/data/profiles/smoke/{name}'. It won't be "
+        "created.\n".encode()
+        for name in ("runs/l2g-0", "synthetic/views", "eval/l2g-0")
+    )
+    stream = lines + b"Running stage 'objects@synthetic':\n> python stages/objects.py\n"
+    stream += b"\rtrain l2g:  17%|##  | 1/6\rtrain l2g: 100%|####| 6/6\n"
+    stream += b"WARNING: something else DVC says\n"
+    for i in range(0, len(stream), 7):  # as a pipe delivers it, in pieces
+        warnings.feed(stream[i : i + 7])
+    warnings.close()
+    text = b"".join(out).decode()
+    assert warnings.count == 3 and "No file hash info found for '" not in text
+    assert text.startswith("DVC: 3 outputs of profile smoke have no entry in its lock yet")
+    assert text.count("\n") == 5  # the summary, then every other line as it came
+    assert text.endswith(
+        "Running stage 'objects@synthetic':\n> python stages/objects.py\n"
+        "\rtrain l2g:  17%|##  | 1/6\rtrain l2g: 100%|####| 6/6\n"
+        "WARNING: something else DVC says\n"
+    )
 
 
 def test_the_workspace_is_put_back_after_an_error(tmp_path: Path) -> None:
