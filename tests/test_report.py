@@ -89,9 +89,6 @@ def test_a_calibrated_run_shows_its_threshold_and_the_authors_figures_beside() -
     assert "At the authors' score threshold, 0.5" in text
     assert "| L2G | 60.0 | 60.0 | 60.0 | 60.0 |" in text and "| 0 | 3.0 | 0.30 |" in text
     assert "| L2G | 90.0 | 90.0 | 90.0 | 90.0 |" in text and "| 5 | 1.0 |" in text
-    head = report.headline(runs)["synthetic"]["l2g"]
-    assert head["score_min"] == 0.3 and head["success@10_authors"] == 0.9
-    assert head["empty_views_authors"] == 5
 
 
 def test_the_studies_table_lists_every_study_run() -> None:
@@ -231,14 +228,13 @@ def test_the_profile_runs_are_its_stages_runs() -> None:
 
 
 def test_headline_holds_the_main_runs_figures_only() -> None:
-    head = report.headline(RUNS)
-    assert set(head) == {"synthetic"} and set(head["synthetic"]) == {"l2g", "gpnet"}
-    row = head["synthetic"]["l2g"]  # main runs only: no study run; the mean of seeds 0, 1
-    assert row["success@10"] == pytest.approx(0.7) and row["coverage@100"] == pytest.approx(0.7)
-    assert row["empty_views"] == 0 and row["grasps_per_view"] == 3.0 and row["ms"] == 20.0
-    assert set(row) == {*(f"{b}@{k}" for b in ("success", "coverage") for k in KS),
-                        "empty_views", "grasps_per_view", "ms", "score_min", "success@10_authors",
-                        "empty_views_authors", "success@10_left_out"}  # fmt: skip
+    """DVC's metrics: one figure a main model, its success@10 (%) on the procedural test
+    set with views without a grasp counted as zero, the mean of its seeds; no study run, no
+    external set."""
+    external = {**metrics("l2g", 0.1), "test_set": "external-test"}
+    empty = {**metrics("gpnet_deco", 0.0), "sim_success": dict.fromkeys(KS)}  # no grasp at all
+    head = report.headline([*RUNS, external, empty])
+    assert head == {"l2g": 70.0, "gpnet": 50.0, "gpnet_deco": 0.0}  # no grasp: counted as 0
 
 
 def _calibrated(score_min: float, block_at: float | None) -> dict:
@@ -267,8 +263,6 @@ def test_the_authors_threshold_block_at_a_profile_whose_score_min_is_025() -> No
         assert "At the authors' score threshold, 0.5" not in text
         assert "Left out at the authors' score threshold, 0.5: L2G (evaluated at 0.25" in text
         assert "GPNet (evaluated at 0.25, with no figures at 0.5 in its metrics)" in text
-        head = report.headline(runs)["synthetic"]
-        assert "success@10_authors" not in head["l2g"] and head["l2g"]["score_min"] == 0.25
     fixed = _calibrated(0.25, 0.5)
     gpnet_fixed = {**gpnet, "authors_threshold": {"score_min": 0.5, **metrics("gpnet", 0.5)}}
     runs = [fixed, gpnet_fixed]
@@ -276,7 +270,6 @@ def test_the_authors_threshold_block_at_a_profile_whose_score_min_is_025() -> No
     block = text[text.index("At the authors' score threshold, 0.5") :]
     assert "| L2G | 90.0 | 90.0 | 90.0 | 90.0 |" in block and "| 5 | 1.0 |" in block
     assert "Left out at the authors'" not in text
-    assert report.headline(runs)["synthetic"]["l2g"]["success@10_authors"] == 0.9
     above = _calibrated(0.75, None)
     text = report.render_markdown(report.table_rows([above, gpnet_fixed]), [above, gpnet_fixed],
                                   [], "p", "c")  # fmt: skip
@@ -309,8 +302,8 @@ def test_tables_and_claims_count_a_view_without_a_grasp_as_zero() -> None:
     (r,) = check_paper_claim(claim, [l2g, gpnet], n_boot=100)["per_k"]
     table = rows[("l2g", "sim_success_zero", 10)] - rows[("gpnet", "sim_success_zero", 10)]
     assert r["estimate"] == pytest.approx(table)
-    head = report.headline([l2g, gpnet])["synthetic"]
-    assert head["l2g"]["success@10"] == pytest.approx(round((1 / 3 + 1.0) / 3, 4))
+    head = report.headline([l2g, gpnet])  # DVC's metrics: the same definition, in percent
+    assert head["l2g"] == pytest.approx(round(100 * (1 / 3 + 0.5 + 0.5) / 3, 1))
     text = report.render_markdown(report.table_rows([l2g, gpnet]), [l2g, gpnet], [], "p", "c")
     assert text.index("Views without a grasp counted as zero") < text.index("The authors' way")
 
