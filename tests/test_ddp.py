@@ -64,7 +64,8 @@ def _with_urdfs(data: Path) -> Path:
         urdf.parent.mkdir(parents=True, exist_ok=True)
         relative = os.path.relpath(mesh, urdf.parent)
         write_object_urdf(urdf, obj["id"], relative, relative, 0.1, (0.0, 0.0, 0.05))
-        grasps = dict(np.load(ds.grasps(obj["id"])))
+        poses = ("centres", "quats_wxyz", "widths")  # made here: a second call remakes them
+        grasps = {k: v for k, v in np.load(ds.grasps(obj["id"])).items() if k not in poses}
         centres, quats, widths = contacts_to_pose(grasps["contacts"], grasps["cos"])
         write_npz(ds.grasps(obj["id"]), **grasps, centres=centres, quats_wxyz=quats, widths=widths)
     return data
@@ -87,7 +88,8 @@ def test_two_processes_train_as_one(model: str, tiny_data: Path, tmp_path: Path)
     profile = tmp_path / "ddp.yaml"
     profile.write_text(yaml.safe_dump(TINY))
     cfg = load_config(ROOT / "params.yaml", str(profile))
-    one = T.train(cfg, model, 0, tiny_data, tmp_path / "one", progress=False)
+    # both runs with the URDFs: the training diagnostics simulate the validation grasps
+    one = T.train(cfg, model, 0, _with_urdfs(tiny_data), tmp_path / "one", progress=False)
     two_data = tmp_path / "two" / "data"
     shutil.copytree(_with_urdfs(tiny_data), two_data)  # its own checkpoints and view cache
     printed = _train_two(model, two_data, profile)

@@ -308,8 +308,8 @@ def test_views_per_object_takes_the_first_views(smoke_repo: Path):
     ds, objects = test_objects(smoke_repo / SMOKE_DATA, "synthetic")
     calls = []
 
-    def predictor(points: np.ndarray, rng: np.random.Generator) -> str:
-        calls.append(len(points))
+    def predictor(points: np.ndarray, rng: np.random.Generator, **rule: bool) -> str:
+        calls.append(len(points))  # rule: the set's cleaning (shelf, crop), as Predictor takes
         return "prediction"
 
     every = predict_set(predictor, ds, objects, seed=0, warmup=0)
