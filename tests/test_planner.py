@@ -225,7 +225,7 @@ def test_a_cloud_with_no_surface_and_a_diverged_checkpoint_are_refused(
     diverged = tmp_path / "diverged.pt"
     save_checkpoint(diverged, payload)
     line = error_line(predict(str(flat), "--model", str(diverged)))
-    assert f"{diverged}: 1 weight tensors hold NaN or infinite values" in line
+    assert f"{diverged}: its weights are not finite (1 tensors hold NaN or inf" in line
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="the machine has a GPU")

@@ -134,14 +134,7 @@ def load_predictor(spec: str, device: str = "auto", data_root: Path = Path("data
     its score (`plan` applies the threshold); device as `check_device`."""
     dev = check_device(device)
     path = resolve_model(spec, data_root)
-    net, model_cfg, _ = model_from_checkpoint(path, None, dev)
-    broken = [name for name, t in net.state_dict().items() if t.is_floating_point()
-              and not torch.isfinite(t).all()]  # fmt: skip
-    if broken:
-        raise CheckpointError(
-            f"{path}: {len(broken)} weight tensors hold NaN or infinite values (e.g. "
-            f"{broken[0]}): the training diverged or the file was altered; retrain it"
-        )
+    net, model_cfg, _ = model_from_checkpoint(path, None, dev)  # non-finite weights refused
     return Predictor(net, model_cfg, score_min=0.0, device=dev)
 
 
