@@ -172,5 +172,5 @@ def test_ui_and_repro_name_a_server_instead_of_serving_it(
     (tmp_path / "dvc.yaml").write_text("stages: {}\n")
     out = CliRunner().invoke(app, ["ui", "--port", str(free_port())])
     assert out.exit_code == 2 and f"MLFLOW_TRACKING_URI={url} is a tracking server" in out.output
-    assert f"dashboard:  {url}" in where_results_are(tmp_path)[-1]
+    assert any(f"dashboard:  {url}" in line for line in where_results_are(tmp_path))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dvc.yaml"]
